@@ -1,0 +1,1 @@
+"""Channel models, experiments, metrics, figures and built-in motions for the simulator."""
