@@ -1,0 +1,218 @@
+"""Parity-check matrices for syndrome coding, and the typed decoder around the kernels.
+
+A block is ``x_k``: k data bits (one key's three values). The encoder sends ``z_m = H x mod 2``,
+m <= k bits. The decoder knows ``z_m`` exactly and has side information about ``x_k`` (LLRs
+from the interpolated estimate); it looks for the ``x`` with ``H x = z`` that the prior favours.
+
+``H`` has two parts. The first ``m - check_bits`` rows are sparse (column weight 3 where the
+sizes allow, rows as even as possible, 4-cycles avoided greedily) and drive belief propagation
+and OSD. The last ``check_bits`` rows are dense pseudo-random parities that the decoder never
+uses to decode: they *verify* a decode, so a wrong answer that satisfies the sparse syndrome
+is caught with probability ``1 - 2^-check_bits``.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import ConfigError
+from . import _kernels as K
+
+BP_METHODS = {"min-sum": K.METHOD_NORMALISED_MIN_SUM, "offset-min-sum": K.METHOD_OFFSET_MIN_SUM,
+              "sum-product": K.METHOD_SUM_PRODUCT}
+_DEFAULT_PARAM = {"min-sum": 0.75, "offset-min-sum": 0.5, "sum-product": 0.0}
+
+
+@dataclass(frozen=True)
+class LdpcParams:
+    """What both ends need to build the same code.
+
+    Parameters
+    ----------
+    k : data bits per block
+    m : syndrome bits per block (1 <= m <= k), check bits included
+    column_weight : ones per column in the sparse part (reduced when it has fewer rows)
+    seed : construction seed, carried in the stream config
+    check_bits : dense verification rows, taken from the m budget
+    """
+
+    k: int
+    m: int
+    column_weight: int = 3
+    seed: int = 1
+    check_bits: int = 0
+
+    def __post_init__(self) -> None:
+        if self.k < 1 or not 1 <= self.m <= self.k:
+            raise ConfigError(f"LDPC sizes need 1 <= m <= k, got k={self.k}, m={self.m}")
+        if not 0 <= self.check_bits < self.m:
+            raise ConfigError(f"check_bits must be in [0, m), got {self.check_bits} with m={self.m}")
+        if self.column_weight < 1:
+            raise ConfigError("column_weight must be at least 1")
+
+    @property
+    def m_sparse(self) -> int:
+        return self.m - self.check_bits
+
+
+def build_parity_check(p: LdpcParams) -> NDArray[np.uint8]:
+    """Dense ``(m, k)`` 0/1 matrix: sparse rows first, then the dense check rows."""
+    rng = np.random.default_rng(np.random.SeedSequence([p.seed, p.k, p.m, p.column_weight,
+                                                        p.check_bits]))
+    ms, k = p.m_sparse, p.k
+    wc = min(p.column_weight, ms)
+    h = np.zeros((p.m, k), dtype=np.uint8)
+    deg = np.zeros(ms, dtype=np.int64)
+    # overlap[r1, r2] = number of columns holding both rows: a value >= 1 means that using
+    # both rows again in a new column closes a 4-cycle
+    overlap = np.zeros((ms, ms), dtype=np.int64)
+    for col in rng.permutation(k):
+        chosen: list[int] = []
+        for _ in range(wc):
+            cand = np.setdiff1d(np.arange(ms), chosen)
+            cycles = overlap[np.ix_(cand, chosen)].sum(axis=1) if chosen else np.zeros(len(cand))
+            # prefer rows that close no 4-cycle, then the least loaded, then at random
+            key = cycles * (4 * k) + deg[cand] * 4 + rng.random(len(cand))
+            r = int(cand[np.argmin(key)])
+            chosen.append(r)
+        for a in chosen:
+            deg[a] += 1
+            h[a, col] = 1
+            for b in chosen:
+                if a != b:
+                    overlap[a, b] += 1
+    if p.check_bits:
+        h[ms:] = rng.integers(0, 2, size=(p.check_bits, k), dtype=np.uint8)
+    return h
+
+
+class Status(enum.IntEnum):
+    """Outcome of decoding one block."""
+
+    BP = 0  # belief propagation converged and the check rows agree
+    OSD = 1  # BP failed, OSD-0 found a solution and the check rows agree
+    FAILED = 2  # no solution satisfied the sparse syndrome
+    REJECTED = 3  # a solution satisfied the sparse syndrome but failed the check rows
+
+
+@dataclass
+class DecodeResult:
+    """Per-block results of :meth:`LdpcCode.decode`; arrays have one row per block."""
+
+    bits: NDArray[np.uint8]  # (B, k)
+    status: NDArray[np.int8]  # (B,) values of Status
+    iterations: NDArray[np.int32]  # (B,) BP iterations used
+
+    @property
+    def ok(self) -> NDArray[np.bool_]:
+        return np.asarray(self.status <= Status.OSD)
+
+
+class LdpcCode:
+    """A syndrome code built from :class:`LdpcParams`, with batched encode and decode.
+
+    Parameters
+    ----------
+    params : the code's sizes and seed
+    method : ``"min-sum"`` (normalised), ``"offset-min-sum"`` or ``"sum-product"``
+    max_iter : BP iteration cap
+    osd : run OSD-0 on blocks where BP fails
+    """
+
+    def __init__(self, params: LdpcParams, method: str = "min-sum", max_iter: int = 30,
+                 osd: bool = True, method_param: float | None = None) -> None:
+        if method not in BP_METHODS:
+            raise ConfigError(f"unknown BP method {method!r}; expected one of {sorted(BP_METHODS)}")
+        if max_iter < 1:
+            raise ConfigError("max_iter must be at least 1")
+        self.params = params
+        self.method = method
+        self.method_param = _DEFAULT_PARAM[method] if method_param is None else method_param
+        self.max_iter = max_iter
+        self.osd = osd
+        self.h = build_parity_check(params)
+        self.h.setflags(write=False)
+        sparse = self.h[: params.m_sparse]
+        rows, cols = np.nonzero(sparse)
+        self.chk_ptr = np.zeros(params.m_sparse + 1, dtype=np.int32)
+        np.cumsum(np.bincount(rows, minlength=params.m_sparse), out=self.chk_ptr[1:])
+        self.chk_var = cols.astype(np.int32)
+        order = np.argsort(cols, kind="stable")
+        self.var_ptr = np.zeros(params.k + 1, dtype=np.int32)
+        np.cumsum(np.bincount(cols, minlength=params.k), out=self.var_ptr[1:])
+        self.var_edge = order.astype(np.int32)
+        self._check_rows = self.h[params.m_sparse:]
+
+    @property
+    def k(self) -> int:
+        return self.params.k
+
+    @property
+    def m(self) -> int:
+        return self.params.m
+
+    def _bits2d(self, bits: NDArray[np.uint8], width: int, what: str) -> NDArray[np.uint8]:
+        a = np.asarray(bits)
+        if a.dtype != np.uint8:
+            raise TypeError(f"{what} must be uint8 0/1 bits, got dtype {a.dtype}")
+        if a.ndim == 1:
+            a = a[None, :]
+        if a.ndim != 2 or a.shape[1] != width:
+            raise ValueError(f"{what} must have shape (B, {width}), got {np.shape(bits)}")
+        return np.ascontiguousarray(a)
+
+    def syndrome(self, x_k: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """``z_m = H x_k mod 2`` for a batch ``(B, k)`` of blocks; returns ``(B, m)``."""
+        x = self._bits2d(x_k, self.k, "x_k")
+        z = K._syndrome(self.chk_ptr, self.chk_var, x)
+        if self.params.check_bits:
+            z = np.concatenate([z, (x @ self._check_rows.T.astype(np.int64) % 2).astype(np.uint8)],
+                               axis=1)
+        return z
+
+    def decode(self, llr_k: NDArray[np.float64], z_m: NDArray[np.uint8]) -> DecodeResult:
+        """Find ``x`` with ``H x = z_m`` closest to the prior LLRs ``llr_k (B, k)``."""
+        llr = np.ascontiguousarray(np.atleast_2d(np.asarray(llr_k, dtype=np.float64)))
+        if llr.shape[1] != self.k:
+            raise ValueError(f"llr_k must have shape (B, {self.k}), got {np.shape(llr_k)}")
+        z = self._bits2d(z_m, self.m, "z_m")
+        if z.shape[0] != llr.shape[0]:
+            raise ValueError(f"llr_k has {llr.shape[0]} blocks, z_m has {z.shape[0]}")
+        if not np.all(np.isfinite(llr)):
+            raise ValueError("llr_k must be finite")
+        b = llr.shape[0]
+        ms = self.params.m_sparse
+        z_sparse = np.ascontiguousarray(z[:, :ms])
+        bits = np.zeros((b, self.k), dtype=np.uint8)
+        post = np.zeros((b, self.k))
+        iters = np.zeros(b, dtype=np.int32)
+        ok = np.zeros(b, dtype=np.bool_)
+        K._bp_decode(self.chk_ptr, self.chk_var, self.var_ptr, self.var_edge, llr, z_sparse,
+                     self.max_iter, BP_METHODS[self.method], self.method_param, bits, post,
+                     iters, ok)
+        status = np.where(ok, Status.BP, Status.FAILED).astype(np.int8)
+        if self.osd:
+            for i in np.flatnonzero(~ok):
+                # reliabilities from the channel prior: BP's posteriors are often driven
+                # towards a wrong codeword by the time it gives up
+                hard = (llr[i] < 0).astype(np.uint8)
+                if K._osd0(self.chk_ptr, self.chk_var, self.k, np.abs(llr[i]), hard,
+                           z_sparse[i], bits[i]):
+                    status[i] = Status.OSD
+        if self.params.check_bits:
+            got = (bits @ self._check_rows.T.astype(np.int64) % 2).astype(np.uint8)
+            bad = np.any(got != z[:, ms:], axis=1) & (status <= Status.OSD)
+            status[bad] = Status.REJECTED
+        return DecodeResult(bits, status, iters)
+
+    def warm_up(self) -> None:
+        """Compile (or load from cache) every kernel, so the first real frame pays nothing."""
+        x = np.zeros((2, self.k), dtype=np.uint8)
+        z = self.syndrome(x)
+        llr = np.full((2, self.k), 0.1)
+        llr[1] = 0.0
+        self.decode(llr, z)

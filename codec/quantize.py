@@ -1,0 +1,112 @@
+"""Values <-> bits, and side information -> per-bit LLRs.
+
+Two value codings:
+
+* ``float32``: the paper's preset; the bits are the IEEE-754 pattern, MSB (sign) first.
+* fixed point: ``bits`` per value over ``[lo, hi]``, Gray-coded so that a value one step off
+  differs in one bit, which is what lets syndrome decoding fix an interpolated estimate.
+
+The LLR of each bit comes from a Gaussian belief about the value, ``N(x_hat, sigma^2)``:
+``log P(bit = 0) / P(bit = 1)``, exact and clipped to ``+-clip``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigError
+from .ldpc import _kernels as K
+
+FloatArray = NDArray[np.float64]
+LLR_CLIP = 30.0
+
+
+@dataclass(frozen=True)
+class Quantizer:
+    """How one value becomes bits.
+
+    Parameters
+    ----------
+    kind : ``"fixed"`` (Gray-coded fixed point) or ``"float32"``
+    bits : bits per value for ``"fixed"`` (2..31); 32 for ``"float32"``
+    lo, hi : the range of ``"fixed"``, in the values' unit (metres for positions)
+    """
+
+    kind: str = "fixed"
+    bits: int = 16
+    lo: float = -8.192
+    hi: float = 8.192
+
+    def __post_init__(self) -> None:
+        if self.kind == "float32":
+            object.__setattr__(self, "bits", 32)
+        elif self.kind == "fixed":
+            if not 2 <= self.bits <= 31:
+                raise ConfigError(f"fixed-point bits must be in [2, 31], got {self.bits}")
+            if not self.hi > self.lo:
+                raise ConfigError(f"quantiser range needs hi > lo, got [{self.lo}, {self.hi}]")
+        else:
+            raise ConfigError(f"unknown quantiser kind {self.kind!r}; expected fixed or float32")
+
+    @property
+    def step(self) -> float:
+        """Quantisation step (value units); for float32 this has no single value: 0."""
+        if self.kind == "float32":
+            return 0.0
+        return (self.hi - self.lo) / ((1 << self.bits) - 1)
+
+    # --- values <-> integers -------------------------------------------------------------
+    def to_codes(self, values: FloatArray) -> NDArray[np.uint32]:
+        """Integer codes (Gray for fixed point, IEEE pattern for float32)."""
+        v = np.asarray(values, dtype=np.float64)
+        if self.kind == "float32":
+            return v.astype(np.float32).view(np.uint32)
+        q = np.rint((np.clip(v, self.lo, self.hi) - self.lo) / self.step).astype(np.uint32)
+        return q ^ (q >> 1)
+
+    def from_codes(self, codes: NDArray[np.uint32]) -> FloatArray:
+        c = np.asarray(codes, dtype=np.uint32)
+        if self.kind == "float32":
+            return c.view(np.float32).astype(np.float64)
+        q = c.copy()
+        shift = 1
+        while shift < self.bits:  # Gray -> binary: prefix XOR
+            q ^= q >> shift
+            shift <<= 1
+        return self.lo + q.astype(np.float64) * self.step
+
+    def round_trip(self, values: FloatArray) -> FloatArray:
+        """What the receiver gets for ``values`` when nothing is lost."""
+        return self.from_codes(self.to_codes(values))
+
+    # --- integers <-> bits -----------------------------------------------------------------
+    def to_bits(self, values: FloatArray) -> NDArray[np.uint8]:
+        """``(..., n)`` values -> ``(..., n * bits)`` bits, MSB first within each value."""
+        codes = self.to_codes(values)
+        shifts = np.arange(self.bits - 1, -1, -1, dtype=np.uint32)
+        bits = (codes[..., None] >> shifts) & 1
+        return bits.reshape(*codes.shape[:-1], -1).astype(np.uint8)
+
+    def from_bits(self, bits: NDArray[np.uint8]) -> FloatArray:
+        b = np.asarray(bits, dtype=np.uint32).reshape(*np.shape(bits)[:-1], -1, self.bits)
+        weights = (np.uint32(1) << np.arange(self.bits - 1, -1, -1, dtype=np.uint32))
+        return self.from_codes((b * weights).sum(axis=-1, dtype=np.uint64).astype(np.uint32))
+
+    # --- side information -> LLRs --------------------------------------------------------
+    def llrs(self, x_hat: FloatArray, sigma: FloatArray, clip: float = LLR_CLIP) -> FloatArray:
+        """Per-bit LLRs ``(..., n * bits)`` for values believed ``N(x_hat, sigma^2)``."""
+        xh = np.asarray(x_hat, dtype=np.float64)
+        sg = np.broadcast_to(np.asarray(sigma, dtype=np.float64), xh.shape)
+        flat_x = np.ascontiguousarray(xh.reshape(-1))
+        flat_s = np.ascontiguousarray(sg.reshape(-1))
+        out = np.empty((flat_x.size, self.bits))
+        if self.kind == "float32":
+            K._float32_llrs(flat_x, np.maximum(flat_s, 1e-30), clip, out)
+        else:
+            step = self.step
+            K._gray_llrs((flat_x - self.lo) / step, np.maximum(flat_s / step, 1e-6), self.bits,
+                         clip, out)
+        return out.reshape(*xh.shape[:-1], -1)

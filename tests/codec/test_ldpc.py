@@ -1,0 +1,163 @@
+"""LDPC kernels against slow, obviously correct oracles (also run with NUMBA_DISABLE_JIT=1)."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codec.errors import ConfigError
+from codec.ldpc import LdpcCode, LdpcParams, Status
+from codec.ldpc.code import build_parity_check
+
+
+def _four_cycles(h: np.ndarray) -> int:
+    ov = h.astype(np.int64) @ h.T.astype(np.int64)
+    np.fill_diagonal(ov, 0)
+    return int((ov >= 2).sum() // 2)
+
+
+@pytest.mark.parametrize("k, m", [(48, 12), (48, 24), (48, 36), (48, 48), (96, 24), (96, 48),
+                                  (96, 72), (96, 96)])
+def test_parity_check_is_regular_deterministic_and_4_cycle_free_where_possible(k: int, m: int) -> None:
+    p = LdpcParams(k, m, seed=7)
+    h = build_parity_check(p)
+    assert np.array_equal(h, build_parity_check(LdpcParams(k, m, seed=7)))
+    assert not np.array_equal(h, build_parity_check(LdpcParams(k, m, seed=8)))
+    assert (h.sum(axis=0) == 3).all()
+    rows = h.sum(axis=1)
+    assert rows.max() - rows.min() <= 2
+    # a 4-cycle-free graph needs every column's 3 row pairs to be distinct: 3k <= C(m, 2)
+    if 3 * k <= m * (m - 1) // 2 // 2:
+        assert _four_cycles(h) == 0
+
+
+def test_params_are_checked() -> None:
+    with pytest.raises(ConfigError):
+        LdpcParams(48, 60)
+    with pytest.raises(ConfigError):
+        LdpcParams(48, 8, check_bits=8)
+
+
+@pytest.mark.parametrize("check_bits", [0, 4])
+def test_syndrome_matches_dense_product(check_bits: int) -> None:
+    code = LdpcCode(LdpcParams(96, 48, check_bits=check_bits))
+    x = np.random.default_rng(0).integers(0, 2, size=(50, 96), dtype=np.uint8)
+    dense = (x.astype(np.int64) @ code.h.T.astype(np.int64)) % 2
+    np.testing.assert_array_equal(code.syndrome(x), dense)
+
+
+def _ml_oracle(h: np.ndarray, llr: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Exhaustive maximum-likelihood decoding: the x with Hx = z maximising sum log P(x_i)."""
+    k = h.shape[1]
+    best, best_score = None, -np.inf
+    for bits in itertools.product((0, 1), repeat=k):
+        x = np.array(bits, dtype=np.int64)
+        if np.array_equal(h @ x % 2, z):
+            score = float(np.sum(np.where(x == 0, 0.5 * llr, -0.5 * llr)))
+            if score > best_score:
+                best, best_score = x, score
+    assert best is not None
+    return best.astype(np.uint8)
+
+
+@pytest.mark.parametrize("method", ["min-sum", "offset-min-sum", "sum-product"])
+def test_decoder_agrees_with_exhaustive_ml_on_a_tiny_code(method: str) -> None:
+    rng = np.random.default_rng(5)
+    code = LdpcCode(LdpcParams(12, 6, seed=3), method=method, max_iter=50)
+    h = code.h.astype(np.int64)
+    agree = bp_converged = bp_agree = 0
+    trials = 120
+    for _ in range(trials):
+        x = rng.integers(0, 2, 12).astype(np.uint8)
+        # a noisy prior: right sign mostly, reliabilities random
+        llr = (1 - 2 * x.astype(np.float64)) * rng.uniform(0.2, 4.0, 12)
+        flip = rng.random(12) < 0.05
+        llr[flip] *= -1
+        z = code.syndrome(x)[0]
+        res = code.decode(llr[None], z[None])
+        if res.ok[0]:
+            assert np.array_equal(h @ res.bits[0] % 2, z), "a success must satisfy H x = z"
+        ml = _ml_oracle(h, llr, z)
+        same = bool(res.ok[0] and np.array_equal(res.bits[0], ml))
+        agree += same
+        if res.status[0] == Status.BP:
+            bp_converged += 1
+            bp_agree += same
+    # BP + OSD-0 is not ML, but where BP converges on a tiny code it lands on the ML answer,
+    # and over all blocks it mostly does
+    assert bp_converged >= trials // 2
+    assert bp_agree >= 0.97 * bp_converged, (bp_agree, bp_converged)
+    assert agree >= 0.8 * trials, agree
+
+
+def test_erasure_prior_is_solved_exactly_by_osd() -> None:
+    """High bits known, low bits unknown: the situation an interpolated estimate creates."""
+    rng = np.random.default_rng(9)
+    code = LdpcCode(LdpcParams(96, 48, seed=1), max_iter=20)
+    x = rng.integers(0, 2, size=(200, 96), dtype=np.uint8)
+    llr = (1 - 2 * x.astype(np.float64)) * 20.0
+    erased = np.zeros(96, dtype=bool)
+    for axis in range(3):  # the 10 lowest bits of each 32-bit value erased: 30 unknowns
+        erased[axis * 32 + 22 : axis * 32 + 32] = True
+    llr[:, erased] = 0.0
+    res = code.decode(llr, code.syndrome(x))
+    exact = np.all(res.bits == x, axis=1)
+    assert exact.mean() >= 0.97
+    assert np.all(res.ok[exact])
+
+
+def test_osd_always_satisfies_a_consistent_syndrome() -> None:
+    rng = np.random.default_rng(2)
+    code = LdpcCode(LdpcParams(48, 24, seed=4), max_iter=1)
+    x = rng.integers(0, 2, size=(100, 48), dtype=np.uint8)
+    llr = rng.normal(size=(100, 48))  # a useless prior: BP fails, OSD must still solve H x = z
+    z = code.syndrome(x)
+    res = code.decode(llr, z)
+    assert np.all(res.ok)
+    np.testing.assert_array_equal(code.syndrome(res.bits), z)
+
+
+def test_check_bits_reject_wrong_decodes() -> None:
+    rng = np.random.default_rng(3)
+    code = LdpcCode(LdpcParams(48, 20, seed=2, check_bits=8), max_iter=10)
+    x = rng.integers(0, 2, size=(400, 48), dtype=np.uint8)
+    llr = rng.normal(size=(400, 48))  # hopeless prior: most decodes are wrong
+    res = code.decode(llr, code.syndrome(x))
+    wrong = ~np.all(res.bits == x, axis=1)
+    accepted_wrong = wrong & res.ok
+    assert wrong.sum() > 300
+    assert (res.status[wrong] == Status.REJECTED).mean() > 0.95
+    assert accepted_wrong.sum() <= 0.02 * wrong.sum()
+
+
+def test_inputs_are_validated() -> None:
+    code = LdpcCode(LdpcParams(48, 24))
+    with pytest.raises(TypeError):
+        code.syndrome(np.zeros((2, 48), dtype=np.int64))
+    with pytest.raises(ValueError):
+        code.syndrome(np.zeros((2, 47), dtype=np.uint8))
+    with pytest.raises(ValueError):
+        code.decode(np.zeros((2, 48)), np.zeros((3, 24), dtype=np.uint8))
+    with pytest.raises(ValueError):
+        code.decode(np.full((1, 48), np.nan), np.zeros((1, 24), dtype=np.uint8))
+    with pytest.raises(ConfigError):
+        LdpcCode(LdpcParams(48, 24), method="magic")
+
+
+@pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="already without JIT")
+def test_kernel_tests_pass_without_jit() -> None:
+    here = Path(__file__).resolve()
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    r = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(here),
+         str(here.parent / "test_quantize.py"), "-k", "not without_jit and not exhaustive"],
+        env=env, capture_output=True, text=True, timeout=600, cwd=here.parents[2],
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    assert " passed" in r.stdout
