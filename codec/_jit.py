@@ -21,4 +21,4 @@ JIT_OPTIONS: dict[str, Any] = {"cache": True, "nogil": True, "fastmath": False}
 
 def jit(func: F) -> F:
     """Compile ``func`` with :data:`JIT_OPTIONS` (lazily, at its first call)."""
-    return numba.njit(**JIT_OPTIONS)(func)  # type: ignore[no-any-return]
+    return numba.njit(**JIT_OPTIONS)(func)

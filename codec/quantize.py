@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ConfigError
-from .ldpc import _kernels as K
+from .ldpc import _kernels as kernels
 
 FloatArray = NDArray[np.float64]
 LLR_CLIP = 30.0
@@ -63,9 +63,9 @@ class Quantizer:
         """Integer codes (Gray for fixed point, IEEE pattern for float32)."""
         v = np.asarray(values, dtype=np.float64)
         if self.kind == "float32":
-            return v.astype(np.float32).view(np.uint32)
+            return np.asarray(v.astype(np.float32).view(np.uint32))
         q = np.rint((np.clip(v, self.lo, self.hi) - self.lo) / self.step).astype(np.uint32)
-        return q ^ (q >> 1)
+        return np.asarray(q ^ (q >> 1), dtype=np.uint32)
 
     def from_codes(self, codes: NDArray[np.uint32]) -> FloatArray:
         c = np.asarray(codes, dtype=np.uint32)
@@ -92,11 +92,13 @@ class Quantizer:
 
     def from_bits(self, bits: NDArray[np.uint8]) -> FloatArray:
         b = np.asarray(bits, dtype=np.uint32).reshape(*np.shape(bits)[:-1], -1, self.bits)
-        weights = (np.uint32(1) << np.arange(self.bits - 1, -1, -1, dtype=np.uint32))
+        weights = np.uint32(1) << np.arange(self.bits - 1, -1, -1, dtype=np.uint32)
         return self.from_codes((b * weights).sum(axis=-1, dtype=np.uint64).astype(np.uint32))
 
     # --- side information -> LLRs --------------------------------------------------------
-    def llrs(self, x_hat: FloatArray, sigma: FloatArray, clip: float = LLR_CLIP) -> FloatArray:
+    def llrs(
+        self, x_hat: FloatArray, sigma: FloatArray | float, clip: float = LLR_CLIP
+    ) -> FloatArray:
         """Per-bit LLRs ``(..., n * bits)`` for values believed ``N(x_hat, sigma^2)``."""
         xh = np.asarray(x_hat, dtype=np.float64)
         sg = np.broadcast_to(np.asarray(sigma, dtype=np.float64), xh.shape)
@@ -104,9 +106,10 @@ class Quantizer:
         flat_s = np.ascontiguousarray(sg.reshape(-1))
         out = np.empty((flat_x.size, self.bits))
         if self.kind == "float32":
-            K._float32_llrs(flat_x, np.maximum(flat_s, 1e-30), clip, out)
+            kernels._float32_llrs(flat_x, np.maximum(flat_s, 1e-30), clip, out)
         else:
             step = self.step
-            K._gray_llrs((flat_x - self.lo) / step, np.maximum(flat_s / step, 1e-6), self.bits,
-                         clip, out)
+            kernels._gray_llrs(
+                (flat_x - self.lo) / step, np.maximum(flat_s / step, 1e-6), self.bits, clip, out
+            )
         return out.reshape(*xh.shape[:-1], -1)

@@ -39,13 +39,46 @@ def _syndrome(chk_ptr, chk_var, bits):  # "u1[:, :](i4[:], i4[:], u1[:, :])"
 
 
 @jit
-def _bp_decode(chk_ptr, chk_var, var_ptr, var_edge, llr, z, max_iter, method, param,
-               bits_out, post_out, iters_out, ok_out):
-    """Batched belief propagation with the syndrome fixed (flooding schedule).
+def _unsatisfied(chk_ptr, chk_var, bits, zb):
+    """Number of checks whose parity differs from the syndrome."""
+    m = chk_ptr.shape[0] - 1
+    n = 0
+    for c in range(m):
+        acc = 0
+        for e in range(chk_ptr[c], chk_ptr[c + 1]):
+            acc ^= bits[chk_var[e]]
+        if acc != zb[c]:
+            n += 1
+    return n
+
+
+@jit
+def _bp_decode(
+    chk_ptr,
+    chk_var,
+    var_ptr,
+    var_edge,
+    llr,
+    z,
+    max_iter,
+    method,
+    param,
+    patience,
+    bits_out,
+    post_out,
+    iters_out,
+    ok_out,
+):
+    """Batched belief propagation with the syndrome fixed, layered (check-serial) schedule.
 
     The check-to-variable message of check ``c`` is negated when ``z[c] = 1``, so the decoder
-    searches for ``x`` with ``H x = z`` closest to the prior ``llr``. Each block stops at its
-    first iteration whose hard decision satisfies the syndrome.
+    searches for ``x`` with ``H x = z`` closest to the prior ``llr``. Checks are processed one
+    after another and each updates the posteriors at once (a layered schedule converges in
+    about half the iterations of flooding). A block stops at the first iteration whose hard
+    decision satisfies the syndrome; the prior's own hard decision is tested first
+    (``iters_out = 0`` when it already fits). With ``patience > 0`` a block whose count of
+    unsatisfied checks has not improved for ``patience`` iterations is given up early: on an
+    erasure-like prior BP stalls, and the OSD fallback is the one that will solve it.
 
     Parameters
     ----------
@@ -57,42 +90,51 @@ def _bp_decode(chk_ptr, chk_var, var_ptr, var_edge, llr, z, max_iter, method, pa
     b_count, k = llr.shape
     m = chk_ptr.shape[0] - 1
     n_edges = chk_var.shape[0]
-    v2c = np.empty(n_edges)
     c2v = np.empty(n_edges)
+    q = np.empty(n_edges)  # variable-to-check messages of the current check
     for b in range(b_count):
+        post = post_out[b]
+        bits = bits_out[b]
+        zb = z[b]
+        for v in range(k):
+            post[v] = llr[b, v]
+            bits[v] = 1 if post[v] < 0 else 0
         for e in range(n_edges):
             c2v[e] = 0.0
-        for e in range(n_edges):
-            v2c[e] = llr[b, chk_var[e]]
-        ok = False
+        best = _unsatisfied(chk_ptr, chk_var, bits, zb)
+        ok = best == 0
+        since_best = 0
         it = 0
-        while it < max_iter:
+        while not ok and it < max_iter:
             it += 1
-            # check nodes
             for c in range(m):
                 start, stop = chk_ptr[c], chk_ptr[c + 1]
-                sign = -1.0 if z[b, c] else 1.0
+                sign = -1.0 if zb[c] else 1.0
+                for e in range(start, stop):
+                    q[e] = post[chk_var[e]] - c2v[e]
                 if method == METHOD_SUM_PRODUCT:
-                    prod = 1.0
+                    prod = sign
                     for e in range(start, stop):
-                        t = np.tanh(0.5 * max(-_LLR_CAP, min(_LLR_CAP, v2c[e])))
+                        t = math.tanh(0.5 * max(-_LLR_CAP, min(_LLR_CAP, q[e])))
                         if t == 0.0:
                             t = 1e-300
+                        q[e] = t  # reuse the slot for tanh(q / 2)
                         prod *= t
                     for e in range(start, stop):
-                        t = np.tanh(0.5 * max(-_LLR_CAP, min(_LLR_CAP, v2c[e])))
-                        if t == 0.0:
-                            t = 1e-300
-                        r = prod / t
-                        r = max(-0.999999999999, min(0.999999999999, r))
-                        c2v[e] = sign * 2.0 * np.arctanh(r)
+                        r = max(-0.999999999999, min(0.999999999999, prod / q[e]))
+                        c2v[e] = 2.0 * math.atanh(r)
+                        v = chk_var[e]
+                        post[v] = (
+                            2.0 * math.atanh(max(-0.999999999999, min(0.999999999999, q[e])))
+                            + c2v[e]
+                        )
                 else:
                     min1 = 1e300
                     min2 = 1e300
                     arg1 = -1
                     sgn = sign
                     for e in range(start, stop):
-                        a = v2c[e]
+                        a = q[e]
                         if a < 0:
                             sgn = -sgn
                             a = -a
@@ -102,36 +144,27 @@ def _bp_decode(chk_ptr, chk_var, var_ptr, var_edge, llr, z, max_iter, method, pa
                             arg1 = e
                         elif a < min2:
                             min2 = a
+                    if method == METHOD_NORMALISED_MIN_SUM:
+                        min1 *= param
+                        min2 *= param
+                    else:
+                        min1 = max(0.0, min1 - param)
+                        min2 = max(0.0, min2 - param)
                     for e in range(start, stop):
                         mag = min2 if e == arg1 else min1
-                        if method == METHOD_NORMALISED_MIN_SUM:
-                            mag *= param
-                        else:
-                            mag = max(0.0, mag - param)
-                        s = sgn
-                        if v2c[e] < 0:
-                            s = -s
-                        c2v[e] = s * mag
-            # variable nodes and the hard decision
+                        c2v[e] = -sgn * mag if q[e] < 0 else sgn * mag
+                        post[chk_var[e]] = q[e] + c2v[e]
             for v in range(k):
-                total = llr[b, v]
-                for i in range(var_ptr[v], var_ptr[v + 1]):
-                    total += c2v[var_edge[i]]
-                post_out[b, v] = total
-                bits_out[b, v] = 1 if total < 0 else 0
-                for i in range(var_ptr[v], var_ptr[v + 1]):
-                    e = var_edge[i]
-                    v2c[e] = total - c2v[e]
-            ok = True
-            for c in range(m):
-                s = 0
-                for e in range(chk_ptr[c], chk_ptr[c + 1]):
-                    s ^= bits_out[b, chk_var[e]]
-                if s != z[b, c]:
-                    ok = False
+                bits[v] = 1 if post[v] < 0 else 0
+            n_bad = _unsatisfied(chk_ptr, chk_var, bits, zb)
+            ok = n_bad == 0
+            if n_bad < best:
+                best = n_bad
+                since_best = 0
+            else:
+                since_best += 1
+                if patience > 0 and since_best >= patience:
                     break
-            if ok:
-                break
         iters_out[b] = it
         ok_out[b] = ok
 
@@ -408,3 +441,73 @@ def _float32_llrs(x_hat, sigma, clip, out):
                 p0 += q0
                 p1 += q1
             out[i, 31 - j] = _llr(p0, p1, clip)
+
+
+@jit
+def _decode_batch(
+    chk_ptr,
+    chk_var,
+    var_ptr,
+    var_edge,
+    dense_ptr,
+    dense_var,
+    llr,
+    z,
+    max_iter,
+    method,
+    param,
+    patience,
+    use_osd,
+    bits_out,
+    status_out,
+    iters_out,
+):
+    """BP, then OSD-0 where BP fails, then the dense check rows, for every block: one call.
+
+    ``z (B, m)`` holds the sparse syndrome followed by the check-row bits; ``dense_ptr`` and
+    ``dense_var`` list the check rows like ``chk_ptr``/``chk_var``. ``status_out`` takes the
+    values of :class:`codec.ldpc.code.Status` (0 BP, 1 OSD, 2 failed, 3 rejected).
+    """
+    b_count, k = llr.shape
+    m_sparse = chk_ptr.shape[0] - 1
+    n_check = dense_ptr.shape[0] - 1
+    post = np.empty((b_count, k))
+    ok = np.zeros(b_count, dtype=np.bool_)
+    zs = z[:, :m_sparse]
+    _bp_decode(
+        chk_ptr,
+        chk_var,
+        var_ptr,
+        var_edge,
+        llr,
+        zs,
+        max_iter,
+        method,
+        param,
+        patience,
+        bits_out,
+        post,
+        iters_out,
+        ok,
+    )
+    rel = np.empty(k)
+    hard = np.empty(k, dtype=np.uint8)
+    for b in range(b_count):
+        if ok[b]:
+            status_out[b] = 0
+        else:
+            status_out[b] = 2
+            if use_osd:
+                for v in range(k):
+                    rel[v] = abs(llr[b, v])
+                    hard[v] = 1 if llr[b, v] < 0 else 0
+                if _osd0(chk_ptr, chk_var, k, rel, hard, zs[b], bits_out[b]):
+                    status_out[b] = 1
+        if status_out[b] <= 1:
+            for c in range(n_check):
+                s = 0
+                for e in range(dense_ptr[c], dense_ptr[c + 1]):
+                    s ^= bits_out[b, dense_var[e]]
+                if s != z[b, m_sparse + c]:
+                    status_out[b] = 3
+                    break

@@ -20,10 +20,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError
-from . import _kernels as K
+from . import _kernels as kernels
 
-BP_METHODS = {"min-sum": K.METHOD_NORMALISED_MIN_SUM, "offset-min-sum": K.METHOD_OFFSET_MIN_SUM,
-              "sum-product": K.METHOD_SUM_PRODUCT}
+BP_METHODS = {
+    "min-sum": kernels.METHOD_NORMALISED_MIN_SUM,
+    "offset-min-sum": kernels.METHOD_OFFSET_MIN_SUM,
+    "sum-product": kernels.METHOD_SUM_PRODUCT,
+}
 _DEFAULT_PARAM = {"min-sum": 0.75, "offset-min-sum": 0.5, "sum-product": 0.0}
 
 
@@ -50,7 +53,9 @@ class LdpcParams:
         if self.k < 1 or not 1 <= self.m <= self.k:
             raise ConfigError(f"LDPC sizes need 1 <= m <= k, got k={self.k}, m={self.m}")
         if not 0 <= self.check_bits < self.m:
-            raise ConfigError(f"check_bits must be in [0, m), got {self.check_bits} with m={self.m}")
+            raise ConfigError(
+                f"check_bits must be in [0, m), got {self.check_bits} with m={self.m}"
+            )
         if self.column_weight < 1:
             raise ConfigError("column_weight must be at least 1")
 
@@ -61,8 +66,9 @@ class LdpcParams:
 
 def build_parity_check(p: LdpcParams) -> NDArray[np.uint8]:
     """Dense ``(m, k)`` 0/1 matrix: sparse rows first, then the dense check rows."""
-    rng = np.random.default_rng(np.random.SeedSequence([p.seed, p.k, p.m, p.column_weight,
-                                                        p.check_bits]))
+    rng = np.random.default_rng(
+        np.random.SeedSequence([p.seed, p.k, p.m, p.column_weight, p.check_bits])
+    )
     ms, k = p.m_sparse, p.k
     wc = min(p.column_weight, ms)
     h = np.zeros((p.m, k), dtype=np.uint8)
@@ -74,7 +80,11 @@ def build_parity_check(p: LdpcParams) -> NDArray[np.uint8]:
         chosen: list[int] = []
         for _ in range(wc):
             cand = np.setdiff1d(np.arange(ms), chosen)
-            cycles = overlap[np.ix_(cand, chosen)].sum(axis=1) if chosen else np.zeros(len(cand))
+            cycles = (
+                overlap[np.ix_(cand, np.array(chosen, dtype=np.int64))].sum(axis=1)
+                if chosen
+                else np.zeros(len(cand))
+            )
             # prefer rows that close no 4-cycle, then the least loaded, then at random
             key = cycles * (4 * k) + deg[cand] * 4 + rng.random(len(cand))
             r = int(cand[np.argmin(key)])
@@ -121,10 +131,20 @@ class LdpcCode:
     method : ``"min-sum"`` (normalised), ``"offset-min-sum"`` or ``"sum-product"``
     max_iter : BP iteration cap
     osd : run OSD-0 on blocks where BP fails
+    method_param : min-sum scale (default 0.75) or offset (default 0.5)
+    patience : give BP up after this many iterations without fewer unsatisfied checks
+        (0: always run to ``max_iter``)
     """
 
-    def __init__(self, params: LdpcParams, method: str = "min-sum", max_iter: int = 30,
-                 osd: bool = True, method_param: float | None = None) -> None:
+    def __init__(
+        self,
+        params: LdpcParams,
+        method: str = "min-sum",
+        max_iter: int = 20,
+        osd: bool = True,
+        method_param: float | None = None,
+        patience: int = 4,
+    ) -> None:
         if method not in BP_METHODS:
             raise ConfigError(f"unknown BP method {method!r}; expected one of {sorted(BP_METHODS)}")
         if max_iter < 1:
@@ -134,6 +154,7 @@ class LdpcCode:
         self.method_param = _DEFAULT_PARAM[method] if method_param is None else method_param
         self.max_iter = max_iter
         self.osd = osd
+        self.patience = patience
         self.h = build_parity_check(params)
         self.h.setflags(write=False)
         sparse = self.h[: params.m_sparse]
@@ -145,7 +166,11 @@ class LdpcCode:
         self.var_ptr = np.zeros(params.k + 1, dtype=np.int32)
         np.cumsum(np.bincount(cols, minlength=params.k), out=self.var_ptr[1:])
         self.var_edge = order.astype(np.int32)
-        self._check_rows = self.h[params.m_sparse:]
+        self._check_rows = self.h[params.m_sparse :]
+        d_rows, d_cols = np.nonzero(self._check_rows)
+        self.dense_ptr = np.zeros(params.check_bits + 1, dtype=np.int32)
+        np.cumsum(np.bincount(d_rows, minlength=params.check_bits), out=self.dense_ptr[1:])
+        self.dense_var = d_cols.astype(np.int32)
 
     @property
     def k(self) -> int:
@@ -168,10 +193,9 @@ class LdpcCode:
     def syndrome(self, x_k: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """``z_m = H x_k mod 2`` for a batch ``(B, k)`` of blocks; returns ``(B, m)``."""
         x = self._bits2d(x_k, self.k, "x_k")
-        z = K._syndrome(self.chk_ptr, self.chk_var, x)
+        z = kernels._syndrome(self.chk_ptr, self.chk_var, x)
         if self.params.check_bits:
-            z = np.concatenate([z, (x @ self._check_rows.T.astype(np.int64) % 2).astype(np.uint8)],
-                               axis=1)
+            z = np.concatenate([z, kernels._syndrome(self.dense_ptr, self.dense_var, x)], axis=1)
         return z
 
     def decode(self, llr_k: NDArray[np.float64], z_m: NDArray[np.uint8]) -> DecodeResult:
@@ -185,28 +209,27 @@ class LdpcCode:
         if not np.all(np.isfinite(llr)):
             raise ValueError("llr_k must be finite")
         b = llr.shape[0]
-        ms = self.params.m_sparse
-        z_sparse = np.ascontiguousarray(z[:, :ms])
         bits = np.zeros((b, self.k), dtype=np.uint8)
-        post = np.zeros((b, self.k))
+        status = np.zeros(b, dtype=np.int8)
         iters = np.zeros(b, dtype=np.int32)
-        ok = np.zeros(b, dtype=np.bool_)
-        K._bp_decode(self.chk_ptr, self.chk_var, self.var_ptr, self.var_edge, llr, z_sparse,
-                     self.max_iter, BP_METHODS[self.method], self.method_param, bits, post,
-                     iters, ok)
-        status = np.where(ok, Status.BP, Status.FAILED).astype(np.int8)
-        if self.osd:
-            for i in np.flatnonzero(~ok):
-                # reliabilities from the channel prior: BP's posteriors are often driven
-                # towards a wrong codeword by the time it gives up
-                hard = (llr[i] < 0).astype(np.uint8)
-                if K._osd0(self.chk_ptr, self.chk_var, self.k, np.abs(llr[i]), hard,
-                           z_sparse[i], bits[i]):
-                    status[i] = Status.OSD
-        if self.params.check_bits:
-            got = (bits @ self._check_rows.T.astype(np.int64) % 2).astype(np.uint8)
-            bad = np.any(got != z[:, ms:], axis=1) & (status <= Status.OSD)
-            status[bad] = Status.REJECTED
+        kernels._decode_batch(
+            self.chk_ptr,
+            self.chk_var,
+            self.var_ptr,
+            self.var_edge,
+            self.dense_ptr,
+            self.dense_var,
+            llr,
+            z,
+            self.max_iter,
+            BP_METHODS[self.method],
+            self.method_param,
+            self.patience,
+            self.osd,
+            bits,
+            status,
+            iters,
+        )
         return DecodeResult(bits, status, iters)
 
     def warm_up(self) -> None:

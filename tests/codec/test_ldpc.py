@@ -22,9 +22,12 @@ def _four_cycles(h: np.ndarray) -> int:
     return int((ov >= 2).sum() // 2)
 
 
-@pytest.mark.parametrize("k, m", [(48, 12), (48, 24), (48, 36), (48, 48), (96, 24), (96, 48),
-                                  (96, 72), (96, 96)])
-def test_parity_check_is_regular_deterministic_and_4_cycle_free_where_possible(k: int, m: int) -> None:
+@pytest.mark.parametrize(
+    "k, m", [(48, 12), (48, 24), (48, 36), (48, 48), (96, 24), (96, 48), (96, 72), (96, 96)]
+)
+def test_parity_check_is_regular_deterministic_and_4_cycle_free_where_possible(
+    k: int, m: int
+) -> None:
     p = LdpcParams(k, m, seed=7)
     h = build_parity_check(p)
     assert np.array_equal(h, build_parity_check(LdpcParams(k, m, seed=7)))
@@ -155,9 +158,23 @@ def test_kernel_tests_pass_without_jit() -> None:
     here = Path(__file__).resolve()
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
     r = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(here),
-         str(here.parent / "test_quantize.py"), "-k", "not without_jit and not exhaustive"],
-        env=env, capture_output=True, text=True, timeout=600, cwd=here.parents[2],
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            str(here),
+            str(here.parent / "test_quantize.py"),
+            "-k",
+            "not without_jit and not exhaustive",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=here.parents[2],
     )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert " passed" in r.stdout

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from math import erf, sqrt
+
 import numpy as np
 import pytest
-from math import erf, sqrt
 
 from codec.errors import ConfigError
 from codec.quantize import Quantizer
@@ -71,8 +72,7 @@ def _brute_float_llrs(x_hat: float, sigma: float, n: int = 400_001) -> np.ndarra
     return np.clip(np.log(np.maximum(p0, 1e-300) / np.maximum(p1, 1e-300)), -30, 30)
 
 
-@pytest.mark.parametrize("x_hat, sigma", [(0.1234, 0.001), (-1.7, 0.05), (0.002, 0.01),
-                                          (2.0, 0.3)])
+@pytest.mark.parametrize("x_hat, sigma", [(0.1234, 0.001), (-1.7, 0.05), (0.002, 0.01), (2.0, 0.3)])
 def test_float32_llrs_match_a_fine_numerical_integral(x_hat: float, sigma: float) -> None:
     got = Quantizer("float32").llrs(np.array([[x_hat]]), sigma)[0]
     want = _brute_float_llrs(x_hat, sigma)

@@ -1,0 +1,97 @@
+"""``mocap-node bench``: benchmark commands that print numbers (never timed assertions).
+
+``bench ldpc``        decoder latency per block and per frame, against the ``ldpc`` package
+``bench ldpc-table``  the README's trade-off table (exact share, undetected wrong decodes)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+
+def add_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="benchmarks that print numbers (ldpc, ldpc-table)",
+        description="Benchmarks. Each prints a table, or one JSON object with "
+        "--json. Medians over repeated runs; one core.",
+    )
+    p.add_argument("what", choices=["ldpc", "ldpc-table"], help="which benchmark")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--blocks",
+        type=int,
+        default=None,
+        help="blocks per case (ldpc: 2000) or per table cell (ldpc-table: 10000)",
+    )
+    p.set_defaults(func=run)
+
+
+def _progress(msg: str) -> None:
+    print(f"\r\033[K{msg}", end="", file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim import bench_ldpc
+
+    if args.blocks is not None and args.blocks < 100:
+        from codec.errors import ConfigError
+
+        raise ConfigError(f"--blocks must be at least 100, got {args.blocks}")
+    t0 = time.perf_counter()
+    if args.what == "ldpc":
+        out = bench_ldpc.run_ldpc_bench(n_blocks=args.blocks or 2000)
+        out["elapsed_s"] = time.perf_counter() - t0
+        if args.json:
+            print(json.dumps(out))
+            return 0
+        hdr = (
+            "case",
+            "k",
+            "m",
+            "us/block",
+            "1-block us",
+            "frame p50",
+            "frame p99",
+            "worst ms",
+            "FER",
+            "ldpc pkg us",
+            "pkg exact",
+        )
+        print("{:16} {:>3} {:>3} {:>9} {:>10} {:>9} {:>9} {:>8} {:>6} {:>11} {:>9}".format(*hdr))
+        cases: list[dict[str, Any]] = out["cases"]  # type: ignore[assignment]
+        for c in cases:
+            pkg = c["ldpc_pkg_us_per_block_p50"]
+            pe = c["ldpc_pkg_exact_share"]
+            print(
+                f"{c['name']:16} {c['k']:>3} {c['m']:>3} {c['us_per_block_p50']:>9.1f} "
+                f"{c['us_single_block_p50']:>10.1f} {c['frame_ms_p50']:>9.3f} "
+                f"{c['frame_ms_p99']:>9.3f} {c['frame_ms_worst']:>8.3f} {c['fer']:>6.3f} "
+                f"{_opt(pkg, '.1f'):>11} {_opt(pe, '.3f'):>9}"
+            )
+        return 0
+    rows = bench_ldpc.trade_off_table(n_blocks=args.blocks or 10_000, progress=_progress)
+    print(file=sys.stderr)
+    if args.json:
+        print(json.dumps({"rows": rows, "elapsed_s": time.perf_counter() - t0}))
+        return 0
+    print(
+        "| k | m | check bits | sigma (steps) | exact, BP | wrong+undetected, BP | "
+        "exact, BP+OSD | wrong+undetected, BP+OSD |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['k']} | {r['m']} | {r['check_bits']} | {r['sigma_steps']:g} | "
+            f"{r['bp_exact']:.4f} | {r['bp_undetected']:.4f} | {r['bp+osd_exact']:.4f} | "
+            f"{r['bp+osd_undetected']:.4f} |"
+        )
+    return 0
+
+
+def _opt(v: float | None, fmt: str) -> str:
+    return "-" if v is None else format(v, fmt)

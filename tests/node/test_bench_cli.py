@@ -1,0 +1,37 @@
+"""The benchmark commands run and print the documented JSON (their numbers are not asserted)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from node.cli import main
+
+
+def test_bench_ldpc_json_has_the_documented_fields(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "ldpc", "--json", "--blocks", "200"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    names = {c["name"] for c in out["cases"]}
+    assert {"paper", "k96m48", "k96m48-erasure"} <= names
+    for c in out["cases"]:
+        for key in (
+            "k",
+            "m",
+            "us_per_block_p50",
+            "frame_ms_p50",
+            "frame_ms_p99",
+            "frame_ms_worst",
+            "fer",
+            "ldpc_pkg_us_per_block_p50",
+        ):
+            assert key in c
+        assert 0.0 <= c["fer"] <= 1.0
+        assert c["frame_ms_p50"] <= c["frame_ms_p99"]
+        # the worst case really ran BP to its cap on every block before the fallback
+        assert c["worst_iterations_min"] >= 1
+
+
+def test_bench_rejects_too_few_blocks(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "ldpc", "--blocks", "5"]) == 2
+    assert "--blocks must be at least 100" in capsys.readouterr().err
