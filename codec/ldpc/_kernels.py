@@ -170,75 +170,85 @@ def _bp_decode(
 
 
 @jit
-def _osd0(chk_ptr, chk_var, k, reliability, hard, z, bits_out):
+def _osd0(chk_ptr, chk_var, cols, reliability, hard, z, bits_out):
     """Ordered-statistics decoding, order 0, for one block; returns True on success.
 
-    Columns of H are sorted from least to most reliable; Gauss-Jordan elimination over GF(2)
-    (rows bit-packed in 64-bit words) picks pivots among the least reliable bits. Every other
-    bit keeps its hard decision, and the pivots are solved so that ``H x = z`` holds exactly.
-    Fails only if the syndrome is inconsistent with H's row space.
+    ``cols (k, W)`` holds H's columns bit-packed (check ``c`` is bit ``c % 64`` of word
+    ``c // 64``). Columns are taken from least to most reliable and reduced against the basis
+    found so far (incremental Gaussian elimination over GF(2), tracking which columns each
+    basis vector combines); it stops as soon as the basis spans every check. The remaining
+    bits keep their hard decisions and the basis columns are solved so that ``H x = z`` holds
+    exactly. Fails only if ``z`` is outside H's column space.
     """
+    k, n_words = cols.shape
     m = chk_ptr.shape[0] - 1
-    n_words = (k + 63) // 64
-    order = np.argsort(reliability, kind="mergesort")
-    pos = np.empty(k, dtype=np.int64)
-    for i in range(k):
-        pos[order[i]] = i
-    rows = np.zeros((m, n_words), dtype=np.uint64)
-    rhs = np.zeros(m, dtype=np.uint8)
-    for c in range(m):
-        rhs[c] = z[c]
-        for e in range(chk_ptr[c], chk_ptr[c + 1]):
-            p = pos[chk_var[e]]
-            rows[c, p >> 6] ^= np.uint64(1) << np.uint64(p & 63)
-    pivot_col = np.full(m, -1, dtype=np.int64)
+    order = np.argsort(reliability)
+    basis = np.zeros((m, n_words), dtype=np.uint64)
+    comb = np.zeros((m, n_words), dtype=np.uint64)  # basis t = XOR of pivot columns in comb[t]
+    pivot_row = np.empty(m, dtype=np.int64)
+    pivot_var = np.empty(m, dtype=np.int64)
+    is_pivot = np.zeros(k, dtype=np.uint8)
+    v = np.empty(n_words, dtype=np.uint64)
+    cv = np.empty(n_words, dtype=np.uint64)
+    one = np.uint64(1)
     rank = 0
-    for col in range(k):
+    for idx in range(k):
         if rank == m:
             break
-        w = col >> 6
-        bit = np.uint64(1) << np.uint64(col & 63)
-        sel = -1
-        for r in range(rank, m):
-            if rows[r, w] & bit:
-                sel = r
+        j = order[idx]
+        for w in range(n_words):
+            v[w] = cols[j, w]
+            cv[w] = 0
+        cv[rank >> 6] = one << np.uint64(rank & 63)
+        for t in range(rank):
+            p = pivot_row[t]
+            if (v[p >> 6] >> np.uint64(p & 63)) & one:
+                for w in range(n_words):
+                    v[w] ^= basis[t, w]
+                    cv[w] ^= comb[t, w]
+        low = -1
+        for w in range(n_words):
+            if v[w]:
+                x = v[w]
+                bit = 0
+                while not (x >> np.uint64(bit)) & one:
+                    bit += 1
+                low = w * 64 + bit
                 break
-        if sel < 0:
-            continue
-        if sel != rank:
-            for i in range(n_words):
-                tmp = rows[sel, i]
-                rows[sel, i] = rows[rank, i]
-                rows[rank, i] = tmp
-            t8 = rhs[sel]
-            rhs[sel] = rhs[rank]
-            rhs[rank] = t8
-        for r in range(m):
-            if r != rank and rows[r, w] & bit:
-                for i in range(n_words):
-                    rows[r, i] ^= rows[rank, i]
-                rhs[r] ^= rhs[rank]
-        pivot_col[rank] = col
+        if low < 0:
+            continue  # dependent on the columns already chosen
+        for w in range(n_words):
+            basis[rank, w] = v[w]
+            comb[rank, w] = cv[w]
+        pivot_row[rank] = low
+        pivot_var[rank] = j
+        is_pivot[j] = 1
         rank += 1
-    # x in sorted order: non-pivots keep the hard decision
-    xs = np.empty(k, dtype=np.uint8)
-    is_pivot = np.zeros(k, dtype=np.uint8)
-    for r in range(rank):
-        is_pivot[pivot_col[r]] = 1
-    for i in range(k):
-        xs[i] = hard[order[i]]
-    for r in range(rank):
-        acc = rhs[r]
-        for i in range(k):
-            if not is_pivot[i] and (rows[r, i >> 6] >> np.uint64(i & 63)) & np.uint64(1):
-                acc ^= xs[i]
-        xs[pivot_col[r]] = acc
-    # rows beyond the rank are all-zero in H: their syndrome bits must be zero too
-    for r in range(rank, m):
-        if rhs[r]:
+    # syndrome left for the pivot columns once every other bit keeps its hard decision
+    for w in range(n_words):
+        v[w] = 0
+        cv[w] = 0
+    for c in range(m):
+        acc = z[c]
+        for e in range(chk_ptr[c], chk_ptr[c + 1]):
+            var = chk_var[e]
+            if not is_pivot[var]:
+                acc ^= hard[var]
+        if acc:
+            v[c >> 6] |= one << np.uint64(c & 63)
+    for t in range(rank):
+        p = pivot_row[t]
+        if (v[p >> 6] >> np.uint64(p & 63)) & one:
+            for w in range(n_words):
+                v[w] ^= basis[t, w]
+                cv[w] ^= comb[t, w]
+    for w in range(n_words):
+        if v[w]:
             return False
-    for i in range(k):
-        bits_out[order[i]] = xs[i]
+    for var in range(k):
+        bits_out[var] = hard[var]
+    for t in range(rank):
+        bits_out[pivot_var[t]] = (cv[t >> 6] >> np.uint64(t & 63)) & one
     return True
 
 
@@ -449,6 +459,7 @@ def _decode_batch(
     chk_var,
     var_ptr,
     var_edge,
+    cols,
     dense_ptr,
     dense_var,
     llr,
@@ -458,11 +469,16 @@ def _decode_batch(
     param,
     patience,
     use_osd,
+    osd_first_margin,
     bits_out,
     status_out,
     iters_out,
 ):
     """BP, then OSD-0 where BP fails, then the dense check rows, for every block: one call.
+
+    With ``osd_first_margin >= 0`` and at most 64 sparse checks, a block with at most
+    ``m_sparse - osd_first_margin`` unsure bits (``|LLR| < 1``) tries OSD-0 first and keeps its
+    answer if the check rows agree.
 
     ``z (B, m)`` holds the sparse syndrome followed by the check-row bits; ``dense_ptr`` and
     ``dense_var`` list the check rows like ``chk_ptr``/``chk_var``. ``status_out`` takes the
@@ -471,43 +487,66 @@ def _decode_batch(
     b_count, k = llr.shape
     m_sparse = chk_ptr.shape[0] - 1
     n_check = dense_ptr.shape[0] - 1
-    post = np.empty((b_count, k))
-    ok = np.zeros(b_count, dtype=np.bool_)
-    zs = z[:, :m_sparse]
-    _bp_decode(
-        chk_ptr,
-        chk_var,
-        var_ptr,
-        var_edge,
-        llr,
-        zs,
-        max_iter,
-        method,
-        param,
-        patience,
-        bits_out,
-        post,
-        iters_out,
-        ok,
-    )
+    post = np.empty((1, k))
+    ok = np.zeros(1, dtype=np.bool_)
+    it1 = np.zeros(1, dtype=np.int32)
     rel = np.empty(k)
     hard = np.empty(k, dtype=np.uint8)
     for b in range(b_count):
-        if ok[b]:
+        zs = z[b : b + 1, :m_sparse]
+        for v in range(k):
+            rel[v] = abs(llr[b, v])
+            hard[v] = 1 if llr[b, v] < 0 else 0
+        status_out[b] = 2
+        iters_out[b] = 0
+        # Erasure-like prior (fewer unsure bits than checks): OSD-0 alone solves it exactly
+        # and costs less than BP iterations that would stall; BP runs only if it fails.
+        if use_osd and osd_first_margin >= 0:
+            unsure = 0
+            for v in range(k):
+                if rel[v] < 1.0:
+                    unsure += 1
+            # only where the elimination fits one 64-bit word per column (m <= 64): there it
+            # costs a few microseconds, less than the BP iterations an erasure-like prior
+            # stalls in; a longer syndrome (the paper's m = k = 96) lets BP converge quickly
+            if cols.shape[1] == 1 and unsure + osd_first_margin <= m_sparse:
+                if _osd0(chk_ptr, chk_var, cols, rel, hard, zs[0], bits_out[b]):
+                    if _check_rows_ok(dense_ptr, dense_var, bits_out[b], z[b], m_sparse, n_check):
+                        status_out[b] = 1
+                        continue
+        _bp_decode(
+            chk_ptr,
+            chk_var,
+            var_ptr,
+            var_edge,
+            llr[b : b + 1],
+            zs,
+            max_iter,
+            method,
+            param,
+            patience,
+            bits_out[b : b + 1],
+            post,
+            it1,
+            ok,
+        )
+        iters_out[b] = it1[0]
+        if ok[0]:
             status_out[b] = 0
-        else:
-            status_out[b] = 2
-            if use_osd:
-                for v in range(k):
-                    rel[v] = abs(llr[b, v])
-                    hard[v] = 1 if llr[b, v] < 0 else 0
-                if _osd0(chk_ptr, chk_var, k, rel, hard, zs[b], bits_out[b]):
-                    status_out[b] = 1
-        if status_out[b] <= 1:
-            for c in range(n_check):
-                s = 0
-                for e in range(dense_ptr[c], dense_ptr[c + 1]):
-                    s ^= bits_out[b, dense_var[e]]
-                if s != z[b, m_sparse + c]:
-                    status_out[b] = 3
-                    break
+        elif use_osd and _osd0(chk_ptr, chk_var, cols, rel, hard, zs[0], bits_out[b]):
+            status_out[b] = 1
+        if status_out[b] <= 1 and not _check_rows_ok(
+            dense_ptr, dense_var, bits_out[b], z[b], m_sparse, n_check
+        ):
+            status_out[b] = 3
+
+
+@jit
+def _check_rows_ok(dense_ptr, dense_var, bits, zb, m_sparse, n_check):
+    for c in range(n_check):
+        acc = 0
+        for e in range(dense_ptr[c], dense_ptr[c + 1]):
+            acc ^= bits[dense_var[e]]
+        if acc != zb[m_sparse + c]:
+            return False
+    return True

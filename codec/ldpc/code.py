@@ -134,6 +134,8 @@ class LdpcCode:
     method_param : min-sum scale (default 0.75) or offset (default 0.5)
     patience : give BP up after this many iterations without fewer unsatisfied checks
         (0: always run to ``max_iter``)
+    osd_first_margin : try OSD-0 before BP when the prior has at least this many fewer unsure
+        bits than there are sparse checks (erasure-like side information); -1 disables it
     """
 
     def __init__(
@@ -144,6 +146,7 @@ class LdpcCode:
         osd: bool = True,
         method_param: float | None = None,
         patience: int = 4,
+        osd_first_margin: int = 4,
     ) -> None:
         if method not in BP_METHODS:
             raise ConfigError(f"unknown BP method {method!r}; expected one of {sorted(BP_METHODS)}")
@@ -155,6 +158,7 @@ class LdpcCode:
         self.max_iter = max_iter
         self.osd = osd
         self.patience = patience
+        self.osd_first_margin = osd_first_margin
         self.h = build_parity_check(params)
         self.h.setflags(write=False)
         sparse = self.h[: params.m_sparse]
@@ -166,6 +170,11 @@ class LdpcCode:
         self.var_ptr = np.zeros(params.k + 1, dtype=np.int32)
         np.cumsum(np.bincount(cols, minlength=params.k), out=self.var_ptr[1:])
         self.var_edge = order.astype(np.int32)
+        # columns bit-packed for OSD: check c is bit c % 64 of word c // 64
+        n_words = (params.m_sparse + 63) // 64
+        self.cols = np.zeros((params.k, n_words), dtype=np.uint64)
+        for c, v in zip(rows, cols):
+            self.cols[v, c >> 6] |= np.uint64(1) << np.uint64(c & 63)
         self._check_rows = self.h[params.m_sparse :]
         d_rows, d_cols = np.nonzero(self._check_rows)
         self.dense_ptr = np.zeros(params.check_bits + 1, dtype=np.int32)
@@ -217,6 +226,7 @@ class LdpcCode:
             self.chk_var,
             self.var_ptr,
             self.var_edge,
+            self.cols,
             self.dense_ptr,
             self.dense_var,
             llr,
@@ -226,6 +236,7 @@ class LdpcCode:
             self.method_param,
             self.patience,
             self.osd,
+            self.osd_first_margin,
             bits,
             status,
             iters,
