@@ -72,7 +72,8 @@ def _ml_oracle(h: np.ndarray, llr: np.ndarray, z: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("method", ["min-sum", "offset-min-sum", "sum-product"])
 def test_decoder_agrees_with_exhaustive_ml_on_a_tiny_code(method: str) -> None:
     rng = np.random.default_rng(5)
-    code = LdpcCode(LdpcParams(12, 6, seed=3), method=method, max_iter=50)
+    # OSD-first off: this test is about BP itself
+    code = LdpcCode(LdpcParams(12, 6, seed=3), method=method, max_iter=50, osd_first_margin=-1)
     h = code.h.astype(np.int64)
     agree = bp_converged = bp_agree = 0
     trials = 120
