@@ -1,0 +1,284 @@
+"""Packet-loss channel models: pure, seeded, and shared by the simulator, the virtual
+transport and the relay.
+
+Spec strings (the CLI's ``--loss``, the virtual link's ``loss=``):
+
+* ``none``                  no loss
+* ``bernoulli:P``           independent loss with probability P
+* ``ge:LOSS,BURST``         Gilbert-Elliott with stationary loss LOSS and mean burst BURST
+  packets (a Bad state that always loses, a Good state that never does)
+* ``ge:P,R,1-H,1-K``        netem's ``gemodel p r 1-h 1-k``: G->B and B->G transition
+  probabilities and the loss probabilities in Bad and in Good
+* ``trace:FILE``            replay a recorded pattern (``0``/``1`` per packet, 1 = lost;
+  whitespace and ``#`` comments ignored), cycling when it ends
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class ChannelSpecError(ValueError):
+    """A loss or impairment spec that cannot be parsed or is out of range."""
+
+
+@dataclass
+class LossStats:
+    """Realised statistics of a loss pattern."""
+
+    packets: int
+    lost: int
+    loss_rate: float
+    mean_burst: float
+    bursts: int
+
+
+def loss_stats(lost: NDArray[np.bool_]) -> LossStats:
+    """Loss rate and mean burst length (runs of consecutive losses) of a pattern."""
+    a = np.asarray(lost, dtype=bool)
+    n = int(a.size)
+    k = int(a.sum())
+    starts = int(np.sum(a[1:] & ~a[:-1]) + (1 if n and a[0] else 0))
+    return LossStats(n, k, k / n if n else 0.0, k / starts if starts else 0.0, starts)
+
+
+class LossModel:
+    """Decides, packet by packet, whether a packet is lost. Seeded, so runs repeat."""
+
+    def lost(self) -> bool:
+        raise NotImplementedError
+
+    def pattern(self, n: int) -> NDArray[np.bool_]:
+        """The next ``n`` decisions as an array (True = lost)."""
+        return np.fromiter((self.lost() for _ in range(n)), dtype=bool, count=n)
+
+    @property
+    def expected_loss(self) -> float:
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        raise NotImplementedError
+
+
+class NoLoss(LossModel):
+    def lost(self) -> bool:
+        return False
+
+    def pattern(self, n: int) -> NDArray[np.bool_]:
+        return np.zeros(n, dtype=bool)
+
+    @property
+    def expected_loss(self) -> float:
+        return 0.0
+
+    def describe(self) -> str:
+        return "none"
+
+
+class Bernoulli(LossModel):
+    def __init__(self, p: float, seed: int = 0) -> None:
+        _check_prob("loss probability", p)
+        self.p = p
+        self._rng = random.Random(seed)
+
+    def lost(self) -> bool:
+        return self._rng.random() < self.p
+
+    @property
+    def expected_loss(self) -> float:
+        return self.p
+
+    def describe(self) -> str:
+        return f"bernoulli:{self.p:g}"
+
+
+class GilbertElliott(LossModel):
+    """Two-state Markov loss (netem ``gemodel`` semantics).
+
+    Parameters
+    ----------
+    p : probability Good -> Bad per packet
+    r : probability Bad -> Good per packet (mean time in Bad is 1 / r packets)
+    loss_bad : loss probability in Bad (netem's 1 - h)
+    loss_good : loss probability in Good (netem's 1 - k)
+    """
+
+    def __init__(
+        self, p: float, r: float, loss_bad: float = 1.0, loss_good: float = 0.0, seed: int = 0
+    ) -> None:
+        for name, v in (("p", p), ("r", r), ("1-h", loss_bad), ("1-k", loss_good)):
+            _check_prob(name, v)
+        if p + r <= 0:
+            raise ChannelSpecError("Gilbert-Elliott needs p + r > 0")
+        self.p, self.r, self.loss_bad, self.loss_good = p, r, loss_bad, loss_good
+        self._rng = random.Random(seed)
+        # start in the stationary distribution so short runs are unbiased
+        self._bad = self._rng.random() < self.pi_bad
+
+    @classmethod
+    def from_loss_burst(cls, loss: float, burst: float, seed: int = 0) -> GilbertElliott:
+        """The simple Gilbert model with stationary loss ``loss`` and mean burst ``burst``."""
+        if not 0.0 <= loss < 1.0:
+            raise ChannelSpecError(f"loss must be in [0, 1), got {loss:g}")
+        if burst < 1.0:
+            raise ChannelSpecError(f"mean burst must be >= 1 packet, got {burst:g}")
+        r = 1.0 / burst
+        p = r * loss / (1.0 - loss)
+        if p > 1.0:
+            raise ChannelSpecError(
+                f"loss {loss:g} with burst {burst:g} needs p = {p:.3g} > 1: raise the burst length"
+            )
+        return cls(p, r, 1.0, 0.0, seed)
+
+    @property
+    def pi_bad(self) -> float:
+        return self.p / (self.p + self.r)
+
+    def lost(self) -> bool:
+        rnd = self._rng.random
+        if self._bad:
+            drop = rnd() < self.loss_bad
+            if rnd() < self.r:
+                self._bad = False
+        else:
+            drop = rnd() < self.loss_good
+            if rnd() < self.p:
+                self._bad = True
+        return drop
+
+    @property
+    def expected_loss(self) -> float:
+        return self.pi_bad * self.loss_bad + (1 - self.pi_bad) * self.loss_good
+
+    def describe(self) -> str:
+        return f"ge:p={self.p:.4g},r={self.r:.4g},1-h={self.loss_bad:g},1-k={self.loss_good:g}"
+
+
+class TraceReplay(LossModel):
+    def __init__(self, pattern: NDArray[np.bool_], source: str = "trace") -> None:
+        self._pattern = np.asarray(pattern, dtype=bool)
+        if self._pattern.size == 0:
+            raise ChannelSpecError(f"{source}: empty loss trace")
+        self._i = 0
+        self.source = source
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> TraceReplay:
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except OSError as e:
+            raise ChannelSpecError(f"{p}: cannot read loss trace ({e.strerror})") from None
+        bits: list[bool] = []
+        for n, line in enumerate(text.splitlines(), start=1):
+            for ch in line.split("#", 1)[0]:
+                if ch in "01":
+                    bits.append(ch == "1")
+                elif not ch.isspace() and ch != ",":
+                    raise ChannelSpecError(f"{p}:{n}: expected 0 or 1 in a loss trace, got {ch!r}")
+        return cls(np.array(bits, dtype=bool), str(p))
+
+    def lost(self) -> bool:
+        v = bool(self._pattern[self._i])
+        self._i = (self._i + 1) % self._pattern.size
+        return v
+
+    @property
+    def expected_loss(self) -> float:
+        return float(self._pattern.mean())
+
+    def describe(self) -> str:
+        return f"trace:{self.source}"
+
+
+def _check_prob(name: str, v: float) -> None:
+    if not 0.0 <= v <= 1.0:
+        raise ChannelSpecError(f"{name} must be a probability in [0, 1], got {v:g}")
+
+
+def parse_loss(spec: str, seed: int = 0) -> LossModel:
+    """Build a loss model from a spec string (see the module docstring)."""
+    s = spec.strip()
+    kind, _, arg = s.partition(":")
+    kind = kind.lower()
+    try:
+        nums = [float(x) for x in arg.split(",")] if arg and kind != "trace" else []
+    except ValueError:
+        raise ChannelSpecError(f"loss spec {spec!r}: expected numbers after '{kind}:'") from None
+    if kind in ("none", "0") and not arg:
+        return NoLoss()
+    if kind == "bernoulli" and len(nums) == 1:
+        return Bernoulli(nums[0], seed)
+    if kind == "ge" and len(nums) == 2:
+        return GilbertElliott.from_loss_burst(nums[0], nums[1], seed)
+    if kind == "ge" and len(nums) == 4:
+        return GilbertElliott(nums[0], nums[1], nums[2], nums[3], seed=seed)
+    if kind == "trace" and arg:
+        return TraceReplay.from_file(arg)
+    raise ChannelSpecError(
+        f"bad loss spec {spec!r}: expected none, bernoulli:P, ge:LOSS,BURST, ge:P,R,1-H,1-K "
+        "or trace:FILE"
+    )
+
+
+@dataclass
+class Impairments:
+    """Everything a link does to a packet besides losing it. Probabilities per packet."""
+
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+    reorder: float = 0.0  # probability that a packet is held back by an extra delay
+    reorder_ms: float = 20.0
+    duplicate: float = 0.0
+    corrupt: float = 0.0  # probability that one random byte of the packet is changed
+
+    def __post_init__(self) -> None:
+        for name in ("reorder", "duplicate", "corrupt"):
+            _check_prob(name, getattr(self, name))
+        for name in ("delay_ms", "jitter_ms", "reorder_ms"):
+            if getattr(self, name) < 0:
+                raise ChannelSpecError(f"{name} must be >= 0, got {getattr(self, name):g}")
+
+
+@dataclass
+class LinkModel:
+    """A lossy, impaired link: packets in, (delivery time, packet) pairs out."""
+
+    loss: LossModel = field(default_factory=NoLoss)
+    impairments: Impairments = field(default_factory=Impairments)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self._rng = random.Random(self.seed ^ 0x5EED)
+        self.dropped = 0
+        self.passed = 0
+
+    def apply(self, packet: bytes, now: float) -> list[tuple[float, bytes]]:
+        """What the link delivers for one packet sent at ``now`` (seconds)."""
+        if self.loss.lost():
+            self.dropped += 1
+            return []
+        self.passed += 1
+        imp = self.impairments
+        rnd = self._rng.random
+        copies = 2 if imp.duplicate and rnd() < imp.duplicate else 1
+        out = []
+        for _ in range(copies):
+            t = now + imp.delay_ms / 1000.0
+            if imp.jitter_ms:
+                t += rnd() * imp.jitter_ms / 1000.0
+            if imp.reorder and rnd() < imp.reorder:
+                t += imp.reorder_ms / 1000.0
+            data = packet
+            if imp.corrupt and packet and rnd() < imp.corrupt:
+                b = bytearray(packet)
+                i = self._rng.randrange(len(b))
+                b[i] ^= self._rng.randrange(1, 256)
+                data = bytes(b)
+            out.append((t, data))
+        return out

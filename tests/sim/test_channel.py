@@ -1,0 +1,96 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.channel import (
+    Bernoulli,
+    ChannelSpecError,
+    GilbertElliott,
+    Impairments,
+    LinkModel,
+    TraceReplay,
+    loss_stats,
+    parse_loss,
+)
+
+
+def test_loss_stats_counts_runs() -> None:
+    s = loss_stats(np.array([1, 1, 0, 0, 1, 0, 1, 1, 1], dtype=bool))
+    assert (s.lost, s.bursts, s.mean_burst) == (6, 3, 2.0)
+    assert loss_stats(np.zeros(0, dtype=bool)).loss_rate == 0.0
+
+
+def test_gilbert_elliott_from_loss_and_burst() -> None:
+    ge = GilbertElliott.from_loss_burst(0.74, 35, seed=1)
+    assert ge.r == pytest.approx(1 / 35)
+    assert ge.expected_loss == pytest.approx(0.74)
+    s = loss_stats(ge.pattern(300_000))
+    assert s.loss_rate == pytest.approx(0.74, abs=0.02)
+    assert s.mean_burst == pytest.approx(35, rel=0.03)
+
+
+def test_netem_style_parameters() -> None:
+    ge = parse_loss("ge:0.05,0.5,0.8,0.01", seed=2)
+    assert isinstance(ge, GilbertElliott)
+    want = 0.05 / 0.55 * 0.8 + 0.5 / 0.55 * 0.01
+    assert ge.expected_loss == pytest.approx(want)
+    assert loss_stats(ge.pattern(200_000)).loss_rate == pytest.approx(want, abs=0.01)
+
+
+def test_seeded_models_repeat() -> None:
+    a = parse_loss("ge:0.3,5", seed=4).pattern(1000)
+    b = parse_loss("ge:0.3,5", seed=4).pattern(1000)
+    c = parse_loss("ge:0.3,5", seed=5).pattern(1000)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert isinstance(parse_loss("bernoulli:0.2"), Bernoulli)
+    assert not parse_loss("none").pattern(10).any()
+
+
+def test_trace_replay(tmp_path: Path) -> None:
+    f = tmp_path / "t.txt"
+    f.write_text("# lost packets\n0 1 1\n0\n")
+    t = parse_loss(f"trace:{f}")
+    assert isinstance(t, TraceReplay)
+    assert t.pattern(8).tolist() == [False, True, True, False, False, True, True, False]
+    f.write_text("0 1 x\n")
+    with pytest.raises(ChannelSpecError, match=r"t.txt:1: expected 0 or 1"):
+        parse_loss(f"trace:{f}")
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        "ge:1.7,3",
+        "bernoulli:-0.1",
+        "ge:0.9,1",
+        "ge:0.5",
+        "x:1",
+        "bernoulli:abc",
+        "trace:/nonexistent/file",
+    ],
+)
+def test_bad_specs(spec: str) -> None:
+    with pytest.raises(ChannelSpecError):
+        parse_loss(spec)
+
+
+def test_link_model_impairments_are_seeded() -> None:
+    def run() -> list[tuple[float, bytes]]:
+        link = LinkModel(
+            parse_loss("bernoulli:0.2", 1),
+            Impairments(delay_ms=10, jitter_ms=5, duplicate=0.1, corrupt=0.1),
+            3,
+        )
+        out = []
+        for i in range(500):
+            out += link.apply(bytes([i % 256]) * 4, i * 0.01)
+        return out
+
+    a, b = run(), run()
+    assert a == b
+    assert all(t >= 0.01 for t, _ in a[:1])
+    with pytest.raises(ChannelSpecError):
+        Impairments(duplicate=2.0)

@@ -1,0 +1,63 @@
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from transports import open_transport
+from transports.can import FD_SIZES, fd_size
+
+
+def test_fd_sizes() -> None:
+    assert [fd_size(n) for n in (0, 8, 9, 13, 33, 49, 64)] == [0, 8, 12, 16, 48, 64, 64]
+    with pytest.raises(ValueError):
+        fd_size(65)
+    assert FD_SIZES[-1] == 64
+
+
+def _exchange(url_tx: str, url_rx: str, n: int = 300) -> None:
+    with open_transport(url_rx, "recv") as rx, open_transport(url_tx, "send") as tx:
+        sent = [bytes([i % 256]) * (1 + i % 64) for i in range(n)]
+        got = []
+        for p in sent:
+            tx.send(p)
+            q = rx.recv(1.0)
+            assert q is not None
+            got.append(q)
+        assert got == sent  # exact lengths, despite the padding to valid FD sizes
+
+
+def test_can_fd_over_python_can_virtual_bus() -> None:
+    _exchange("can://virtual/mocap-test", "can://virtual/mocap-test")
+
+
+def test_foreign_ids_are_ignored() -> None:
+    with (
+        open_transport("can://virtual/ids?id=5", "recv") as rx,
+        open_transport("can://virtual/ids?id=6", "send") as other,
+        open_transport("can://virtual/ids?id=5", "send") as tx,
+    ):
+        other.send(b"not for you")
+        tx.send(b"for you")
+        assert rx.recv(1.0) == b"for you"
+        assert rx.stats.malformed["foreign-id"] == 1
+
+
+def test_can_fd_over_udp_multicast_with_hop_limit_zero() -> None:
+    pytest.importorskip("msgpack", reason="python-can[multicast] extra is not installed")
+    url = "can://udp_multicast/239.74.163.2?hop_limit=0&id=77"
+    try:
+        _exchange(url, url, n=100)
+    except OSError as e:
+        pytest.skip(f"IPv4 multicast is not available here: {e}")
+
+
+@pytest.mark.skipif(
+    not Path("/sys/class/net/vcan0").exists(),
+    reason="no vcan0 (modprobe vcan; ip link add dev vcan0 type vcan; ip link set up vcan0)",
+)
+def test_can_fd_over_socketcan_vcan0() -> None:
+    if os.geteuid() != 0 and not os.access("/sys/class/net/vcan0", os.R_OK):
+        pytest.skip("vcan0 is not accessible")
+    _exchange("can://socketcan/vcan0", "can://socketcan/vcan0")

@@ -1,0 +1,134 @@
+"""Serial framing over a real pseudo-terminal pair and over pyserial's loop://."""
+
+from __future__ import annotations
+
+import os
+import random
+import threading
+import tty
+
+import pytest
+
+from transports import open_transport
+from transports.errors import MalformedFrame
+from transports.serial import FdPort, SerialTransport, frame, unframe
+
+
+def test_frame_round_trip_and_rejections() -> None:
+    rng = random.Random(0)
+    for n in (1, 2, 253, 254, 255, 600):
+        p = bytes(rng.randrange(256) for _ in range(n))
+        f = frame(p)
+        assert f[0] == 0 and f[-1] == 0 and b"\x00" not in f[1:-1]
+        assert unframe(f[1:-1]) == p
+    f = bytearray(frame(b"hello world")[1:-1])
+    f[3] ^= 0x10
+    with pytest.raises(MalformedFrame):
+        unframe(bytes(f))
+    with pytest.raises(MalformedFrame, match="short"):
+        unframe(frame(b"")[1:-1])
+
+
+@pytest.fixture
+def pty_pair():  # type: ignore[no-untyped-def]
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    name = os.ttyname(slave)
+    yield master, name
+    os.close(slave)
+
+
+def _packets(n: int, seed: int) -> list[bytes]:
+    rng = random.Random(seed)
+    return [rng.randbytes(rng.randrange(1, 200)) for _ in range(n)]
+
+
+def test_ten_thousand_packets_over_a_pty(pty_pair) -> None:  # type: ignore[no-untyped-def]
+    master, name = pty_pair
+    sent = _packets(10_000, 1)
+    # pyserial opens the slave by name; the reader holds the master end
+    tx = open_transport(f"serial://{name}?baud=8000000", "send")
+    rx = SerialTransport(None, port=FdPort(master), baud=8_000_000)
+    got: list[bytes] = []
+
+    def reader() -> None:
+        while len(got) < len(sent):
+            p = rx.recv(5.0)
+            if p is None:
+                return
+            got.append(p)
+
+    th = threading.Thread(target=reader)
+    th.start()
+    for p in sent:
+        tx.send(p)
+    th.join(60)
+    tx.close()
+    rx.close()
+    assert got == sent
+    assert rx.stats.packets_malformed == 0
+
+
+def _noisy_stream(tx: SerialTransport, sent: list[bytes], rng: random.Random) -> set[int]:
+    """Send packets with garbage between frames and bit flips inside some; returns the
+    indices of packets that went out intact."""
+    intact = set()
+    for i, p in enumerate(sent):
+        if rng.random() < 0.2:
+            tx.write_raw(rng.randbytes(rng.randrange(1, 40)))  # garbage between frames
+        f = bytearray(frame(p))
+        if rng.random() < 0.2:
+            k = rng.randrange(len(f) - 1)
+            f[k] ^= 1 << rng.randrange(8)  # a bit flip inside the frame
+        else:
+            intact.add(i)
+        tx.write_raw(bytes(f))
+    return intact
+
+
+def test_noise_between_and_inside_frames_over_a_pty(pty_pair) -> None:  # type: ignore[no-untyped-def]
+    master, name = pty_pair
+    sent = [b"pkt-%05d-" % i + bytes(range(i % 50)) for i in range(3000)]
+    tx = open_transport(f"serial://{name}?baud=8000000", "send")
+    assert isinstance(tx, SerialTransport)
+    rx = SerialTransport(None, port=FdPort(master))
+    got: list[bytes] = []
+
+    def reader() -> None:
+        while True:
+            p = rx.recv(1.0)
+            if p is None:
+                return
+            got.append(p)
+
+    th = threading.Thread(target=reader)
+    th.start()
+    intact = _noisy_stream(tx, sent, random.Random(7))
+    tx.write_raw(b"\x00")
+    th.join(60)
+    tx.close()
+    rx.close()
+    want = [sent[i] for i in sorted(intact)]
+    # every intact packet arrives, in order; nothing else does (CRC-32 rejects the flips)
+    assert [g for g in got if g in set(want)] == want
+    assert set(got) <= set(sent)
+    assert len(got) == len(want)
+    assert rx.stats.packets_malformed > 0
+
+
+def test_loop_url_with_noise() -> None:
+    tx = open_transport("loop://?baud=10000000")
+    assert isinstance(tx, SerialTransport)
+    sent = _packets(2000, 3)
+    rng = random.Random(4)
+    got: list[bytes] = []
+    intact: set[int] = set()
+    for start in range(0, len(sent), 20):  # loop:// buffers 4 KiB: drain as we go
+        chunk = sent[start : start + 20]
+        intact |= {start + i for i in _noisy_stream(tx, chunk, rng)}
+        tx.write_raw(b"\x00")
+        while (p := tx.recv(0.05)) is not None:
+            got.append(p)
+    tx.close()
+    assert got == [sent[i] for i in sorted(intact)]

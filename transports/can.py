@@ -1,0 +1,99 @@
+"""CAN FD through python-can: one packet per frame, at most 64 bytes, no ISO-TP.
+
+``can://INTERFACE/CHANNEL[?id=N&hop_limit=H&bitrate=B]``, for example
+``can://socketcan/vcan0``, ``can://virtual/bus1`` or ``can://udp_multicast/239.74.163.2``.
+
+CAN FD carries 0-8, 12, 16, 20, 24, 32, 48 or 64 data bytes, so a packet is padded to the next
+valid size. Its true length rides in the low 7 bits of the 29-bit arbitration id
+(``id = (base << 7) | length``, base from ``?id=``, default 0x100), which costs no payload and
+lets a receiver ignore other senders' ids.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import ParsedUrl, Transport
+from .errors import MalformedFrame, TransportInitError, TransportUnavailable, UrlError
+
+try:
+    import can as pycan
+except ImportError:  # pragma: no cover - python-can is a declared dependency
+    pycan = None  # type: ignore[assignment]
+
+FD_SIZES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+MAX_FD = 64
+_LEN_BITS = 7
+
+
+def fd_size(n: int) -> int:
+    """The smallest valid CAN FD payload size holding ``n`` bytes."""
+    for s in FD_SIZES:
+        if s >= n:
+            return s
+    raise ValueError(f"{n} bytes do not fit one CAN FD frame")
+
+
+class CanTransport(Transport):
+    max_packet_size = MAX_FD
+
+    def __init__(self, url: ParsedUrl, mode: str, **_: Any) -> None:
+        super().__init__(url.raw)
+        if pycan is None:
+            raise TransportUnavailable("can transport needs python-can: pip install python-can")
+        interface = url.host
+        channel = url.path.lstrip("/")
+        if not interface or not channel:
+            raise UrlError(
+                f"{url.raw}: expected can://INTERFACE/CHANNEL, e.g. can://socketcan/vcan0"
+            )
+        self.base_id = url.get_int("id", 0x100)
+        if not 0 <= self.base_id < (1 << (29 - _LEN_BITS)):
+            raise UrlError(f"{url.raw}: id must be below {1 << (29 - _LEN_BITS)}")
+        kwargs: dict[str, Any] = {"interface": interface, "channel": channel, "fd": True}
+        if interface == "udp_multicast":
+            kwargs["hop_limit"] = url.get_int("hop_limit", 1)
+        if interface == "socketcan":
+            kwargs["can_filters"] = [
+                {
+                    "can_id": self.base_id << _LEN_BITS,
+                    "can_mask": ((1 << 29) - 1) ^ ((1 << _LEN_BITS) - 1),
+                    "extended": True,
+                }
+            ]
+        if "bitrate" in url.query:
+            kwargs["bitrate"] = url.get_int("bitrate", 500_000)
+        try:
+            self.bus = pycan.Bus(**kwargs)
+        except (pycan.CanError, OSError, ValueError, ImportError, NotImplementedError) as e:
+            raise TransportInitError(f"{url.raw}: cannot open CAN bus ({e})") from None
+
+    def _send(self, packet: bytes) -> None:
+        size = fd_size(len(packet))
+        msg = pycan.Message(
+            arbitration_id=(self.base_id << _LEN_BITS) | len(packet),
+            is_extended_id=True,
+            is_fd=True,
+            bitrate_switch=True,
+            data=packet + bytes(size - len(packet)),
+            check=True,
+        )
+        try:
+            self.bus.send(msg, timeout=1.0)
+        except pycan.CanError as e:
+            raise TransportInitError(f"{self.url}: CAN send failed ({e})") from None
+
+    def _recv(self, timeout: float | None) -> bytes | None:
+        msg = self.bus.recv(timeout)
+        if msg is None:
+            return None
+        if not msg.is_extended_id or (msg.arbitration_id >> _LEN_BITS) != self.base_id:
+            raise MalformedFrame("foreign-id")
+        n = msg.arbitration_id & ((1 << _LEN_BITS) - 1)
+        data = bytes(msg.data)
+        if n > len(data) or n > MAX_FD:
+            raise MalformedFrame("length")
+        return data[:n]
+
+    def _close(self) -> None:
+        self.bus.shutdown()
