@@ -2,6 +2,7 @@
 
 ``bench ldpc``        decoder latency per block and per frame, against the ``ldpc`` package
 ``bench ldpc-table``  the README's trade-off table (exact share, undetected wrong decodes)
+``bench transports``  packets per second through udp, serial (pty), can (virtual), virtual
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         description="Benchmarks. Each prints a table, or one JSON object with "
         "--json. Medians over repeated runs; one core.",
     )
-    p.add_argument("what", choices=["ldpc", "ldpc-table"], help="which benchmark")
+    p.add_argument("what", choices=["ldpc", "ldpc-table", "transports"], help="which benchmark")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--blocks",
@@ -43,6 +44,20 @@ def run(args: argparse.Namespace) -> int:
 
         raise ConfigError(f"--blocks must be at least 100, got {args.blocks}")
     t0 = time.perf_counter()
+    if args.what == "transports":
+        from .bench_transports import run_transport_bench
+
+        res = run_transport_bench(n=args.blocks or 5000)
+        if args.json:
+            print(json.dumps(res))
+            return 0
+        print(f"{'transport':14} {'packets/s':>10} {'us/packet':>10} {'received':>9}")
+        for t in res["transports"]:  # type: ignore[union-attr]
+            print(
+                f"{t['name']:14} {t['packets_per_s']:>10.0f} {t['us_per_packet']:>10.1f} "
+                f"{t['received']:>5}/{t['packets']}"
+            )
+        return 0
     if args.what == "ldpc":
         out = bench_ldpc.run_ldpc_bench(n_blocks=args.blocks or 2000)
         out["elapsed_s"] = time.perf_counter() - t0

@@ -27,7 +27,7 @@ from .errors import MalformedFrame, TransportInitError, TransportUnavailable, Ur
 try:
     import serial as pyserial
 except ImportError:  # pragma: no cover - pyserial is a declared dependency
-    pyserial = None  # type: ignore[assignment]
+    pyserial = None
 
 DEFAULT_BAUD = 115200
 DEFAULT_MTU = 250

@@ -35,3 +35,12 @@ def test_bench_ldpc_json_has_the_documented_fields(capsys: pytest.CaptureFixture
 def test_bench_rejects_too_few_blocks(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "ldpc", "--blocks", "5"]) == 2
     assert "--blocks must be at least 100" in capsys.readouterr().err
+
+
+def test_bench_transports_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "transports", "--json", "--blocks", "200"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    names = {t["name"] for t in out["transports"]}
+    assert {"udp-64", "udp-1200", "serial-64", "serial-1200", "can-64", "virtual-64"} <= names
+    for t in out["transports"]:
+        assert t["received"] == t["packets"] and t["packets_per_s"] > 0
