@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps(res))
             return 0
         print(f"{'transport':14} {'packets/s':>10} {'us/packet':>10} {'received':>9}")
-        for t in res["transports"]:  # type: ignore[union-attr]
+        rows: list[dict[str, Any]] = res["transports"]  # type: ignore[assignment]
+        for t in rows:
             print(
                 f"{t['name']:14} {t['packets_per_s']:>10.0f} {t['us_per_packet']:>10.1f} "
                 f"{t['received']:>5}/{t['packets']}"

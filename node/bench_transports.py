@@ -9,7 +9,7 @@ import threading
 import time
 import tty
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 
 from transports import Transport, open_transport
 from transports.serial import FdPort, SerialTransport
@@ -64,7 +64,7 @@ def _virtual() -> Iterator[Pair]:
         yield tx, rx
 
 
-CASES: dict[str, Callable[[], object]] = {
+CASES: dict[str, Callable[[], AbstractContextManager[Pair]]] = {
     "udp": _udp,
     "serial": _pty,
     "can": _can,
@@ -73,7 +73,7 @@ CASES: dict[str, Callable[[], object]] = {
 
 
 def measure(name: str, size: int, n: int) -> dict[str, object]:
-    with CASES[name]() as (tx, rx):  # type: ignore[attr-defined]
+    with CASES[name]() as (tx, rx):
         got = 0
         done = threading.Event()
 
