@@ -277,12 +277,14 @@ def inverse_kinematics(
     global_positions: FloatArray,
     fps: float,
     plan: IkPlan | None = None,
+    root_rotation: FloatArray | None = None,
 ) -> Motion:
     """Local rotations on ``skeleton`` that reproduce ``global_positions`` ``(F, J, 3)``.
 
     Bone lengths come from the skeleton, not from the positions, so noisy or interpolated
     positions still give a well-formed skeleton. See the module docstring for what is and is
-    not recovered.
+    not recovered. ``root_rotation (F, 3, 3)``, when given, sets the root's orientation (for
+    skeletons whose root children do not span a plane).
     """
     plan = plan or ik_plan(skeleton)
     p = np.asarray(global_positions, dtype=np.float64)
@@ -295,7 +297,9 @@ def inverse_kinematics(
     for j, par in enumerate(skeleton.parents):
         parent_rot = glob[:, par] if par >= 0 else np.broadcast_to(eye, (f, 3, 3))
         tg = plan.targets[j]
-        if not skeleton.rotation_order(j) or not tg:
+        if par < 0 and root_rotation is not None:
+            local[:, j] = root_rotation
+        elif not skeleton.rotation_order(j) or not tg:
             local[:, j] = eye
         else:
             dst = p[:, list(tg)] - p[:, j : j + 1]  # (F, n, 3) global directions

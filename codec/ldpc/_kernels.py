@@ -369,57 +369,102 @@ def _runs_exact(u_lo, u_hi, run, a_lo, a_hi, sign, mu, s):
 
 
 @jit
-def _magnitude_bit_masses(a_lo, a_hi, sign, mu, s, j):
-    """Gaussian mass of values ``sign * a``, ``a in [a_lo, a_hi]``, where bit ``j`` of the
-    float32 pattern of ``a`` is 0 and 1.
+def _side_bit_masses(a_lo, a_hi, sign, mu, s, p0, p1):
+    """Add to ``p0[j]``, ``p1[j]`` (j = 0..30) the Gaussian mass of the values ``sign * a``,
+    ``a in [a_lo, a_hi]``, where bit ``j`` of the float32 pattern of ``a`` is 0 or 1.
 
-    Exponent bits (j >= 23) change once per binade: summed run by run (<= 256 runs). A mantissa
-    bit is a square wave of period ``2 w`` inside each binade (``w = 2^j`` ulps). Binade by
-    binade, up to 64 runs are summed exactly; past that (``w < 0.3 sigma``) the aligned middle
-    uses the Euler-Maclaurin form of the alternating sum, ``(M +- D) / 2`` with
-    ``D = -(w/2) (g(end) - g(start))``, whose error is third order in ``w / sigma``.
+    One pass over the binades the range covers:
+
+    * a binade narrower than s/64 has a flat density across it: its exponent bits take its
+      whole mass, each mantissa bit half of it (the runs tile the binade evenly);
+    * otherwise the finest mantissa bit with runs of at least 0.28 sigma is summed run by run
+      and every coarser bit is a union of those runs (no further erfc); finer bits, whose runs
+      are under 0.3 sigma, use the Euler-Maclaurin form of the alternating sum over whole
+      periods, with the partial periods at the ends summed exactly; bits with runs under
+      sigma / 64 split evenly (an LLR error below 0.02).
     """
-    p0 = 0.0
-    p1 = 0.0
     if a_hi <= a_lo:
-        return p0, p1
-    run = 1 << j
-    u_top = min(_u_of(a_hi), _F32_MAX_BITS)
-    if j >= 23:
-        return _runs_exact(_u_of(a_lo), u_top, run, a_lo, a_hi, sign, mu, s)
+        return
     u = np.int64(_u_of(a_lo))
+    u_top = np.int64(min(_u_of(a_hi), _F32_MAX_BITS))
+    run_mass = np.empty(80)
     while u <= u_top:
         e = u >> np.int64(23)
-        u_b0 = e << np.int64(23)  # first pattern of this binade
+        u_b0 = e << np.int64(23)
         u_b1 = np.int64(min(u_b0 + (1 << 23) - 1, u_top))
         lo = max(_f32_of(u), a_lo)
         hi = min(_f32_of(u_b1 + 1) if u_b1 + 1 <= _F32_MAX_BITS else 3.5e38, a_hi)
+        u = np.int64(u_b1 + 1)
+        if hi <= lo:
+            continue
+        m_b = _side_mass(lo, hi, sign, mu, s)
+        for j in range(23, 31):
+            if (e >> (j - 23)) & 1:
+                p1[j] += m_b
+            else:
+                p0[j] += m_b
+        if m_b < 1e-300:
+            continue
         ulp = _f32_of(u_b0 + 1) - _f32_of(u_b0)
-        w = run * ulp
-        if (hi - lo) <= 64.0 * w:
-            q0, q1 = _runs_exact(u, u_b1, run, lo, hi, sign, mu, s)
-            p0 += q0
-            p1 += q1
-        else:
-            # whole periods [P0, P1) aligned to the binade; partial periods at both ends exact
-            base = _f32_of(u_b0)
+        if (hi - lo) < s / 64.0 or m_b < 1e-13:
+            for j in range(23):
+                p0[j] += 0.5 * m_b
+                p1[j] += 0.5 * m_b
+            continue
+        # finest bit summed exactly: at most 64 runs across [lo, hi]
+        # (runs of at least 0.28 sigma: at most 64 across the 18-sigma window)
+        j0 = 0
+        while j0 < 22 and (1 << j0) * ulp < 0.28 * s and (hi - lo) > 2.0 * (1 << j0) * ulp:
+            j0 += 1
+        run = np.int64(1) << np.int64(j0)
+        r_first = _u_of(lo) // run
+        r_last = min(_u_of(hi), u_b1) // run
+        n_runs = int(r_last - r_first + 1)
+        for i in range(n_runs):
+            r = r_first + i
+            v_lo = max(_f32_of(r * run), lo)
+            v_hi = min(_f32_of((r + 1) * run) if (r + 1) * run <= _F32_MAX_BITS else 3.5e38, hi)
+            run_mass[i] = _side_mass(v_lo, v_hi, sign, mu, s) if v_hi > v_lo else 0.0
+        for j in range(j0, 23):
+            sh = j - j0
+            for i in range(n_runs):
+                if ((r_first + i) >> sh) & 1:
+                    p1[j] += run_mass[i]
+                else:
+                    p0[j] += run_mass[i]
+        # finer bits: whole periods by Euler-Maclaurin, partial periods exactly
+        base = _f32_of(u_b0)
+        for j in range(j0 - 1, -1, -1):
+            w = (1 << j) * ulp
+            if w <= s / 64.0:
+                # the boundary term is below w |dg| / 2 < 0.004 of probability (an LLR error
+                # under 0.02): split evenly, and every finer bit likewise
+                for jj in range(j + 1):
+                    p0[jj] += 0.5 * m_b
+                    p1[jj] += 0.5 * m_b
+                break
             k0 = int(math.ceil((lo - base) / (2.0 * w)))
             k1 = int(math.floor((hi - base) / (2.0 * w)))
+            if k1 <= k0:
+                q0, q1 = _runs_exact(
+                    _u_of(lo), min(_u_of(hi), u_b1), np.int64(1) << np.int64(j), lo, hi, sign, mu, s
+                )
+                p0[j] += q0
+                p1[j] += q1
+                continue
             P0 = base + k0 * 2.0 * w
             P1 = base + k1 * 2.0 * w
-            q0, q1 = _runs_exact(u, u_b0 + k0 * 2 * run, run, lo, P0, sign, mu, s)
-            p0 += q0
-            p1 += q1
-            q0, q1 = _runs_exact(u_b0 + k1 * 2 * run, u_b1, run, P1, hi, sign, mu, s)
-            p0 += q0
-            p1 += q1
+            rj = np.int64(1) << np.int64(j)
+            q0, q1 = _runs_exact(_u_of(lo), u_b0 + k0 * 2 * rj, rj, lo, P0, sign, mu, s)
+            p0[j] += q0
+            p1[j] += q1
+            q0, q1 = _runs_exact(u_b0 + k1 * 2 * rj, min(_u_of(hi), u_b1), rj, P1, hi, sign, mu, s)
+            p0[j] += q0
+            p1[j] += q1
             m = _side_mass(P0, P1, sign, mu, s)
             d = -0.5 * w * (_side_pdf(P1, sign, mu, s) - _side_pdf(P0, sign, mu, s))
-            # each period starts with a run where the bit is 0 (even run index)
-            p0 += 0.5 * (m + d)
-            p1 += 0.5 * (m - d)
-        u = np.int64(u_b1 + 1)
-    return p0, p1
+            p0[j] += 0.5 * (m + d)
+            p1[j] += 0.5 * (m - d)
 
 
 @jit
@@ -427,11 +472,13 @@ def _float32_llrs(x_hat, sigma, clip, out):
     """Exact per-bit LLRs of the float32 bit pattern of ``x ~ N(x_hat, sigma^2)``.
 
     Bit 31 is the sign; bits 30..0 follow the magnitude, whose pattern is monotonic in the
-    value. The derivation is the Gray one's (Gaussian mass of the runs where a bit is 1),
-    and it yields the paper's rule that |LLR| rises with significance. ``out (N, 32)`` is MSB
-    first.
+    value. The derivation is the Gray one's (Gaussian mass of the runs where a bit is 1), and
+    it yields the paper's rule that |LLR| rises with significance. ``out (N, 32)`` is MSB
+    first. Runs finer than sigma/4 are summed in closed form (see ``_side_bit_masses``).
     """
     n = x_hat.shape[0]
+    p0 = np.empty(31)
+    p1 = np.empty(31)
     for i in range(n):
         mu = x_hat[i]
         s = max(sigma[i], 1e-30)
@@ -439,114 +486,11 @@ def _float32_llrs(x_hat, sigma, clip, out):
         hi = mu + 9.0 * s
         p_neg = _phi(-mu / s)
         out[i, 0] = _llr(1.0 - p_neg, p_neg, clip)
+        p0[:] = 0.0
+        p1[:] = 0.0
+        if hi > 0.0:
+            _side_bit_masses(max(lo, 0.0), hi, 1.0, mu, s, p0, p1)
+        if lo < 0.0:
+            _side_bit_masses(max(-hi, 0.0), -lo, -1.0, mu, s, p0, p1)
         for j in range(31):
-            p0 = 0.0
-            p1 = 0.0
-            if hi > 0.0:  # positive side: a in [max(lo, 0), hi]
-                q0, q1 = _magnitude_bit_masses(max(lo, 0.0), hi, 1.0, mu, s, j)
-                p0 += q0
-                p1 += q1
-            if lo < 0.0:  # negative side: a in [max(-hi, 0), -lo]
-                q0, q1 = _magnitude_bit_masses(max(-hi, 0.0), -lo, -1.0, mu, s, j)
-                p0 += q0
-                p1 += q1
-            out[i, 31 - j] = _llr(p0, p1, clip)
-
-
-@jit
-def _decode_batch(
-    chk_ptr,
-    chk_var,
-    var_ptr,
-    var_edge,
-    cols,
-    dense_ptr,
-    dense_var,
-    llr,
-    z,
-    max_iter,
-    method,
-    param,
-    patience,
-    use_osd,
-    osd_first_margin,
-    bits_out,
-    status_out,
-    iters_out,
-):
-    """BP, then OSD-0 where BP fails, then the dense check rows, for every block: one call.
-
-    With ``osd_first_margin >= 0`` and at most 64 sparse checks, a block with at most
-    ``m_sparse - osd_first_margin`` unsure bits (``|LLR| < 1``) tries OSD-0 first and keeps its
-    answer if the check rows agree.
-
-    ``z (B, m)`` holds the sparse syndrome followed by the check-row bits; ``dense_ptr`` and
-    ``dense_var`` list the check rows like ``chk_ptr``/``chk_var``. ``status_out`` takes the
-    values of :class:`codec.ldpc.code.Status` (0 BP, 1 OSD, 2 failed, 3 rejected).
-    """
-    b_count, k = llr.shape
-    m_sparse = chk_ptr.shape[0] - 1
-    n_check = dense_ptr.shape[0] - 1
-    post = np.empty((1, k))
-    ok = np.zeros(1, dtype=np.bool_)
-    it1 = np.zeros(1, dtype=np.int32)
-    rel = np.empty(k)
-    hard = np.empty(k, dtype=np.uint8)
-    for b in range(b_count):
-        zs = z[b : b + 1, :m_sparse]
-        for v in range(k):
-            rel[v] = abs(llr[b, v])
-            hard[v] = 1 if llr[b, v] < 0 else 0
-        status_out[b] = 2
-        iters_out[b] = 0
-        # Erasure-like prior (fewer unsure bits than checks): OSD-0 alone solves it exactly
-        # and costs less than BP iterations that would stall; BP runs only if it fails.
-        if use_osd and osd_first_margin >= 0:
-            unsure = 0
-            for v in range(k):
-                if rel[v] < 1.0:
-                    unsure += 1
-            # only where the elimination fits one 64-bit word per column (m <= 64): there it
-            # costs a few microseconds, less than the BP iterations an erasure-like prior
-            # stalls in; a longer syndrome (the paper's m = k = 96) lets BP converge quickly
-            if cols.shape[1] == 1 and unsure + osd_first_margin <= m_sparse:
-                if _osd0(chk_ptr, chk_var, cols, rel, hard, zs[0], bits_out[b]):
-                    if _check_rows_ok(dense_ptr, dense_var, bits_out[b], z[b], m_sparse, n_check):
-                        status_out[b] = 1
-                        continue
-        _bp_decode(
-            chk_ptr,
-            chk_var,
-            var_ptr,
-            var_edge,
-            llr[b : b + 1],
-            zs,
-            max_iter,
-            method,
-            param,
-            patience,
-            bits_out[b : b + 1],
-            post,
-            it1,
-            ok,
-        )
-        iters_out[b] = it1[0]
-        if ok[0]:
-            status_out[b] = 0
-        elif use_osd and _osd0(chk_ptr, chk_var, cols, rel, hard, zs[0], bits_out[b]):
-            status_out[b] = 1
-        if status_out[b] <= 1 and not _check_rows_ok(
-            dense_ptr, dense_var, bits_out[b], z[b], m_sparse, n_check
-        ):
-            status_out[b] = 3
-
-
-@jit
-def _check_rows_ok(dense_ptr, dense_var, bits, zb, m_sparse, n_check):
-    for c in range(n_check):
-        acc = 0
-        for e in range(dense_ptr[c], dense_ptr[c + 1]):
-            acc ^= bits[dense_var[e]]
-        if acc != zb[m_sparse + c]:
-            return False
-    return True
+            out[i, 31 - j] = _llr(p0[j], p1[j], clip)

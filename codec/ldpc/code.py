@@ -100,6 +100,23 @@ def build_parity_check(p: LdpcParams) -> NDArray[np.uint8]:
     return h
 
 
+def gf2_rank(h: NDArray[np.uint8]) -> int:
+    """Rank over GF(2) of a 0/1 matrix (Gaussian elimination on packed rows)."""
+    rows = [int("".join(map(str, r)), 2) for r in np.asarray(h, dtype=np.uint8)]
+    rank = 0
+    for bit in reversed(range(h.shape[1])):
+        mask = 1 << bit
+        pivot = next((i for i in range(rank, len(rows)) if rows[i] & mask), None)
+        if pivot is None:
+            continue
+        rows[rank], rows[pivot] = rows[pivot], rows[rank]
+        for i in range(len(rows)):
+            if i != rank and rows[i] & mask:
+                rows[i] ^= rows[rank]
+        rank += 1
+    return rank
+
+
 class Status(enum.IntEnum):
     """Outcome of decoding one block."""
 
@@ -159,6 +176,7 @@ class LdpcCode:
         self.osd = osd
         self.patience = patience
         self.osd_first_margin = osd_first_margin
+        self._rank: int | None = None
         self.h = build_parity_check(params)
         self.h.setflags(write=False)
         sparse = self.h[: params.m_sparse]
@@ -184,6 +202,13 @@ class LdpcCode:
     @property
     def k(self) -> int:
         return self.params.k
+
+    @property
+    def rank(self) -> int:
+        """GF(2) rank of the sparse part: ``k - rank`` data bits the syndrome leaves free."""
+        if self._rank is None:
+            self._rank = gf2_rank(self.h[: self.params.m_sparse])
+        return self._rank
 
     @property
     def m(self) -> int:

@@ -1,0 +1,82 @@
+"""Frame interleaving: the order in which the frames of a window are sent.
+
+Frames are cut into blocks of ``D_I`` frames; each block is sent in a permuted order, one
+frame per frame period, starting ``D_I + D_L`` frames after the block's first frame was
+captured (the encoder needs the whole block, and frame ``t + D_L`` for the syndromes that ride
+with frame ``t``). The permutation is a pure function of the config, so both ends derive it.
+
+Kinds
+-----
+``random``  the paper's shuffle within the window (seeded)
+``spread``  a golden-ratio stride: any run of consecutive packets maps to frames spread evenly
+            across the window, so a burst shorter than the window never loses two neighbours
+``none``    display order
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigError
+
+KINDS = ("none", "random", "spread")
+
+
+@lru_cache(maxsize=32)
+def permutation(kind: str, window: int, seed: int = 0) -> tuple[int, ...]:
+    """``perm[i]`` = offset within the block of the ``i``-th frame sent."""
+    if window < 1:
+        raise ConfigError(f"interleaving window must be >= 1 frame, got {window}")
+    if kind == "none" or window == 1:
+        return tuple(range(window))
+    if kind == "random":
+        rng = np.random.default_rng(np.random.SeedSequence([seed, window, 0x11EA]))
+        return tuple(int(x) for x in rng.permutation(window))
+    if kind == "spread":
+        stride = max(1, round(window * (math.sqrt(5) - 1) / 2))
+        while math.gcd(stride, window) != 1:
+            stride += 1
+        return tuple((i * stride) % window for i in range(window))
+    raise ConfigError(f"unknown interleaver {kind!r}; expected one of {', '.join(KINDS)}")
+
+
+class Schedule:
+    """When each frame is sent and played, in frame periods counted from frame 0's capture.
+
+    Block ``b`` holds frames ``[b D, (b+1) D)``. Its last frame is captured at tick
+    ``(b+1) D - 1``; after ``lead`` more ticks (``D_L``, so frame ``t + D_L`` exists for the
+    syndromes) the block is sent one frame per tick, in the permuted order.
+    """
+
+    def __init__(self, kind: str, window: int, lead: int, seed: int = 0) -> None:
+        if lead < 0:
+            raise ConfigError(f"lead must be >= 0 frames, got {lead}")
+        self.window = max(1, window)
+        self.lead = lead
+        self.perm = np.array(permutation(kind, self.window, seed), dtype=np.int64)
+        self.inv = np.empty_like(self.perm)
+        self.inv[self.perm] = np.arange(self.window)
+
+    def send_tick(self, frames: NDArray[np.int64] | int) -> NDArray[np.int64]:
+        t = np.asarray(frames, dtype=np.int64)
+        block, offset = np.divmod(t, self.window)
+        return np.asarray((block + 1) * self.window - 1 + self.lead + self.inv[offset])
+
+    def frame_at_tick(self, tick: int) -> int | None:
+        """The frame sent at ``tick``, or ``None`` before the first block is ready."""
+        rel = tick - (self.window - 1) - self.lead
+        if rel < 0:
+            return None
+        block, slot = divmod(rel, self.window)
+        return block * self.window + int(self.perm[slot])
+
+    @property
+    def latency_frames(self) -> int:
+        """Capture-to-playout delay of every frame, in frame periods: the wait for its block
+        and ``lead`` (``D + lead - 1`` at most), the block's transmission (``D``), and one
+        period for the last packet to arrive: ``2 D + lead - 1``."""
+        return 2 * self.window + self.lead - 1

@@ -1,0 +1,334 @@
+"""The stream config: everything both ends must agree on, its wire form, and the presets."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import struct
+import zlib
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError, FragmentError
+from ..fragment import OVERHEAD
+from ..interleave import KINDS, Schedule
+from ..ldpc import LdpcCode, LdpcParams
+from ..quantize import Quantizer
+from ..skeleton import Skeleton
+from .keys import KeyLayout
+
+STRATEGIES = ("simple", "interleaved", "ildpc", "duplicate")
+_MAGIC = b"MCFG"
+_BLOB_VERSION = 1
+KEY_HEAD = 3  # key id (1) + key time (2)
+
+
+@dataclass(frozen=True, eq=False)
+class StreamConfig:
+    """Parameters of one stream.
+
+    Parameters
+    ----------
+    skeleton : the joint tree both ends use
+    fps : frame rate
+    strategy : ``simple`` / ``interleaved`` (the paper's baselines: no redundancy),
+        ``ildpc`` (syndromes of frame t + D_L), ``duplicate`` (a copy of frame t + D_L's keys)
+    representation : ``positions`` (the IK representation) or ``fk`` (local rotations)
+    interleaver, window : kind and length ``D_I`` (frames) of the interleaver
+    offsets : the ``D_L`` of each redundancy stream, each <= max(window, 1)... see ``validate``
+    syndrome_bits : ``m``, syndrome bits per key and offset (``ildpc``), check bits included
+    check_bits : dense verification rows inside ``m``
+    quantizer : values of TRANSLATION keys (metres); ``angle_quantizer``: ROTATION keys (degrees)
+    code_seed, column_weight : the LDPC construction
+    max_packet_size : largest packet the transport carries (64 for CAN FD, ~1200 for UDP)
+    name : the preset this came from, for reports
+    """
+
+    skeleton: Skeleton
+    fps: float = 30.0
+    strategy: str = "ildpc"
+    representation: str = "positions"
+    interleaver: str = "random"
+    window: int = 90
+    offsets: tuple[int, ...] = (15,)
+    syndrome_bits: int = 96
+    check_bits: int = 0
+    quantizer: Quantizer = field(default_factory=lambda: Quantizer("float32"))
+    angle_quantizer: Quantizer = field(default_factory=lambda: Quantizer("float32"))
+    code_seed: int = 1
+    column_weight: int = 3
+    max_packet_size: int = 1200
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise ConfigError(
+                f"unknown strategy {self.strategy!r}; expected one of {', '.join(STRATEGIES)}"
+            )
+        if self.interleaver not in KINDS:
+            raise ConfigError(f"unknown interleaver {self.interleaver!r}")
+        if not self.fps > 0:
+            raise ConfigError(f"fps must be positive, got {self.fps}")
+        if self.window < 1:
+            raise ConfigError(f"interleaving window must be >= 1, got {self.window}")
+        redundant = self.strategy in ("ildpc", "duplicate")
+        if redundant and not self.offsets:
+            raise ConfigError(f"strategy {self.strategy} needs at least one offset D_L")
+        if not redundant and self.offsets:
+            object.__setattr__(self, "offsets", ())
+        for d in self.offsets:
+            if not 1 <= d <= max(self.window, 255):
+                raise ConfigError(f"offset D_L={d} must be in [1, D_I] (D_I={self.window})")
+            if self.window > 1 and d > self.window:
+                raise ConfigError(
+                    f"offset D_L={d} exceeds the interleaving window D_I="
+                    f"{self.window} (the paper's constraint D_L <= D_I)"
+                )
+        if len(set(self.offsets)) != len(self.offsets) or len(self.offsets) > 2:
+            raise ConfigError("offsets must be distinct, at most 2")
+        if self.strategy == "ildpc":
+            k = self.key_bits
+            if not 1 <= self.syndrome_bits <= k:
+                raise ConfigError(f"syndrome_bits must be in [1, {k}] (the key's data bits)")
+        if self.max_packet_size < OVERHEAD + self.fragment_size:
+            raise ConfigError(
+                f"max_packet_size {self.max_packet_size} cannot hold one fragment "
+                f"({OVERHEAD} + {self.fragment_size} bytes)"
+            )
+        if self.representation == "fk" and self.strategy in ("ildpc",):
+            raise ConfigError("ildpc sends positions: use representation='positions'")
+
+    # -- derived ------------------------------------------------------------------------------
+    @cached_property
+    def layout(self) -> KeyLayout:
+        return KeyLayout.build(self.skeleton, self.representation)
+
+    @property
+    def n_keys(self) -> int:
+        return self.layout.n_keys
+
+    @property
+    def key_bits(self) -> int:
+        """``k``: data bits of one key (three values)."""
+        return 3 * self.quantizer.bits
+
+    @property
+    def value_bytes(self) -> int:
+        return (3 * max(self.quantizer.bits, self.angle_quantizer.bits) + 7) // 8
+
+    @property
+    def redundancy_bytes(self) -> int:
+        """Bytes per fragment and offset: syndrome or copy."""
+        if self.strategy == "ildpc":
+            return (self.syndrome_bits + 7) // 8
+        if self.strategy == "duplicate":
+            return self.value_bytes
+        return 0
+
+    @property
+    def fragment_size(self) -> int:
+        return KEY_HEAD + self.value_bytes + len(self.offsets) * self.redundancy_bytes
+
+    @property
+    def keys_per_packet(self) -> int:
+        return min(255, (self.max_packet_size - OVERHEAD) // self.fragment_size)
+
+    @property
+    def packets_per_frame(self) -> int:
+        return -(-self.n_keys // self.keys_per_packet)
+
+    @property
+    def bytes_per_frame(self) -> int:
+        """Bytes on the wire per frame, headers included (config carousel excluded)."""
+        return self.n_keys * self.fragment_size + self.packets_per_frame * OVERHEAD
+
+    @property
+    def lead(self) -> int:
+        return max(self.offsets, default=0)
+
+    @cached_property
+    def schedule(self) -> Schedule:
+        return Schedule(self.interleaver, self.window, self.lead, self.code_seed)
+
+    @property
+    def latency_frames(self) -> int:
+        """Capture-to-playout delay implied by the config, in frames (no network margin)."""
+        return self.schedule.latency_frames
+
+    @property
+    def latency_s(self) -> float:
+        return self.latency_frames / self.fps
+
+    @cached_property
+    def codes(self) -> tuple[LdpcCode, ...]:
+        """One LDPC code per offset (different seeds, so two syndromes add up)."""
+        if self.strategy != "ildpc":
+            return ()
+        return tuple(
+            LdpcCode(
+                LdpcParams(
+                    self.key_bits,
+                    self.syndrome_bits,
+                    self.column_weight,
+                    self.code_seed + i,
+                    self.check_bits,
+                )
+            )
+            for i in range(len(self.offsets))
+        )
+
+    def replace(self, **changes: Any) -> StreamConfig:
+        return dataclasses.replace(self, **changes)
+
+    # -- wire form ----------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, Skeleton):
+                v = v.to_dict()
+            elif isinstance(v, Quantizer):
+                v = dataclasses.asdict(v)
+            elif isinstance(v, tuple):
+                v = list(v)
+            d[f.name] = v
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> StreamConfig:
+        kw = dict(d)
+        kw["skeleton"] = Skeleton.from_dict(kw["skeleton"])
+        kw["quantizer"] = Quantizer(**kw["quantizer"])
+        kw["angle_quantizer"] = Quantizer(**kw["angle_quantizer"])
+        kw["offsets"] = tuple(kw["offsets"])
+        return cls(**kw)
+
+    def to_bytes(self) -> bytes:
+        """Versioned, compressed, CRC-protected serialisation (round-trips exactly)."""
+        body = zlib.compress(json.dumps(self.to_dict(), sort_keys=True).encode(), 9)
+        head = _MAGIC + struct.pack("<BI", _BLOB_VERSION, len(body))
+        blob = head + body
+        return blob + zlib.crc32(blob).to_bytes(4, "little")
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> StreamConfig:
+        if len(data) < 13:
+            raise FragmentError(f"config blob of {len(data)} bytes is truncated")
+        if data[:4] != _MAGIC:
+            raise FragmentError("config blob has a bad magic number")
+        if zlib.crc32(data[:-4]).to_bytes(4, "little") != data[-4:]:
+            raise FragmentError("config blob CRC mismatch")
+        version, n = struct.unpack_from("<BI", data, 4)
+        if version != _BLOB_VERSION:
+            raise FragmentError(f"config blob version {version} is not supported")
+        if 9 + n + 4 != len(data):
+            raise FragmentError("config blob length field disagrees with its size")
+        try:
+            d = json.loads(zlib.decompress(data[9 : 9 + n]))
+            return cls.from_dict(d)
+        except (ValueError, KeyError, TypeError, zlib.error) as e:
+            raise FragmentError(f"config blob does not decode: {e}") from None
+
+    @cached_property
+    def config_hash(self) -> int:
+        """32 bits of SHA-256 of the serialised config: identifies it on the wire."""
+        return int.from_bytes(hashlib.sha256(self.to_bytes()).digest()[:4], "little")
+
+    def describe(self) -> dict[str, Any]:
+        """Derived figures for reports: sizes, rate, latency."""
+        return {
+            "preset": self.name,
+            "strategy": self.strategy,
+            "keys_per_frame": self.n_keys,
+            "fragment_bytes": self.fragment_size,
+            "packets_per_frame": self.packets_per_frame,
+            "bytes_per_frame": self.bytes_per_frame,
+            "bytes_per_s": self.bytes_per_frame * self.fps,
+            "latency_frames": self.latency_frames,
+            "latency_s": self.latency_s,
+        }
+
+
+# -- presets ------------------------------------------------------------------------------
+
+FIXED16 = Quantizer("fixed", 16, -8.192, 8.192)
+
+
+def _presets() -> dict[str, dict[str, Any]]:
+    return {
+        # the paper's baselines: hierarchical FK keys as float32, no redundancy
+        "simple": {
+            "strategy": "simple",
+            "representation": "fk",
+            "interleaver": "none",
+            "window": 1,
+            "offsets": (),
+        },
+        "interleaved": {
+            "strategy": "interleaved",
+            "representation": "fk",
+            "interleaver": "random",
+            "window": 90,
+            "offsets": (),
+        },
+        # the paper: positions as float32, D_I = 90, D_L = 15, syndrome bits = data bits
+        "paper": {
+            "strategy": "ildpc",
+            "representation": "positions",
+            "interleaver": "random",
+            "window": 90,
+            "offsets": (15,),
+            "syndrome_bits": 96,
+            "check_bits": 0,
+        },
+        # equal bytes to `paper`: the syndrome replaced by a plain copy of frame t + D_L
+        "duplicate": {
+            "strategy": "duplicate",
+            "representation": "positions",
+            "interleaver": "random",
+            "window": 90,
+            "offsets": (15,),
+        },
+        # ours (see README: chosen from the simulator's measurements)
+        "default": {
+            "strategy": "ildpc",
+            "representation": "positions",
+            "interleaver": "spread",
+            "window": 90,
+            "offsets": (15, 45),
+            "syndrome_bits": 40,
+            "check_bits": 8,
+            "quantizer": FIXED16,
+        },
+        # interactive: <= 1 s of added delay
+        "interactive": {
+            "strategy": "ildpc",
+            "representation": "positions",
+            "interleaver": "spread",
+            "window": 12,
+            "offsets": (3, 8),
+            "syndrome_bits": 40,
+            "check_bits": 8,
+            "quantizer": FIXED16,
+        },
+    }
+
+
+PRESETS = tuple(_presets())
+
+
+def preset(name: str, skeleton: Skeleton, **overrides: Any) -> StreamConfig:
+    """A named preset on ``skeleton``; keyword overrides replace fields."""
+    table = _presets()
+    if name not in table:
+        raise ConfigError(f"unknown preset {name!r}; expected one of {', '.join(table)}")
+    kw = {**table[name], **overrides}
+    return StreamConfig(skeleton=skeleton, name=name, **kw)
+
+
+def fingerprint(values: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(values).tobytes()).hexdigest()[:16]

@@ -1,0 +1,360 @@
+"""The render side: packets in (with their arrival time), frames out at their deadline.
+
+The decoder keeps a ring of recent frames: received key values, which keys are known, and
+the redundancy (syndromes or copies) that arrived for each frame. At a frame's playout
+deadline it
+
+1. finds the frame's lost keys;
+2. for each lost key whose redundancy arrived, estimates it from the Bezier curve through the
+   known keys, turns the estimate and its expected error into bit LLRs, and runs the batched
+   LDPC decoder (``ildpc``), or takes the copy (``duplicate``); a decode that fails, fails its
+   check rows, or lands implausibly far from the estimate is discarded;
+3. adds every verified key back to the curve (later frames use it) and interpolates the rest;
+4. rebuilds the pose on the skeleton (IK for positions, FK for rotations).
+
+Time is passed in: ``push(packet, arrival)`` and ``pop(now)``. The playout clock is anchored
+on the earliest packet relative to its scheduled send time, so a frame plays
+``latency_frames / fps + margin`` after its capture.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..curves import find_neighbours, interpolate
+from ..errors import FragmentError
+from ..fragment import TYPE_DATA, extend_frame, extend_seq, parse_packet, split_fragments
+from ..skeleton import forward_kinematics
+from .config import KEY_HEAD, StreamConfig
+from .encoder import unpack_values
+from .keys import JointStatus
+
+FloatArray = NDArray[np.float64]
+WINDOW_BACK = 96  # frames of history the curves look at
+PLAUSIBLE_SIGMAS = 6.0
+
+
+@dataclass
+class OutputFrame:
+    """One decoded frame."""
+
+    index: int  # the sender's frame counter
+    positions: FloatArray  # (J, 3) global joint positions, metres
+    rotations: FloatArray  # (J, 3, 3) local rotations
+    root_translation: FloatArray  # (3,)
+    key_status: NDArray[np.int8]  # (K,) JointStatus per key
+    joint_status: NDArray[np.int8]  # (J,)
+    decode_ms: float = 0.0
+
+
+@dataclass
+class DecoderStats:
+    packets: int = 0
+    fragments: int = 0
+    duplicates: int = 0
+    late: int = 0
+    too_far: int = 0
+    rejected: Counter[str] = field(default_factory=Counter)
+    frames: int = 0
+    keys_lost: int = 0
+    keys_recovered: int = 0
+    keys_interpolated: int = 0
+    keys_held: int = 0
+    decode_attempts: int = 0
+    decode_failures: int = 0
+
+    @property
+    def packets_rejected(self) -> int:
+        return sum(self.rejected.values())
+
+
+class StreamDecoder:
+    """Decodes one session's data packets on ``config``.
+
+    Parameters
+    ----------
+    config : the stream config (from the carousel)
+    session_id : accept only this session's packets (``None``: the first one seen)
+    margin_s : extra playout delay for network jitter
+    """
+
+    def __init__(
+        self,
+        config: StreamConfig,
+        session_id: int | None = None,
+        margin_s: float = 0.1,
+        generation: int | None = None,
+    ) -> None:
+        self.config = config
+        self.session_id = session_id
+        self.generation = generation
+        self.margin_s = margin_s
+        self.stats = DecoderStats()
+        c = config
+        self.k = c.n_keys
+        look_ahead = c.latency_frames + 2
+        self.back = WINDOW_BACK
+        self.ahead = min(look_ahead, 4 * WINDOW_BACK)
+        self.ring = 1 << int(np.ceil(np.log2(self.back + look_ahead + 8)))
+        r, k = self.ring, self.k
+        n_off = len(c.offsets)
+        self._frame_of = np.full(r, -(1 << 62), dtype=np.int64)
+        self._vals = np.zeros((r, k, 3))
+        self._have = np.zeros((r, k), dtype=bool)
+        self._red = np.zeros((r, n_off, k, c.redundancy_bytes), dtype=np.uint8)
+        self._red_have = np.zeros((r, n_off, k), dtype=bool)
+        self._status = np.zeros((r, k), dtype=np.int8)
+        self._anchor: float | None = None
+        self._ref_frame: int | None = None
+        self._last_seq: int | None = None
+        self.next_out: int | None = None
+        self._last_out = np.zeros((k, 3))
+        self._have_last_out = False
+        self._wrap = c.layout.is_rotation()
+        q = c.quantizer
+        self._floor = np.where(self._wrap, 0.05, q.step if q.kind == "fixed" else 1e-4)
+        self._plan = c.layout.plan()
+        self._key_joint = np.array(c.layout.joints)
+        for code in c.codes:
+            code.warm_up()
+
+    # -- input --------------------------------------------------------------------------------
+    def push(self, data: bytes, arrival: float) -> bool:
+        """Take one packet; returns whether it was accepted. Never raises on bad input."""
+        try:
+            pkt = parse_packet(data)
+        except FragmentError as e:
+            self.stats.rejected[str(e).split(" (")[0][:40]] += 1
+            return False
+        if pkt.kind != TYPE_DATA:
+            return False
+        if self.session_id is None:
+            self.session_id = pkt.session
+        if pkt.session != self.session_id:
+            self.stats.rejected["other session"] += 1
+            return False
+        if self.generation is not None and pkt.generation != self.generation:
+            self.stats.rejected["other config generation"] += 1
+            return False
+        try:
+            frags = split_fragments(pkt, self.config.fragment_size)
+        except FragmentError:
+            self.stats.rejected["fragment size"] += 1
+            return False
+        raw = np.frombuffer(b"".join(frags), dtype=np.uint8).reshape(len(frags), -1)
+        key_ids = raw[:, 0].astype(np.int64)
+        if (key_ids >= self.k).any():
+            self.stats.rejected["key id out of range"] += 1
+            return False
+        t16 = raw[:, 1].astype(np.int64) | (raw[:, 2].astype(np.int64) << 8)
+        if (t16 != t16[0]).any():
+            self.stats.rejected["mixed key times"] += 1
+            return False
+        ref = self._ref_frame if self._ref_frame is not None else int(t16[0])
+        t = extend_frame(ref, int(t16[0]))
+        if t < 0:
+            self.stats.rejected["negative frame index"] += 1
+            return False
+        self._last_seq = extend_seq(self._last_seq, pkt.seq)
+        self.stats.packets += 1
+        # clock anchor: the least-delayed packet defines the offset to the sender's schedule
+        send_t = float(self.config.schedule.send_tick(t)) / self.config.fps
+        off = arrival - send_t
+        if self._anchor is None or off < self._anchor:
+            self._anchor = off
+        if self._ref_frame is None or t > self._ref_frame:
+            self._ref_frame = t
+        if self.next_out is None:
+            d = self.config.schedule.window
+            self.next_out = max(0, t - t % d)
+        if t < self.next_out - self.back:
+            self.stats.late += 1
+            return True
+        if t >= self.next_out + self.ring - self.back - 1:
+            self.stats.too_far += 1
+            return True
+        slot = self._slot(t)
+        vb = self.config.value_bytes
+        vals = unpack_values(self.config, key_ids, raw[:, KEY_HEAD : KEY_HEAD + vb])
+        new = ~self._have[slot, key_ids]
+        self.stats.duplicates += int((~new).sum())
+        self.stats.fragments += len(key_ids)
+        if t < self.next_out:
+            self.stats.late += 1
+        self._vals[slot, key_ids[new]] = vals[new]
+        self._have[slot, key_ids[new]] = True
+        self._status[slot, key_ids[new]] = JointStatus.RECEIVED
+        rb = self.config.redundancy_bytes
+        for i, d in enumerate(self.config.offsets):
+            if pkt.absent >> i & 1:
+                continue
+            tgt = t + d
+            if tgt >= self.next_out + self.ring - self.back - 1:
+                continue
+            s2 = self._slot(tgt)
+            lo = KEY_HEAD + vb + i * rb
+            self._red[s2, i, key_ids] = raw[:, lo : lo + rb]
+            self._red_have[s2, i, key_ids] = True
+        return True
+
+    def _slot(self, t: int) -> int:
+        s = t % self.ring
+        if self._frame_of[s] != t:
+            self._frame_of[s] = t
+            self._have[s] = False
+            self._red_have[s] = False
+            self._status[s] = 0
+        return s
+
+    # -- output -------------------------------------------------------------------------------
+    def deadline(self, t: int) -> float | None:
+        """When frame ``t`` is due, on the caller's clock (``None`` before any packet)."""
+        if self._anchor is None:
+            return None
+        return self._anchor + (t + self.config.latency_frames) / self.config.fps + self.margin_s
+
+    def pop(self, now: float) -> list[OutputFrame]:
+        """Every frame whose deadline has passed, in order."""
+        out = []
+        while self.next_out is not None:
+            dl = self.deadline(self.next_out)
+            if dl is None or dl > now:
+                break
+            out.append(self._decode_frame(self.next_out))
+            self.next_out += 1
+        return out
+
+    def flush(self, up_to: int) -> list[OutputFrame]:
+        """Decode every frame below ``up_to`` regardless of the clock (end of a recording)."""
+        out = []
+        while self.next_out is not None and self.next_out < up_to:
+            out.append(self._decode_frame(self.next_out))
+            self.next_out += 1
+        return out
+
+    def _window(self, t: int) -> tuple[NDArray[np.bool_], FloatArray, int]:
+        frames = np.arange(t - self.back, t + self.ahead + 1)
+        slots = frames % self.ring
+        valid = self._frame_of[slots] == frames
+        have = self._have[slots] & valid[:, None]
+        return have, self._vals[slots], self.back
+
+    def _decode_frame(self, t: int) -> OutputFrame:
+        t0 = _time.perf_counter()
+        c = self.config
+        slot = self._slot(t)
+        have_t = self._have[slot].copy()
+        lost = np.flatnonzero(~have_t)
+        self.stats.frames += 1
+        self.stats.keys_lost += len(lost)
+        if len(lost) and c.offsets:
+            self._recover(t, slot, lost)
+            have_t = self._have[slot].copy()
+            lost = np.flatnonzero(~have_t)
+        keys = self._vals[slot].copy()
+        status = self._status[slot].copy()
+        if len(lost):
+            have, vals, center = self._window(t)
+            nb = find_neighbours(have, vals, center, lost)
+            est, _, held = interpolate(nb, self._wrap[lost], self._floor[lost][:, None])
+            none = np.isnan(est).any(axis=1)
+            if none.any():
+                est[none] = self._last_out[lost[none]] if self._have_last_out else 0.0
+                if not self._have_last_out:
+                    est[none] = self._rest_keys()[lost[none]]
+            keys[lost] = est
+            st = np.where(held | none, JointStatus.HELD, JointStatus.INTERPOLATED)
+            status[lost] = st
+            self.stats.keys_held += int((held | none).sum())
+            self.stats.keys_interpolated += int((~(held | none)).sum())
+        self._last_out = keys
+        self._have_last_out = True
+        motion = c.layout.frames_from_keys(keys[None], c.fps, self._plan)
+        pos, _ = forward_kinematics(motion)
+        jstat = self._joint_status(status)
+        ms = (_time.perf_counter() - t0) * 1e3
+        return OutputFrame(
+            t, pos[0], motion.rotations[0], motion.translations[0, 0], status, jstat, ms
+        )
+
+    def _rest_keys(self) -> FloatArray:
+        """Key values of the rest pose, for keys never seen at all (start of a stream)."""
+        from ..skeleton import Motion
+
+        sk = self.config.skeleton
+        rest = Motion(
+            sk,
+            self.config.fps,
+            np.broadcast_to(np.eye(3), (1, sk.n_joints, 3, 3)).copy(),
+            sk.offsets[None].copy(),
+            None,
+        )
+        return self.config.layout.keys_from_motion(rest)[0]
+
+    def _joint_status(self, key_status: NDArray[np.int8]) -> NDArray[np.int8]:
+        sk = self.config.skeleton
+        out = np.full(sk.n_joints, -1, dtype=np.int8)
+        np.maximum.at(out, self._key_joint, key_status)
+        for j, p in enumerate(sk.parents):
+            if out[j] < 0:
+                out[j] = out[p] if p >= 0 else JointStatus.HELD
+        return out
+
+    def _recover(self, t: int, slot: int, lost: NDArray[np.int64]) -> None:
+        c = self.config
+        red_have = self._red_have[slot][:, lost]  # (n_off, L)
+        usable = red_have.any(axis=0)
+        if not usable.any():
+            return
+        cand = lost[usable]
+        if c.strategy == "duplicate":
+            for i in range(len(c.offsets)):
+                rows = cand[self._red_have[slot, i, cand] & ~self._have[slot, cand]]
+                if len(rows):
+                    vals = unpack_values(c, rows, self._red[slot, i, rows])
+                    self._accept(slot, rows, vals)
+            return
+        have, vals, center = self._window(t)
+        nb = find_neighbours(have, vals, center, cand)
+        est, sigma, _ = interpolate(nb, self._wrap[cand], self._floor[cand][:, None])
+        ok_est = ~np.isnan(est).any(axis=1)
+        # without any neighbour the prior is the quantiser's whole range: still decodable
+        # when the syndrome is long enough, so use the range's centre with a huge sigma
+        q = c.quantizer
+        wide = (q.hi - q.lo) if q.kind == "fixed" else 10.0
+        est = np.where(ok_est[:, None], est, 0.0)
+        sigma = np.where(ok_est[:, None], sigma, wide)
+        sigma = np.maximum(sigma, self._floor[cand][:, None])
+        llr = q.llrs(est, sigma)
+        # group the keys by which offsets' syndromes arrived: one batched decode per group
+        for i, code in enumerate(c.codes):
+            sel = self._red_have[slot, i, cand] & ~self._have[slot, cand]
+            if not sel.any():
+                continue
+            rows = np.flatnonzero(sel)
+            z = np.unpackbits(self._red[slot, i, cand[rows]], axis=1)[:, : code.m]
+            res = code.decode(llr[rows], z)
+            self.stats.decode_attempts += len(rows)
+            good = res.ok
+            with np.errstate(invalid="ignore", over="ignore"):
+                decoded = q.from_bits(res.bits)
+            good &= np.isfinite(decoded).all(axis=1)
+            if code.rank < code.k:
+                # the syndrome leaves k - rank bits free: a wrong solution is possible, and it
+                # lands far from the estimate far more often than the right one does
+                err = np.abs(decoded - est[rows])
+                good &= np.all(err <= PLAUSIBLE_SIGMAS * sigma[rows] + 2 * q.step, axis=1)
+            self.stats.decode_failures += int((~good).sum())
+            if good.any():
+                self._accept(slot, cand[rows[good]], decoded[good])
+
+    def _accept(self, slot: int, rows: NDArray[np.int64], vals: FloatArray) -> None:
+        self._vals[slot, rows] = vals
+        self._have[slot, rows] = True
+        self._status[slot, rows] = JointStatus.RECOVERED
+        self.stats.keys_recovered += len(rows)

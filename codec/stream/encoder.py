@@ -1,0 +1,185 @@
+"""The capture side: frames in, packets out."""
+
+from __future__ import annotations
+
+import secrets
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import ConfigError
+from ..fragment import TYPE_CONFIG, TYPE_DATA, build_packet, config_segments
+from .config import StreamConfig
+from .keys import KeyType
+
+FloatArray = NDArray[np.float64]
+
+
+def pack_values(
+    config: StreamConfig, keys: FloatArray
+) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+    """Key values ``(K, 3)`` -> (wire bytes ``(K, value_bytes)``, data bits ``(K, k)``).
+
+    TRANSLATION keys use ``config.quantizer``; ROTATION keys ``config.angle_quantizer``.
+    """
+    rot = config.layout.is_rotation()
+    vb = config.value_bytes
+    nbits = vb * 8
+    bits = np.zeros((keys.shape[0], nbits), dtype=np.uint8)
+    tq, aq = config.quantizer, config.angle_quantizer
+    if (~rot).any():
+        b = tq.to_bits(keys[~rot])
+        bits[~rot, : b.shape[1]] = b
+    if rot.any():
+        b = aq.to_bits(keys[rot])
+        bits[rot, : b.shape[1]] = b
+    return np.packbits(bits, axis=1), bits[:, : config.key_bits]
+
+
+def unpack_values(
+    config: StreamConfig, key_ids: NDArray[np.int64], raw: NDArray[np.uint8]
+) -> FloatArray:
+    """Inverse of :func:`pack_values` for fragments of keys ``key_ids``."""
+    bits = np.unpackbits(raw, axis=1)
+    rot = config.layout.is_rotation()[key_ids]
+    out = np.empty((len(key_ids), 3))
+    tq, aq = config.quantizer, config.angle_quantizer
+    if (~rot).any():
+        out[~rot] = tq.from_bits(bits[~rot, : 3 * tq.bits])
+    if rot.any():
+        out[rot] = aq.from_bits(bits[rot, : 3 * aq.bits])
+    return out
+
+
+class StreamEncoder:
+    """Turns frames into packets, one frame period at a time.
+
+    Call :meth:`push` once per captured frame (its key values, ``(K, 3)``); it returns the
+    packets due at that frame period, which belong to an earlier frame whenever interleaving
+    or redundancy offsets delay the stream. :meth:`flush` drains the rest at the end.
+    """
+
+    def __init__(
+        self, config: StreamConfig, session_id: int | None = None, generation: int = 0
+    ) -> None:
+        self.config = config
+        self.session_id = secrets.randbits(32) if session_id is None else session_id & 0xFFFFFFFF
+        self.generation = generation & 0xFF
+        self.seq = 0
+        self.n_pushed = 0
+        self._tick = 0
+        k = config.n_keys
+        # a frame waits up to 2 D_I + D_L ticks between capture and send
+        self._ring = 1 << int(np.ceil(np.log2(2 * config.window + config.lead + 2)))
+        self._values = np.zeros((self._ring, k, config.value_bytes), dtype=np.uint8)
+        self._red = np.zeros(
+            (self._ring, len(config.offsets), k, config.redundancy_bytes), dtype=np.uint8
+        )
+        self._key_ids = np.arange(k, dtype=np.uint8)
+        self.ended_at: int | None = None
+
+    # -- config carousel -----------------------------------------------------------------------
+    def config_packets(self) -> list[bytes]:
+        """The config, segmented into CONFIG packets, for the carousel."""
+        c = self.config
+        payload_room = c.max_packet_size - 13
+        out = []
+        for i, seg in enumerate(config_segments(c.to_bytes(), c.config_hash, payload_room)):
+            out.append(
+                build_packet(
+                    TYPE_CONFIG, self.session_id, self._next_seq(), self.generation, i, seg
+                )
+            )
+        return out
+
+    # -- data -----------------------------------------------------------------------------------
+    def push(self, keys: FloatArray) -> list[bytes]:
+        """Add the next captured frame; returns the packets due now."""
+        c = self.config
+        keys = np.asarray(keys, dtype=np.float64)
+        if keys.shape != (c.n_keys, 3):
+            raise ConfigError(f"a frame has {c.n_keys} keys of 3 values, got shape {keys.shape}")
+        if not np.all(np.isfinite(keys)):
+            raise ConfigError(f"frame {self.n_pushed} holds NaN or infinite values")
+        t = self.n_pushed
+        slot = t % self._ring
+        raw, bits = pack_values(c, keys)
+        self._values[slot] = raw
+        # redundancy that protects frame t rides with frame t - D_L; computed once, here
+        for i, d in enumerate(c.offsets):
+            if t - d < 0:
+                continue
+            dst = (t - d) % self._ring
+            if c.strategy == "ildpc":
+                z = c.codes[i].syndrome(bits)
+                self._red[dst, i] = np.packbits(z, axis=1)
+            else:
+                self._red[dst, i] = raw
+        self.n_pushed += 1
+        out = self._packets_for_tick(self._tick)
+        self._tick += 1
+        return out
+
+    def flush(self) -> list[bytes]:
+        """Packets still owed after the last frame (the rest of the last block)."""
+        out: list[bytes] = []
+        self.ended_at = self.n_pushed
+        c = self.config
+        tail = np.arange(max(0, self.n_pushed - 2 * c.window - c.lead), self.n_pushed)
+        end = int(c.schedule.send_tick(tail).max()) if len(tail) else self._tick
+        while self._tick <= end:
+            out += self._packets_for_tick(self._tick)
+            self._tick += 1
+        return out
+
+    def packets_for_tick_count(self) -> int:
+        return self._tick
+
+    def _packets_for_tick(self, tick: int) -> list[bytes]:
+        c = self.config
+        f = c.schedule.frame_at_tick(tick)
+        if f is None or f >= self.n_pushed:
+            return []
+        slot = f % self._ring
+        parts = [
+            self._key_ids[:, None],
+            np.full((c.n_keys, 2), 0, dtype=np.uint8),
+            self._values[slot],
+        ]
+        t16 = f & 0xFFFF
+        parts[1][:, 0] = t16 & 0xFF
+        parts[1][:, 1] = t16 >> 8
+        absent = 0
+        for i, d in enumerate(c.offsets):
+            red = self._red[slot, i]
+            if f + d >= self.n_pushed:
+                # frame t + D_L was never captured (the stream ended): zeros, flagged absent
+                red = np.zeros_like(red)
+                absent |= 1 << i
+            parts.append(red)
+        frags = np.concatenate(parts, axis=1)
+        out = []
+        per = c.keys_per_packet
+        for start in range(0, c.n_keys, per):
+            chunk = frags[start : start + per]
+            out.append(
+                build_packet(
+                    TYPE_DATA,
+                    self.session_id,
+                    self._next_seq(),
+                    self.generation,
+                    len(chunk),
+                    chunk.tobytes(),
+                    absent,
+                )
+            )
+        return out
+
+    def _next_seq(self) -> int:
+        s = self.seq
+        self.seq = (self.seq + 1) & 0xFFFF
+        return s
+
+
+def key_type_names(config: StreamConfig) -> list[str]:
+    return [KeyType(t).name for t in config.layout.types]
