@@ -65,11 +65,11 @@ def find_neighbours(
     h = have[:, cols]
     before = h[:center][::-1]
     after = h[center + 1 :]
-    cb = np.cumsum(before, axis=0)
-    ca = np.cumsum(after, axis=0)
+    cb = np.cumsum(before, axis=0, dtype=np.int64)
+    ca = np.cumsum(after, axis=0, dtype=np.int64)
     n = len(cols)
 
-    def pick(c: NDArray[np.int64], k: int) -> tuple[IntArray, NDArray[np.bool_]]:
+    def pick(c: NDArray[np.integer], k: int) -> tuple[IntArray, NDArray[np.bool_]]:
         if c.shape[0] == 0:
             return np.zeros(n, dtype=np.int64), np.zeros(n, dtype=bool)
         ok = c[-1] >= k

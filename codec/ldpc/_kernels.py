@@ -494,3 +494,102 @@ def _float32_llrs(x_hat, sigma, clip, out):
             _side_bit_masses(max(-hi, 0.0), -lo, -1.0, mu, s, p0, p1)
         for j in range(31):
             out[i, 31 - j] = _llr(p0[j], p1[j], clip)
+
+
+@jit
+def _decode_batch(
+    chk_ptr,
+    chk_var,
+    var_ptr,
+    var_edge,
+    cols,
+    dense_ptr,
+    dense_var,
+    llr,
+    z,
+    max_iter,
+    method,
+    param,
+    patience,
+    use_osd,
+    osd_first_margin,
+    bits_out,
+    status_out,
+    iters_out,
+):
+    """BP, then OSD-0 where BP fails, then the dense check rows, for every block: one call.
+
+    With ``osd_first_margin >= 0`` and at most 64 sparse checks, a block with at most
+    ``m_sparse - osd_first_margin`` unsure bits (``|LLR| < 1``) tries OSD-0 first and keeps its
+    answer if the check rows agree.
+
+    ``z (B, m)`` holds the sparse syndrome followed by the check-row bits; ``dense_ptr`` and
+    ``dense_var`` list the check rows like ``chk_ptr``/``chk_var``. ``status_out`` takes the
+    values of :class:`codec.ldpc.code.Status` (0 BP, 1 OSD, 2 failed, 3 rejected).
+    """
+    b_count, k = llr.shape
+    m_sparse = chk_ptr.shape[0] - 1
+    n_check = dense_ptr.shape[0] - 1
+    post = np.empty((1, k))
+    ok = np.zeros(1, dtype=np.bool_)
+    it1 = np.zeros(1, dtype=np.int32)
+    rel = np.empty(k)
+    hard = np.empty(k, dtype=np.uint8)
+    for b in range(b_count):
+        zs = z[b : b + 1, :m_sparse]
+        for v in range(k):
+            rel[v] = abs(llr[b, v])
+            hard[v] = 1 if llr[b, v] < 0 else 0
+        status_out[b] = 2
+        iters_out[b] = 0
+        # Erasure-like prior (fewer unsure bits than checks): OSD-0 alone solves it exactly
+        # and costs less than BP iterations that would stall; BP runs only if it fails.
+        if use_osd and osd_first_margin >= 0:
+            unsure = 0
+            for v in range(k):
+                if rel[v] < 1.0:
+                    unsure += 1
+            # only where the elimination fits one 64-bit word per column (m <= 64): there it
+            # costs a few microseconds, less than the BP iterations an erasure-like prior
+            # stalls in; a longer syndrome (the paper's m = k = 96) lets BP converge quickly
+            if cols.shape[1] == 1 and unsure + osd_first_margin <= m_sparse:
+                if _osd0(chk_ptr, chk_var, cols, rel, hard, zs[0], bits_out[b]):
+                    if _check_rows_ok(dense_ptr, dense_var, bits_out[b], z[b], m_sparse, n_check):
+                        status_out[b] = 1
+                        continue
+        _bp_decode(
+            chk_ptr,
+            chk_var,
+            var_ptr,
+            var_edge,
+            llr[b : b + 1],
+            zs,
+            max_iter,
+            method,
+            param,
+            patience,
+            bits_out[b : b + 1],
+            post,
+            it1,
+            ok,
+        )
+        iters_out[b] = it1[0]
+        if ok[0]:
+            status_out[b] = 0
+        elif use_osd and _osd0(chk_ptr, chk_var, cols, rel, hard, zs[0], bits_out[b]):
+            status_out[b] = 1
+        if status_out[b] <= 1 and not _check_rows_ok(
+            dense_ptr, dense_var, bits_out[b], z[b], m_sparse, n_check
+        ):
+            status_out[b] = 3
+
+
+@jit
+def _check_rows_ok(dense_ptr, dense_var, bits, zb, m_sparse, n_check):
+    for c in range(n_check):
+        acc = 0
+        for e in range(dense_ptr[c], dense_ptr[c + 1]):
+            acc ^= bits[dense_var[e]]
+        if acc != zb[m_sparse + c]:
+            return False
+    return True

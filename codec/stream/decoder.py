@@ -322,11 +322,11 @@ class StreamDecoder:
         have, vals, center = self._window(t)
         nb = find_neighbours(have, vals, center, cand)
         est, sigma, _ = interpolate(nb, self._wrap[cand], self._floor[cand][:, None])
-        ok_est = ~np.isnan(est).any(axis=1)
+        ok_est: NDArray[np.bool_] = np.asarray(~np.isnan(est).any(axis=1))
         # without any neighbour the prior is the quantiser's whole range: still decodable
         # when the syndrome is long enough, so use the range's centre with a huge sigma
         q = c.quantizer
-        wide = (q.hi - q.lo) if q.kind == "fixed" else 10.0
+        wide = (q.hi - q.lo) if q.kind == "fixed" else 2.0
         est = np.where(ok_est[:, None], est, 0.0)
         sigma = np.where(ok_est[:, None], sigma, wide)
         sigma = np.maximum(sigma, self._floor[cand][:, None])
@@ -340,7 +340,7 @@ class StreamDecoder:
             z = np.unpackbits(self._red[slot, i, cand[rows]], axis=1)[:, : code.m]
             res = code.decode(llr[rows], z)
             self.stats.decode_attempts += len(rows)
-            good = res.ok
+            good = np.asarray(res.ok, dtype=bool).copy()
             with np.errstate(invalid="ignore", over="ignore"):
                 decoded = q.from_bits(res.bits)
             good &= np.isfinite(decoded).all(axis=1)
