@@ -28,11 +28,9 @@ from numpy.typing import NDArray
 from .errors import ConfigError
 from .rotations import (
     euler_to_matrix,
-    kabsch,
     matrix_to_euler,
     matrix_to_quat,
     quat_to_matrix,
-    rotation_between,
     slerp,
 )
 
@@ -237,6 +235,31 @@ class IkPlan:
     target_offsets: tuple[FloatArray, ...]
     planar: tuple[bool, ...]
 
+    def arrays(self, skeleton: Skeleton) -> tuple[NDArray[np.int64], ...]:
+        """Flat arrays for the IK kernel: parents, rotates, planar, target pointers,
+        target joints, target offsets."""
+        cached = self.__dict__.get("_arrays")
+        if cached is not None:
+            return cached  # type: ignore[no-any-return]
+        ptr = np.zeros(len(self.targets) + 1, dtype=np.int64)
+        np.cumsum([len(t) for t in self.targets], out=ptr[1:])
+        idx = np.array([c for t in self.targets for c in t], dtype=np.int64)
+        off = (
+            np.concatenate([o for o in self.target_offsets if len(o)])
+            if ptr[-1]
+            else np.zeros((0, 3))
+        )
+        out = (
+            np.array(skeleton.parents, dtype=np.int64),
+            np.array([bool(skeleton.rotation_order(j)) for j in range(skeleton.n_joints)]),
+            np.array(self.planar, dtype=np.bool_),
+            ptr,
+            idx,
+            np.ascontiguousarray(off, dtype=np.float64),
+        )
+        object.__setattr__(self, "_arrays", out)
+        return out
+
 
 def ik_plan(skeleton: Skeleton) -> IkPlan:
     """Work out which descendants fix each joint's rotation (see the module docstring)."""
@@ -286,34 +309,18 @@ def inverse_kinematics(
     not recovered. ``root_rotation (F, 3, 3)``, when given, sets the root's orientation (for
     skeletons whose root children do not span a plane).
     """
+    from ._ik_kernels import _ik
+
     plan = plan or ik_plan(skeleton)
-    p = np.asarray(global_positions, dtype=np.float64)
+    p = np.ascontiguousarray(global_positions, dtype=np.float64)
     f, j_count = p.shape[:2]
     if j_count != skeleton.n_joints:
         raise ConfigError(f"positions have {j_count} joints, skeleton has {skeleton.n_joints}")
-    glob = np.empty((f, j_count, 3, 3))
+    arrays = plan.arrays(skeleton)
     local = np.empty((f, j_count, 3, 3))
-    eye = np.eye(3)
-    for j, par in enumerate(skeleton.parents):
-        parent_rot = glob[:, par] if par >= 0 else np.broadcast_to(eye, (f, 3, 3))
-        tg = plan.targets[j]
-        if par < 0 and root_rotation is not None:
-            local[:, j] = root_rotation
-        elif not skeleton.rotation_order(j) or not tg:
-            local[:, j] = eye
-        else:
-            dst = p[:, list(tg)] - p[:, j : j + 1]  # (F, n, 3) global directions
-            if plan.planar[j]:
-                w = 1.0 / np.maximum(np.linalg.norm(plan.target_offsets[j], axis=1), 1e-9)
-                g = kabsch(plan.target_offsets[j], dst, w)
-                local[:, j] = np.swapaxes(parent_rot, -1, -2) @ g
-            else:
-                # Direction to the (first) child, in the parent's frame.
-                d_par = np.einsum("fba,fb->fa", parent_rot, dst[:, 0])
-                local[:, j] = rotation_between(
-                    np.broadcast_to(plan.target_offsets[j][0], d_par.shape), d_par
-                )
-        glob[:, j] = parent_rot @ local[:, j]
+    use_root = root_rotation is not None
+    rr = np.ascontiguousarray(root_rotation, dtype=np.float64) if use_root else np.zeros((1, 3, 3))
+    _ik(p, arrays[0], arrays[1], arrays[2], arrays[3], arrays[4], arrays[5], rr, use_root, local)
     trans = np.broadcast_to(skeleton.offsets, (f, j_count, 3)).copy()
     trans[:, 0] = p[:, 0]
     return Motion(skeleton, fps, local, trans, None, "ik")

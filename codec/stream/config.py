@@ -293,26 +293,28 @@ def _presets() -> dict[str, dict[str, Any]]:
             "window": 90,
             "offsets": (15,),
         },
-        # ours (see README: chosen from the simulator's measurements)
+        # ours (see README: chosen from the simulator's measurements): 16-bit Gray positions
+        # (half the paper's value bytes), two syndromes of m = k = 48 bits at offsets 20 and
+        # 60, a spread interleaver over 120 frames. Same bytes per frame as `paper`.
         "default": {
             "strategy": "ildpc",
             "representation": "positions",
             "interleaver": "spread",
-            "window": 90,
-            "offsets": (15, 45),
-            "syndrome_bits": 40,
-            "check_bits": 8,
+            "window": 120,
+            "offsets": (20, 60),
+            "syndrome_bits": 48,
+            "check_bits": 0,
             "quantizer": FIXED16,
         },
-        # interactive: <= 1 s of added delay
+        # interactive: under 1 s of added delay (2 D_I + D_L - 1 = 29 frames at 30 fps)
         "interactive": {
             "strategy": "ildpc",
             "representation": "positions",
             "interleaver": "spread",
             "window": 12,
-            "offsets": (3, 8),
-            "syndrome_bits": 40,
-            "check_bits": 8,
+            "offsets": (3, 6),
+            "syndrome_bits": 48,
+            "check_bits": 0,
             "quantizer": FIXED16,
         },
     }

@@ -49,6 +49,7 @@ class OutputFrame:
     root_translation: FloatArray  # (3,)
     key_status: NDArray[np.int8]  # (K,) JointStatus per key
     joint_status: NDArray[np.int8]  # (J,)
+    keys: FloatArray  # (K, 3) the decoded key values
     decode_ms: float = 0.0
 
 
@@ -81,6 +82,9 @@ class StreamDecoder:
     config : the stream config (from the carousel)
     session_id : accept only this session's packets (``None``: the first one seen)
     margin_s : extra playout delay for network jitter
+    generation : accept only this config generation (``None``: any)
+    start_frame : the first frame to output, when known; otherwise the start of the block of
+        the first packet that arrives
     """
 
     def __init__(
@@ -89,6 +93,7 @@ class StreamDecoder:
         session_id: int | None = None,
         margin_s: float = 0.1,
         generation: int | None = None,
+        start_frame: int | None = None,
     ) -> None:
         self.config = config
         self.session_id = session_id
@@ -112,7 +117,9 @@ class StreamDecoder:
         self._anchor: float | None = None
         self._ref_frame: int | None = None
         self._last_seq: int | None = None
-        self.next_out: int | None = None
+        # the first frame to output: given when the stream's start is known (a recording, the
+        # simulator), else the start of the block of the first packet seen (a late join)
+        self.next_out: int | None = start_frame
         self._last_out = np.zeros((k, 3))
         self._have_last_out = False
         self._wrap = c.layout.is_rotation()
@@ -279,7 +286,7 @@ class StreamDecoder:
         jstat = self._joint_status(status)
         ms = (_time.perf_counter() - t0) * 1e3
         return OutputFrame(
-            t, pos[0], motion.rotations[0], motion.translations[0, 0], status, jstat, ms
+            t, pos[0], motion.rotations[0], motion.translations[0, 0], status, jstat, keys, ms
         )
 
     def _rest_keys(self) -> FloatArray:
@@ -323,14 +330,13 @@ class StreamDecoder:
         nb = find_neighbours(have, vals, center, cand)
         est, sigma, _ = interpolate(nb, self._wrap[cand], self._floor[cand][:, None])
         ok_est: NDArray[np.bool_] = np.asarray(~np.isnan(est).any(axis=1))
-        # without any neighbour the prior is the quantiser's whole range: still decodable
-        # when the syndrome is long enough, so use the range's centre with a huge sigma
         q = c.quantizer
-        wide = (q.hi - q.lo) if q.kind == "fixed" else 2.0
         est = np.where(ok_est[:, None], est, 0.0)
-        sigma = np.where(ok_est[:, None], sigma, wide)
-        sigma = np.maximum(sigma, self._floor[cand][:, None])
+        sigma = np.maximum(np.where(ok_est[:, None], sigma, 1.0), self._floor[cand][:, None])
         llr = q.llrs(est, sigma)
+        # no neighbour at all: the prior is flat over the range, every bit is 50/50 (LLR 0);
+        # a syndrome as long as the data still pins the key down
+        llr[~ok_est] = 0.0
         # group the keys by which offsets' syndromes arrived: one batched decode per group
         for i, code in enumerate(c.codes):
             sel = self._red_have[slot, i, cand] & ~self._have[slot, cand]

@@ -1,0 +1,123 @@
+"""Numba kernel for :func:`codec.skeleton.inverse_kinematics` (private; arrays only)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._jit import jit
+
+
+@jit
+def _swing(a, b, out):
+    """Smallest rotation taking direction ``a`` to direction ``b`` (3-vectors) into ``out``."""
+    na = np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    nb = np.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
+    if na < 1e-300 or nb < 1e-300:
+        out[:, :] = 0.0
+        out[0, 0] = out[1, 1] = out[2, 2] = 1.0
+        return
+    ax, ay, az = a[0] / na, a[1] / na, a[2] / na
+    bx, by, bz = b[0] / nb, b[1] / nb, b[2] / nb
+    vx, vy, vz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    c = ax * bx + ay * by + az * bz
+    if c < -1.0 + 1e-12:
+        # half turn about an axis perpendicular to a
+        if abs(ax) < 0.9:
+            hx, hy, hz = 1.0, 0.0, 0.0
+        else:
+            hx, hy, hz = 0.0, 1.0, 0.0
+        px, py, pz = ay * hz - az * hy, az * hx - ax * hz, ax * hy - ay * hx
+        n = np.sqrt(px * px + py * py + pz * pz)
+        p = (px / n, py / n, pz / n)
+        for i in range(3):
+            for j in range(3):
+                out[i, j] = 2.0 * p[i] * p[j] - (1.0 if i == j else 0.0)
+        return
+    k = 1.0 / (1.0 + c)
+    out[0, 0] = 1.0 - (vy * vy + vz * vz) * k
+    out[0, 1] = -vz + vx * vy * k
+    out[0, 2] = vy + vx * vz * k
+    out[1, 0] = vz + vx * vy * k
+    out[1, 1] = 1.0 - (vx * vx + vz * vz) * k
+    out[1, 2] = -vx + vy * vz * k
+    out[2, 0] = -vy + vx * vz * k
+    out[2, 1] = vx + vy * vz * k
+    out[2, 2] = 1.0 - (vx * vx + vy * vy) * k
+
+
+@jit
+def _ik(pos, parents, rotates, planar, tgt_ptr, tgt_idx, tgt_off, root_rot, use_root_rot, local):
+    """Local rotations ``local (F, J, 3, 3)`` reproducing global positions ``pos (F, J, 3)``.
+
+    ``tgt_ptr/tgt_idx/tgt_off`` list, per joint, the descendants that pin its rotation and
+    their rest offsets in its frame (see ``codec.skeleton.ik_plan``).
+    """
+    f_count, j_count = pos.shape[0], pos.shape[1]
+    glob = np.empty((j_count, 3, 3))
+    h = np.empty((3, 3))
+    d = np.empty(3)
+    dp = np.empty(3)
+    r = np.empty((3, 3))
+    for f in range(f_count):
+        for j in range(j_count):
+            p = parents[j]
+            t0, t1 = tgt_ptr[j], tgt_ptr[j + 1]
+            loc = local[f, j]
+            if p < 0 and use_root_rot:
+                loc[:, :] = root_rot[f]
+            elif not rotates[j] or t1 == t0:
+                loc[:, :] = 0.0
+                loc[0, 0] = loc[1, 1] = loc[2, 2] = 1.0
+            elif planar[j]:
+                # weighted Procrustes (Kabsch): global rotation g with g @ off ~ (pos_c - pos_j)
+                h[:, :] = 0.0
+                for t in range(t0, t1):
+                    c = tgt_idx[t]
+                    w = 1.0 / max(
+                        np.sqrt(tgt_off[t, 0] ** 2 + tgt_off[t, 1] ** 2 + tgt_off[t, 2] ** 2), 1e-9
+                    )
+                    for a in range(3):
+                        d[a] = pos[f, c, a] - pos[f, j, a]
+                    for a in range(3):
+                        for b in range(3):
+                            h[a, b] += w * tgt_off[t, a] * d[b]
+                u, _, vt = np.linalg.svd(h)
+                # g = V diag(1, 1, det(V U^T)) U^T
+                v = vt.T
+                det = np.linalg.det(v @ u.T)
+                for a in range(3):
+                    for b in range(3):
+                        acc = 0.0
+                        for k in range(3):
+                            s = -1.0 if (k == 2 and det < 0) else 1.0
+                            acc += v[a, k] * s * u[b, k]
+                        r[a, b] = acc
+                # local = parent_glob^T @ g
+                if p >= 0:
+                    for a in range(3):
+                        for b in range(3):
+                            acc = 0.0
+                            for k in range(3):
+                                acc += glob[p, k, a] * r[k, b]
+                            loc[a, b] = acc
+                else:
+                    loc[:, :] = r
+            else:
+                c = tgt_idx[t0]
+                for a in range(3):
+                    d[a] = pos[f, c, a] - pos[f, j, a]
+                if p >= 0:
+                    for a in range(3):
+                        dp[a] = glob[p, 0, a] * d[0] + glob[p, 1, a] * d[1] + glob[p, 2, a] * d[2]
+                else:
+                    dp[:] = d
+                _swing(tgt_off[t0], dp, loc)
+            if p >= 0:
+                for a in range(3):
+                    for b in range(3):
+                        acc = 0.0
+                        for k in range(3):
+                            acc += glob[p, a, k] * loc[k, b]
+                        glob[j, a, b] = acc
+            else:
+                glob[j] = loc
