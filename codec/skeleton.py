@@ -21,6 +21,7 @@ the known skeleton, which also restores its bone lengths:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -235,12 +236,12 @@ class IkPlan:
     target_offsets: tuple[FloatArray, ...]
     planar: tuple[bool, ...]
 
-    def arrays(self, skeleton: Skeleton) -> tuple[NDArray[np.int64], ...]:
+    def arrays(self, skeleton: Skeleton) -> tuple[NDArray[Any], ...]:
         """Flat arrays for the IK kernel: parents, rotates, planar, target pointers,
         target joints, target offsets."""
         cached = self.__dict__.get("_arrays")
         if cached is not None:
-            return cached  # type: ignore[no-any-return]
+            return cached
         ptr = np.zeros(len(self.targets) + 1, dtype=np.int64)
         np.cumsum([len(t) for t in self.targets], out=ptr[1:])
         idx = np.array([c for t in self.targets for c in t], dtype=np.int64)
