@@ -255,7 +255,8 @@ class StreamConfig:
 
 # -- presets ------------------------------------------------------------------------------
 
-FIXED16 = Quantizer("fixed", 16, -8.192, 8.192)
+# +-16.384 m in 0.5 mm steps: a large capture volume (or a 10 s walk from the origin) fits
+FIXED16 = Quantizer("fixed", 16, -16.384, 16.384)
 
 
 def _presets() -> dict[str, dict[str, Any]]:

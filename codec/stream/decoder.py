@@ -177,8 +177,16 @@ class StreamDecoder:
         if self._ref_frame is None or t > self._ref_frame:
             self._ref_frame = t
         if self.next_out is None:
+            # a late join: start at the block of the first packet, but never at a frame whose
+            # deadline has already passed (those are skipped, not played late)
             d = self.config.schedule.window
-            self.next_out = max(0, t - t % d)
+            first_due = int(
+                np.ceil(
+                    (arrival - self._anchor - self.margin_s) * self.config.fps
+                    - self.config.latency_frames
+                )
+            )
+            self.next_out = max(0, t - t % d, first_due)
         if t < self.next_out - self.back:
             self.stats.late += 1
             return True

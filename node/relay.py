@@ -1,0 +1,81 @@
+"""``mocap-node relay``: forwards packets between two transports through a lossy link model."""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import sys
+import time
+
+from sim.channel import ChannelSpecError, Impairments, LinkModel, parse_loss
+from transports import UrlError, open_transport
+
+from .common import positive, probability
+
+
+def add_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "relay",
+        help="forward packets through a loss model (no root, no netem)",
+        description="Forward every packet from --listen to --forward, losing, "
+        "delaying, reordering, duplicating and corrupting them as the options "
+        "say, so two real processes can be tested over a realistic link.",
+    )
+    p.add_argument("--listen", required=True, metavar="URL", help="where packets arrive")
+    p.add_argument("--forward", required=True, metavar="URL", help="where they go on")
+    p.add_argument(
+        "--loss",
+        default="none",
+        metavar="SPEC",
+        help="ge:LOSS,BURST | ge:P,R,1-H,1-K | bernoulli:P | trace:FILE | none",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the loss and impairments")
+    p.add_argument("--delay-ms", type=float, default=0.0, help="fixed delay")
+    p.add_argument("--jitter-ms", type=float, default=0.0, help="uniform extra delay")
+    p.add_argument("--reorder", type=probability, default=0.0, help="share held back")
+    p.add_argument("--duplicate", type=probability, default=0.0, help="share sent twice")
+    p.add_argument("--corrupt", type=probability, default=0.0, help="share with a byte changed")
+    p.add_argument("--duration", type=positive(), metavar="S", help="stop after S seconds")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        link = LinkModel(
+            parse_loss(args.loss, args.seed),
+            Impairments(
+                args.delay_ms, args.jitter_ms, args.reorder, 20.0, args.duplicate, args.corrupt
+            ),
+            args.seed,
+        )
+    except ChannelSpecError as e:
+        raise UrlError(str(e)) from None
+    src = open_transport(args.listen, "recv")
+    dst = open_transport(args.forward, "send")
+    queue: list[tuple[float, int, bytes]] = []
+    n = 0
+    start = time.monotonic()
+    try:
+        while args.duration is None or time.monotonic() - start < args.duration:
+            wait = 0.05 if not queue else max(0.0, min(0.05, queue[0][0] - time.monotonic()))
+            pkt = src.recv(wait)
+            now = time.monotonic()
+            if pkt is not None:
+                for t, data in link.apply(pkt, now):
+                    n += 1
+                    heapq.heappush(queue, (t, n, data))
+            while queue and queue[0][0] <= time.monotonic():
+                data = heapq.heappop(queue)[2]
+                if len(data) <= dst.max_packet_size:
+                    dst.send(data)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        src.close()
+        dst.close()
+    print(
+        f"relay: {src.stats.packets_received} in, {link.dropped} dropped, "
+        f"{dst.stats.packets_sent} out",
+        file=sys.stderr,
+    )
+    return 0

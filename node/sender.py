@@ -1,0 +1,118 @@
+"""``mocap-node send``: the capture-side node."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from codec.stream import PRESETS, StreamEncoder
+from transports import open_transport
+
+from .common import (
+    StatusLine,
+    add_motion_args,
+    config_for,
+    link_budget,
+    load_stream_motion,
+    positive,
+)
+
+
+def add_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "send",
+        help="stream a motion over a link (the capture-side node)",
+        description="Stream a motion to render nodes. Frames are paced on the "
+        "wall clock at the stream's rate; the stream config goes out on a "
+        "carousel so receivers can join late; every start uses a new random "
+        "session id.",
+    )
+    add_motion_args(p)
+    p.add_argument(
+        "--link",
+        required=True,
+        metavar="URL",
+        help="udp://HOST:PORT, serial://DEVICE?baud=N, can://IFACE/CHANNEL, virtual://NAME",
+    )
+    p.add_argument(
+        "--preset", default="default", choices=PRESETS, help="stream preset (default: default)"
+    )
+    p.add_argument("--loop", action="store_true", help="repeat the motion until interrupted")
+    p.add_argument("--fast", action="store_true", help="send as fast as the link allows")
+    p.add_argument(
+        "--carousel",
+        type=positive(),
+        default=0.5,
+        metavar="S",
+        help="seconds between config repeats (default 0.5)",
+    )
+    p.add_argument("--duration", type=positive(), metavar="S", help="stop after S seconds")
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    motion = load_stream_motion(args)
+    link = open_transport(args.link, "send")
+    try:
+        config = config_for(args.preset, motion, link.max_packet_size)
+        enc = StreamEncoder(config)
+        keys = config.layout.keys_from_motion(motion)
+        for line in link_budget(config, link, args.carousel):
+            print(line, file=sys.stderr)
+        print(
+            f"session {enc.session_id:08x}, preset {config.name}, {motion.n_frames} frames "
+            f"({motion.source})",
+            file=sys.stderr,
+        )
+        status = StatusLine(enabled=not args.quiet and None)
+        period = 1.0 / config.fps
+        start = time.monotonic()
+        next_cfg = start
+        t = 0
+        sent_bytes = 0
+        try:
+            while True:
+                now = time.monotonic()
+                if args.duration is not None and now - start >= args.duration:
+                    break
+                if not args.loop and t >= motion.n_frames:
+                    break
+                if now >= next_cfg:
+                    for pkt in enc.config_packets():
+                        link.send(pkt)
+                        sent_bytes += len(pkt)
+                    next_cfg = now + args.carousel
+                for pkt in enc.push(keys[t % motion.n_frames]):
+                    link.send(pkt)
+                    sent_bytes += len(pkt)
+                t += 1
+                rate = sent_bytes / max(time.monotonic() - start, 1e-6)
+                hint = f" of {link.rate_hint / 1000:.1f}" if link.rate_hint else ""
+                status.show(
+                    f"frame {t}  {rate / 1000:.1f}{hint} kB/s  packets {link.stats.packets_sent}"
+                )
+                if not args.fast:
+                    delay = start + t * period - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+            # the rest of the last interleaving block, paced like the rest
+            for pkt in enc.flush():
+                link.send(pkt)
+                if not args.fast:
+                    time.sleep(period / max(1, config.packets_per_frame))
+            for pkt in enc.config_packets():
+                link.send(pkt)
+        except KeyboardInterrupt:
+            pass
+        status.done()
+        el = time.monotonic() - start
+        print(
+            f"sent {t} frames, {link.stats.packets_sent} packets, {link.stats.bytes_sent} bytes "
+            f"in {el:.1f} s ({link.stats.bytes_sent / max(el, 1e-6) / 1000:.1f} kB/s)",
+            file=sys.stderr,
+        )
+    finally:
+        link.close()
+    return 0

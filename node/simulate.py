@@ -1,0 +1,115 @@
+"""``mocap-node sim``: the evaluation protocol of DESIGN.md section 5."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+from codec.errors import ConfigError
+from codec.stream import PRESETS
+from sim.channel import ChannelSpecError, GilbertElliott
+
+from .sources import load_motion
+
+
+def _floats(v: str) -> list[float]:
+    try:
+        return [float(x) for x in v.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {v!r}") from None
+
+
+def add_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sim",
+        help="simulate streams over lossy channels and report metrics",
+        description="Run clips through the nodes' encoder and decoder over a "
+        "Gilbert-Elliott channel in virtual time, over several seeds, and report "
+        "MPJPE (mean, spread, p95, max), velocity error, exact recoveries, bytes "
+        "per frame and delay per clip, strategy and channel.",
+    )
+    p.add_argument(
+        "--clip",
+        action="append",
+        required=True,
+        metavar="PATH",
+        help="motion (repeatable): .bvh, .amc, builtin:NAME",
+    )
+    p.add_argument("--skeleton", metavar="ASF", help="ASF skeleton for AMC clips")
+    p.add_argument(
+        "--strategies",
+        default="simple,interleaved,paper,duplicate,default",
+        help=f"comma-separated presets ({', '.join(PRESETS)})",
+    )
+    p.add_argument("--loss", type=_floats, default=[0.74], help="stationary loss, or a list")
+    p.add_argument("--burst", type=_floats, default=[35.0], help="mean burst (packets), or a list")
+    p.add_argument("--seeds", type=int, default=10, help="seeds per setting (default 10)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate clips are resampled to")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: 2)")
+    p.add_argument("--json", metavar="FILE", help="write {results, elapsed_s}")
+    p.add_argument("--csv", metavar="FILE", help="write the results as CSV")
+    p.add_argument("--figure", metavar="FILE.png", help="MPJPE-vs-loss figure (needs matplotlib)")
+    p.set_defaults(func=run)
+
+
+def _progress(i: int, n: int) -> None:
+    w = 30
+    k = int(w * i / n)
+    print(f"\r[{'#' * k}{'.' * (w - k)}] {i}/{n} runs", end="", file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.experiment import Experiment, summarise
+
+    strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
+    bad = [s for s in strategies if s not in PRESETS]
+    if bad:
+        raise ConfigError(f"unknown strategy {bad[0]!r}; expected one of {', '.join(PRESETS)}")
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds must be at least 1, got {args.seeds}")
+    for lo in args.loss:
+        for b in args.burst:
+            try:
+                if lo > 0:
+                    GilbertElliott.from_loss_burst(lo, b)
+            except ChannelSpecError as e:
+                raise ConfigError(f"--loss {lo:g} --burst {b:g}: {e}") from None
+    t0 = time.perf_counter()
+    motions = {
+        Path(c).name if not c.startswith("builtin:") else c: load_motion(c, args.skeleton, args.fps)
+        for c in args.clip
+    }
+    ex = Experiment(motions, strategies, args.loss, args.burst, args.seeds)
+    results = ex.run(workers=args.workers, progress=_progress)
+    print(file=sys.stderr)
+    rows = summarise(results)
+    elapsed = time.perf_counter() - t0
+    hdr = (
+        f"{'clip':22} {'strategy':12} {'loss':>5} {'burst':>5} {'MPJPE mm':>14} {'p95':>7} "
+        f"{'max':>7} {'vel mm':>7} {'exact':>6} {'B/frame':>7} {'delay s':>7}"
+    )
+    print(hdr)
+    for r in rows:
+        print(
+            f"{str(r['clip'])[:22]:22} {r['strategy']:12} {r['loss']:>5.2f} {r['burst']:>5g} "
+            f"{r['mpjpe_mm_mean']:>7.1f} ±{r['mpjpe_mm_std']:>5.1f} {r['mpjpe_mm_p95']:>7.1f} "
+            f"{r['mpjpe_mm_max']:>7.0f} {r['velocity_err_mm_mean']:>7.2f} "
+            f"{r['exact_share']:>6.3f} {r['bytes_per_frame']:>7} {r['delay_s']:>7.2f}"
+        )
+    print(f"elapsed {elapsed:.1f} s for {len(results)} runs", file=sys.stderr)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"results": rows, "elapsed_s": elapsed}, indent=1))
+    if args.csv and rows:
+        with open(args.csv, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+    if args.figure:
+        from sim.plots import sweep_figure
+
+        sweep_figure(rows, args.figure)
+    return 0
