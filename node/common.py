@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 
 from codec.errors import ConfigError
 from codec.skeleton import Motion
@@ -26,7 +27,7 @@ def add_motion_args(p: argparse.ArgumentParser, required: bool = True) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="stream frame rate (default 30)")
 
 
-def positive(kind: type = float):  # type: ignore[no-untyped-def]
+def positive(kind: type = float) -> Callable[[str], float]:
     def check(v: str) -> float:
         try:
             x = kind(v)
@@ -34,7 +35,7 @@ def positive(kind: type = float):  # type: ignore[no-untyped-def]
             raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
         if x <= 0:
             raise argparse.ArgumentTypeError(f"must be positive, got {v}")
-        return x  # type: ignore[no-any-return]
+        return float(x) if kind is float else x
 
     return check
 
@@ -62,7 +63,7 @@ def config_for(name: str, motion: Motion, max_packet_size: int | None = None) ->
     kw: dict[str, object] = {"fps": motion.fps}
     if max_packet_size is not None:
         kw["max_packet_size"] = min(max_packet_size, 1200)
-    return preset(name, motion.skeleton, **kw)  # type: ignore[arg-type]
+    return preset(name, motion.skeleton, **kw)
 
 
 def link_budget(config: StreamConfig, transport: Transport, carousel_s: float) -> list[str]:

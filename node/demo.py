@@ -48,8 +48,8 @@ def stream_once(
         def step(packets: list[bytes], now: float) -> None:
             for p in packets:
                 tx.send(p)
-            while (p := rx_link.recv(0)) is not None:
-                rx.handle(p, now)
+            while (got := rx_link.recv(0)) is not None:
+                rx.handle(got, now)
             rx.poll(now)
 
         for t in range(motion.n_frames):

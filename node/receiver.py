@@ -248,7 +248,8 @@ def run(args: argparse.Namespace) -> int:
                 d = rx.decoder.stats if rx.decoder else None
                 loss = 100.0 * (1 - st["keys_received_share"]) if st["frames"] else 0.0
                 status.show(
-                    f"frames {st['frames']}  loss {loss:.1f}%  ldpc {100 * st['keys_recovered_share']:.1f}%"
+                    f"frames {st['frames']}  loss {loss:.1f}%"
+                    f"  ldpc {100 * st['keys_recovered_share']:.1f}%"
                     f"  decode p50 {st['frame_ms_p50']:.2f} p99 {st['frame_ms_p99']:.2f} ms"
                     f"  misses {st['deadline_misses']}  takes {st['sessions']}"
                     + (f"  late {d.late}" if d else "")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -14,7 +15,7 @@ from codec.skeleton import Skeleton
 FloatArray = NDArray[np.float64]
 
 
-def _plt():  # type: ignore[no-untyped-def]
+def _plt() -> Any:
     try:
         import matplotlib
 
@@ -93,16 +94,16 @@ def sweep_figure(rows: list[dict[str, object]], path: str | Path, clip: str | No
     """MPJPE against loss, one panel per burst length, one line per strategy."""
     plt = _plt()
     rows = [r for r in rows if clip is None or r["clip"] == clip]
-    bursts = sorted({float(r["burst"]) for r in rows})  # type: ignore[arg-type]
+    bursts = sorted({_f(r["burst"]) for r in rows})
     strategies = list(dict.fromkeys(str(r["strategy"]) for r in rows))
     fig, axes = plt.subplots(1, len(bursts), figsize=(4.2 * len(bursts), 3.4), squeeze=False)
     for ax, b in zip(axes[0], bursts):
         for s in strategies:
             pts = sorted(
-                (float(r["loss"]), float(r["mpjpe_mm_mean"]), float(r["mpjpe_mm_std"]))  # type: ignore[arg-type]
+                (_f(r["loss"]), _f(r["mpjpe_mm_mean"]), _f(r["mpjpe_mm_std"]))
                 for r in rows
-                if r["strategy"] == s and float(r["burst"]) == b
-            )  # type: ignore[arg-type]
+                if r["strategy"] == s and _f(r["burst"]) == b
+            )
             if pts:
                 x, y, e = map(np.array, zip(*pts))
                 ax.errorbar(x * 100, y, yerr=e, label=s, marker="o", ms=3, capsize=2)
@@ -115,3 +116,7 @@ def sweep_figure(rows: list[dict[str, object]], path: str | Path, clip: str | No
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _f(v: object) -> float:
+    return float(v)  # type: ignore[arg-type]
