@@ -29,6 +29,10 @@ class Take:
     session: int
     config: StreamConfig
     frames: list[OutputFrame] = field(default_factory=list)
+    started: float = 0.0  # clock time of the config that opened the take
+    first_frame: float | None = None  # clock time of its first output frame
+    first_packet: float | None = None  # clock time of the session's first packet
+    n_frames: int = 0
 
 
 class Receiver:
@@ -50,6 +54,11 @@ class Receiver:
         self.frame_ms: list[float] = []
         self.max_frames_kept = max_frames_kept
         self.frames_total = 0
+        # data that arrived before its session's config: held (bounded), replayed once the
+        # config is known; never decoded on a guessed config
+        self._held: dict[int, list[tuple[bytes, float]]] = {}
+        self._first_seen: dict[int, float] = {}
+        self.held_limit = 4096
 
     @property
     def take(self) -> Take | None:
@@ -62,6 +71,10 @@ class Receiver:
         except FragmentError:
             self.packets_malformed += 1
             return
+        if pkt.session not in self._first_seen:
+            self._first_seen[pkt.session] = now
+            if len(self._first_seen) > 64:
+                self._first_seen.pop(next(iter(self._first_seen)))
         if pkt.kind == TYPE_CONFIG:
             try:
                 done = self.assembler.add(pkt)
@@ -81,20 +94,30 @@ class Receiver:
                 return
             cur = self.take
             if cur is None or cur.session != pkt.session or cur.config.config_hash != h:
-                self._new_take(pkt.session, cfg, pkt.generation)
+                self._new_take(pkt.session, cfg, pkt.generation, now)
             return
         dec = self.decoder
         if dec is None or pkt.session != dec.session_id:
-            self.packets_waiting_config += 1  # never guessed: dropped until its config arrives
+            self.packets_waiting_config += 1
+            held = self._held.setdefault(pkt.session, [])
+            if len(held) < self.held_limit:
+                held.append((data, now))
+            if len(self._held) > 4:  # bounded: forget the oldest unknown sessions
+                self._held.pop(next(iter(self._held)))
             return
         if not dec.push(data, now):
             self.packets_rejected += 1
 
-    def _new_take(self, session: int, cfg: StreamConfig, generation: int) -> None:
+    def _new_take(self, session: int, cfg: StreamConfig, generation: int, now: float) -> None:
         self.decoder = StreamDecoder(
             cfg, session_id=session, margin_s=self.margin_s, generation=generation
         )
-        self.takes.append(Take(session, cfg))
+        self.takes.append(
+            Take(session, cfg, started=now, first_packet=self._first_seen.get(session, now))
+        )
+        for data, t in self._held.pop(session, []):
+            self.decoder.push(data, t)
+        self._held.clear()  # older sessions' data can never be decoded now
 
     def poll(self, now: float) -> list[OutputFrame]:
         if self.decoder is None or self.take is None:
@@ -106,7 +129,10 @@ class Receiver:
             self.frame_ms.append(f.decode_ms)
             if f.decode_ms > self.deadline_ms or late_ms > self.deadline_ms:
                 self.deadline_misses += 1
+        if frames and self.take.first_frame is None:
+            self.take.first_frame = now
         self.take.frames.extend(frames)
+        self.take.n_frames += len(frames)
         self.frames_total += len(frames)
         if self.max_frames_kept is not None and len(self.take.frames) > self.max_frames_kept:
             del self.take.frames[: len(self.take.frames) - self.max_frames_kept]
@@ -142,6 +168,16 @@ class Receiver:
             "sessions": len(self.takes),
             "keys_received_share": recv / lost if lost else 0.0,
             "keys_recovered_share": rec / lost if lost else 0.0,
+            "takes": [
+                {
+                    "session": f"{t.session:08x}",
+                    "frames": t.n_frames,
+                    "config_at": t.started,
+                    "first_packet_at": t.first_packet,
+                    "first_frame_at": t.first_frame,
+                }
+                for t in self.takes
+            ],
         }
 
 
@@ -221,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
     rx = Receiver(margin_s=args.margin_ms / 1000.0, deadline_ms=args.deadline_ms)
     status = StatusLine(enabled=False if args.quiet else None)
     start = time.monotonic()
+    first_frame_at: float | None = None
     try:
         while True:
             now = time.monotonic()
@@ -237,11 +274,13 @@ def run(args: argparse.Namespace) -> int:
                 # drain what is queued without blocking
                 while (pkt := link.recv(0)) is not None:
                     rx.handle(pkt, time.monotonic())
-            rx.poll(time.monotonic())
+            if rx.poll(time.monotonic()) and first_frame_at is None:
+                first_frame_at = time.monotonic()
             if args.frames is not None and rx.take is not None:
                 over = rx.frames_total - args.frames
                 if over > 0:
                     del rx.take.frames[len(rx.take.frames) - over :]
+                    rx.take.n_frames -= over
                     rx.frames_total = args.frames
             st = rx.stats() if status.enabled else {}
             if st:
@@ -262,6 +301,8 @@ def run(args: argparse.Namespace) -> int:
     written = write_outputs(rx.takes, args.output, args.positions)
     st = rx.stats()
     st["malformed_reasons"] = dict(link.stats.malformed)
+    st["started_at"] = start  # time.monotonic() values: comparable across processes
+    st["first_frame_s"] = None if first_frame_at is None else first_frame_at - start
     if args.stats_json:
         Path(args.stats_json).write_text(json.dumps(st, indent=2))
     print(

@@ -7,7 +7,7 @@ import sys
 import time
 
 from codec.stream import PRESETS, StreamEncoder
-from transports import open_transport
+from transports import TransportTimeout, open_transport
 
 from .common import (
     StatusLine,
@@ -43,9 +43,9 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--carousel",
         type=positive(),
-        default=0.5,
+        default=None,
         metavar="S",
-        help="seconds between config repeats (default 0.5)",
+        help="seconds between config repeats (default 0.5; 2 on links under 20 kB/s)",
     )
     p.add_argument("--duration", type=positive(), metavar="S", help="stop after S seconds")
     p.add_argument("--quiet", action="store_true", help="no status line")
@@ -57,6 +57,9 @@ def run(args: argparse.Namespace) -> int:
     link = open_transport(args.link, "send")
     try:
         config = config_for(args.preset, motion, link.max_packet_size)
+        if args.carousel is None:
+            slow = link.rate_hint is not None and link.rate_hint < 20_000
+            args.carousel = 2.0 if slow else 0.5
         enc = StreamEncoder(config)
         keys = config.layout.keys_from_motion(motion)
         for line in link_budget(config, link, args.carousel):
@@ -68,9 +71,12 @@ def run(args: argparse.Namespace) -> int:
         )
         status = StatusLine(enabled=not args.quiet and None)
         period = 1.0 / config.fps
+        # the carousel counts frames, not seconds, so the packet sequence is reproducible
+        # (the simulator replays it exactly: see sim.experiment.simulate_stream)
+        every = max(1, round(args.carousel * config.fps))
         start = time.monotonic()
-        next_cfg = start
         t = 0
+        timeouts = 0
         sent_bytes = 0
         try:
             while True:
@@ -79,13 +85,13 @@ def run(args: argparse.Namespace) -> int:
                     break
                 if not args.loop and t >= motion.n_frames:
                     break
-                if now >= next_cfg:
-                    for pkt in enc.config_packets():
+                out = enc.config_packets() if t % every == 0 else []
+                for pkt in out + enc.push(keys[t % motion.n_frames]):
+                    try:
                         link.send(pkt)
-                        sent_bytes += len(pkt)
-                    next_cfg = now + args.carousel
-                for pkt in enc.push(keys[t % motion.n_frames]):
-                    link.send(pkt)
+                    except TransportTimeout:
+                        timeouts += 1  # a stuck line loses the packet, like a radio would
+                        continue
                     sent_bytes += len(pkt)
                 t += 1
                 rate = sent_bytes / max(time.monotonic() - start, 1e-6)
@@ -98,19 +104,21 @@ def run(args: argparse.Namespace) -> int:
                     if delay > 0:
                         time.sleep(delay)
             # the rest of the last interleaving block, paced like the rest
-            for pkt in enc.flush():
-                link.send(pkt)
+            for pkt in enc.flush() + enc.config_packets():
+                try:
+                    link.send(pkt)
+                except TransportTimeout:
+                    timeouts += 1
                 if not args.fast:
                     time.sleep(period / max(1, config.packets_per_frame))
-            for pkt in enc.config_packets():
-                link.send(pkt)
         except KeyboardInterrupt:
             pass
         status.done()
         el = time.monotonic() - start
         print(
             f"sent {t} frames, {link.stats.packets_sent} packets, {link.stats.bytes_sent} bytes "
-            f"in {el:.1f} s ({link.stats.bytes_sent / max(el, 1e-6) / 1000:.1f} kB/s)",
+            f"in {el:.1f} s ({link.stats.bytes_sent / max(el, 1e-6) / 1000:.1f} kB/s)"
+            + (f"; {timeouts} packets lost to send timeouts" if timeouts else ""),
             file=sys.stderr,
         )
     finally:

@@ -44,9 +44,18 @@ class StreamRun:
 
 
 def simulate_stream(
-    motion: Motion, config: StreamConfig, loss: LossModel, session_id: int = 1
+    motion: Motion,
+    config: StreamConfig,
+    loss: LossModel,
+    session_id: int = 1,
+    carousel_every: int | None = None,
 ) -> StreamRun:
-    """Stream ``motion`` (already at ``config.fps``) through ``loss``; returns the output."""
+    """Stream ``motion`` (already at ``config.fps``) through ``loss``; returns the output.
+
+    With ``carousel_every``, the config packets the sender node puts out every that many
+    frames go through the channel too, so the packet sequence (and, for a seeded loss model,
+    the loss pattern) is exactly the node's.
+    """
     keys = config.layout.keys_from_motion(motion)
     enc = StreamEncoder(config, session_id=session_id)
     dec = StreamDecoder(config, margin_s=0.0, start_frame=0)
@@ -63,6 +72,8 @@ def simulate_stream(
 
     for t in range(motion.n_frames):
         now = t / fps
+        if carousel_every and t % carousel_every == 0:
+            send(enc.config_packets(), now)
         send(enc.push(keys[t]), now)
         out += dec.pop(now)
     end = motion.n_frames / fps

@@ -22,7 +22,14 @@ from typing import Any, Protocol
 
 from . import cobs
 from .base import ParsedUrl, Transport
-from .errors import MalformedFrame, TransportInitError, TransportUnavailable, UrlError
+from .errors import (
+    MalformedFrame,
+    TransportClosed,
+    TransportInitError,
+    TransportTimeout,
+    TransportUnavailable,
+    UrlError,
+)
 
 try:
     import serial as pyserial
@@ -57,7 +64,12 @@ class PySerialPort:
             raise TransportInitError(f"cannot open serial port {target!r}: {e}") from None
 
     def write(self, data: bytes) -> int | None:
-        n: int | None = self.ser.write(data)
+        try:
+            n: int | None = self.ser.write(data)
+        except pyserial.SerialTimeoutException:
+            raise TransportTimeout("serial write timed out: the line is not draining") from None
+        except pyserial.SerialException as e:
+            raise TransportClosed(f"serial port failed: {e}") from None
         return n
 
     def read_available(self, timeout: float | None) -> bytes:

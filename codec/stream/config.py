@@ -118,7 +118,10 @@ class StreamConfig:
 
     @property
     def value_bytes(self) -> int:
-        return (3 * max(self.quantizer.bits, self.angle_quantizer.bits) + 7) // 8
+        bits = self.quantizer.bits
+        if self.layout.is_rotation().any():
+            bits = max(bits, self.angle_quantizer.bits)
+        return (3 * bits + 7) // 8
 
     @property
     def redundancy_bytes(self) -> int:
@@ -305,6 +308,17 @@ def _presets() -> dict[str, dict[str, Any]]:
             "offsets": (20, 60),
             "syndrome_bits": 48,
             "check_bits": 0,
+            "quantizer": FIXED16,
+        },
+        # serial radios (115200 baud carries ~11 kB/s): one short syndrome, small fragments
+        "radio": {
+            "strategy": "ildpc",
+            "representation": "positions",
+            "interleaver": "spread",
+            "window": 12,
+            "offsets": (6,),
+            "syndrome_bits": 16,
+            "check_bits": 4,
             "quantizer": FIXED16,
         },
         # interactive: under 1 s of added delay (2 D_I + D_L - 1 = 29 frames at 30 fps)
