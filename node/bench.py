@@ -21,7 +21,9 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         description="Benchmarks. Each prints a table, or one JSON object with "
         "--json. Medians over repeated runs; one core.",
     )
-    p.add_argument("what", choices=["ldpc", "ldpc-table", "transports"], help="which benchmark")
+    p.add_argument(
+        "what", choices=["ldpc", "ldpc-table", "transports", "decode"], help="which benchmark"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--blocks",
@@ -44,6 +46,24 @@ def run(args: argparse.Namespace) -> int:
 
         raise ConfigError(f"--blocks must be at least 100, got {args.blocks}")
     t0 = time.perf_counter()
+    if args.what == "decode":
+        from .bench_decode import run_decode_bench
+
+        res = run_decode_bench()
+        if args.json:
+            print(json.dumps(res))
+            return 0
+        print(
+            f"{'preset':12} {'frames':>6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
+            f"{'recovered':>9}"
+        )
+        for c in res["cases"]:  # type: ignore[union-attr]
+            print(
+                f"{c['preset']:12} {c['frames_timed']:>6} {c['frame_ms_p50']:>8.3f} "
+                f"{c['frame_ms_p99']:>8.3f} {c['frame_ms_max']:>8.3f} "
+                f"{c['recovered_share']:>9.1%}"
+            )
+        return 0
     if args.what == "transports":
         from .bench_transports import run_transport_bench
 

@@ -71,19 +71,25 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"unknown strategy {bad[0]!r}; expected one of {', '.join(PRESETS)}")
     if args.seeds < 1:
         raise ConfigError(f"--seeds must be at least 1, got {args.seeds}")
+    settings = []
     for lo in args.loss:
+        if not 0.0 <= lo < 1.0:
+            raise ConfigError(f"--loss must be in [0, 1), got {lo:g}")
         for b in args.burst:
             try:
                 if lo > 0:
                     GilbertElliott.from_loss_burst(lo, b)
+                settings.append((lo, b))
             except ChannelSpecError as e:
-                raise ConfigError(f"--loss {lo:g} --burst {b:g}: {e}") from None
+                if len(args.loss) == 1 and len(args.burst) == 1:
+                    raise ConfigError(f"--loss {lo:g} --burst {b:g}: {e}") from None
+                print(f"skipping loss {lo:g} with burst {b:g}: {e}", file=sys.stderr)
     t0 = time.perf_counter()
     motions = {
         Path(c).name if not c.startswith("builtin:") else c: load_motion(c, args.skeleton, args.fps)
         for c in args.clip
     }
-    ex = Experiment(motions, strategies, args.loss, args.burst, args.seeds)
+    ex = Experiment(motions, strategies, args.loss, args.burst, args.seeds, settings=settings)
     results = ex.run(workers=args.workers, progress=_progress)
     print(file=sys.stderr)
     rows = summarise(results)
