@@ -18,7 +18,7 @@ from codec.stream import PRESETS, StreamDecoder, StreamEncoder, preset
 from sim.synth import builtin_motion
 
 
-def _frame_of(packet: bytes, cfg) -> int:  # type: ignore[no-untyped-def]
+def _frame_of(packet: bytes) -> int:
     p = parse_packet(packet)
     t16 = p.payload[1] | (p.payload[2] << 8)
     return int(t16)
@@ -34,12 +34,15 @@ def run_decode_bench(every: int = 6, seconds: float = 40.0) -> dict[str, object]
         enc = StreamEncoder(cfg, session_id=1)
         dec = StreamDecoder(cfg, margin_s=0.0, start_frame=0)
         warm = 2 * cfg.window + cfg.lead + 30
-        target = lambda f: f >= warm and f % every == 0  # noqa: E731
+
+        def target(f: int, warm: int = warm) -> bool:
+            return f >= warm and f % every == 0
+
         times = []
         all_lost = []
         for t in range(motion.n_frames):
             now = t / cfg.fps
-            pk = [p for p in enc.push(keys[t]) if not target(_frame_of(p, cfg))]
+            pk = [p for p in enc.push(keys[t]) if not target(_frame_of(p))]
             t0 = time.perf_counter()
             for p in pk:
                 dec.push(p, now)

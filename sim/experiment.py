@@ -177,14 +177,15 @@ class Experiment:
     bursts: list[float]
     seeds: int
     overrides: dict[str, object] = field(default_factory=dict)
+    settings: list[tuple[float, float]] | None = None  # (loss, burst) pairs; default: all
 
     def cases(self) -> list[Case]:
+        pairs = self.settings or [(lo, b) for lo in self.losses for b in self.bursts]
         return [
             Case(c, s, lo, b, seed)
             for c in self.motions
             for s in self.strategies
-            for lo in self.losses
-            for b in self.bursts
+            for lo, b in pairs
             for seed in range(1, self.seeds + 1)
         ]
 
