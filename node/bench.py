@@ -57,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
             f"{'preset':12} {'frames':>6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
             f"{'recovered':>9}"
         )
-        for c in res["cases"]:  # type: ignore[union-attr]
+        dcases: list[dict[str, Any]] = res["cases"]  # type: ignore[assignment]
+        for c in dcases:
             print(
                 f"{c['preset']:12} {c['frames_timed']:>6} {c['frame_ms_p50']:>8.3f} "
                 f"{c['frame_ms_p99']:>8.3f} {c['frame_ms_max']:>8.3f} "
