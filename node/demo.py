@@ -116,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
                 for seed in range(1, args.seeds + 1):
                     idx, pos, st = stream_once(motion, strat, loss, burst, seed)
                     done += 1
-                    print(f"\r\033[K[{done}/{total}]", end="", file=sys.stderr, flush=True)
+                    if sys.stderr.isatty():
+                        print(f"\r\033[K[{done}/{total}]", end="", file=sys.stderr, flush=True)
                     if len(idx) == 0:
                         continue
                     m, p, _, _ = position_metrics(pos, ref[idx])
@@ -129,8 +130,10 @@ def run(args: argparse.Namespace) -> int:
                         full[idx] = pos
                         strip[strat] = full
                 cfg = config_for(strat, motion)
+                label = clip if clip.startswith("builtin:") else Path(clip).name
+                clear = "\r\033[K" if sys.stderr.isatty() else ""
                 print(
-                    f"\r\033[K{clip[:16]:16} {f'{loss:.0%}/{burst:g}':>10} {strat:12} "
+                    f"{clear}{label[:16]:16} {f'{loss:.0%}/{burst:g}':>10} {strat:12} "
                     f"{np.mean(mp) if mp else float('nan'):>9.1f} "
                     f"{np.mean(p95) if p95 else float('nan'):>7.1f} "
                     f"{int(np.mean(nf)) if nf else 0:>7} {np.mean(rec) if rec else 0:>9.1%} "

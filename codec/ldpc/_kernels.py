@@ -278,11 +278,14 @@ def _gray_llrs(x_hat, sigma, n_bits, clip, out):
     ``[2^j + r L, 2^j + (r+1) L)`` and holds ones for even ``r`` (the MSB: runs ``[r L, (r+1) L)``
     with ``L = 2^(n-1)``, ones for odd ``r``). The bit's probability is the Gaussian mass of
     its one-runs. When ``L <= sigma / 4`` and the range's ends carry no mass, the smoothed
-    square wave is flat to within ``exp(-2 pi^2 * 4) ~ 1e-34`` and the LLR is 0; near the ends
-    every run is summed (cost grows with sigma there). Output ``(N, n_bits)``, MSB first.
+    square wave is flat to within ``exp(-2 pi^2 * 4) ~ 1e-34`` and the LLR is 0. Every run
+    boundary of the bits summed is a multiple of ``2^j0`` (``j0`` the finest of them), so the
+    normal CDF is evaluated once per grid point and shared by all bits. Output
+    ``(N, n_bits)``, MSB first.
     """
     n = x_hat.shape[0]
     top = (1 << n_bits) - 1
+    cdf = np.empty(1 << 17)
     for i in range(n):
         mu = x_hat[i]
         s = max(sigma[i], 1e-9)
@@ -290,27 +293,43 @@ def _gray_llrs(x_hat, sigma, n_bits, clip, out):
         hi_q = min(top, int(math.ceil(mu + 9.0 * s)))
         if lo_q > hi_q:  # estimate far outside the range: all mass at one end
             lo_q = hi_q = 0 if mu < 0 else top
-        # the flat-run shortcut holds on the open line only; where the range's ends carry
-        # mass (clipping lumps onto 0 and top), every run is summed
         interior = mu - 9.0 * s > 0.5 and mu + 9.0 * s < top - 0.5
-        for j in range(n_bits):
+        # finest bit that is not flat
+        j0 = 0
+        if interior:
+            while j0 < n_bits - 1 and (1 << (j0 + 1)) <= 0.25 * s:
+                j0 += 1
+        for j in range(j0):
+            out[i, n_bits - 1 - j] = 0.0
+        g = 1 << j0
+        k_lo = lo_q // g
+        k_hi = (hi_q + 1 + g - 1) // g
+        n_grid = k_hi - k_lo + 1
+        if n_grid > cdf.shape[0]:
+            cdf = np.empty(n_grid)
+        for k in range(n_grid):
+            q = (k_lo + k) * g  # boundary between integers q - 1 and q
+            if q <= 0:
+                cdf[k] = 0.0
+            elif q > top:
+                cdf[k] = 1.0
+            else:
+                cdf[k] = _phi((q - 0.5 - mu) / s)
+        for j in range(j0, n_bits):
             if j == n_bits - 1:
                 run, phase, one_parity = 1 << j, 0, 1
             else:
                 run, phase, one_parity = 1 << (j + 1), 1 << j, 0
-            if interior and run <= 0.25 * s:
-                out[i, n_bits - 1 - j] = 0.0
-                continue
             p0 = 0.0
             p1 = 0.0
-            for r in range((lo_q - phase) // run, (hi_q - phase) // run + 1):
-                ql = max(phase + r * run, lo_q)
-                qh = min(phase + (r + 1) * run - 1, hi_q)
-                if ql > qh:
+            for r in range((k_lo * g - phase) // run, (k_hi * g - phase) // run + 1):
+                a = phase + r * run
+                b = a + run
+                ka = max(a // g - k_lo, 0)
+                kb = min(b // g - k_lo, n_grid - 1)
+                if kb <= ka:
                     continue
-                lo_x = -1e300 if ql == 0 else ql - 0.5
-                hi_x = 1e300 if qh == top else qh + 0.5
-                mass = _phi((hi_x - mu) / s) - _phi((lo_x - mu) / s)
+                mass = cdf[kb] - cdf[ka]
                 if (r & 1) == one_parity:
                     p1 += mass
                 else:

@@ -310,6 +310,18 @@ def _presets() -> dict[str, dict[str, Any]]:
             "check_bits": 0,
             "quantizer": FIXED16,
         },
+        # `default` at the paper's exact delay (2 x 70 + 55 - 1 = 194 frames = 6.47 s), to
+        # separate what the coding buys from what the longer window buys
+        "equal-delay": {
+            "strategy": "ildpc",
+            "representation": "positions",
+            "interleaver": "spread",
+            "window": 70,
+            "offsets": (35, 55),
+            "syndrome_bits": 48,
+            "check_bits": 0,
+            "quantizer": FIXED16,
+        },
         # serial radios (115200 baud carries ~11 kB/s): one short syndrome, small fragments
         "radio": {
             "strategy": "ildpc",

@@ -143,8 +143,12 @@ class KeyLayout:
 
     @property
     def _key_of_joint(self) -> dict[int, int]:
-        return {
-            j: i
-            for i, (j, t) in enumerate(zip(self.joints, self.types))
-            if t == KeyType.TRANSLATION
-        }
+        cached = self.__dict__.get("_kj")
+        if cached is None:
+            cached = {
+                j: i
+                for i, (j, t) in enumerate(zip(self.joints, self.types))
+                if t == KeyType.TRANSLATION
+            }
+            object.__setattr__(self, "_kj", cached)
+        return cached  # type: ignore[no-any-return]
