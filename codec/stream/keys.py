@@ -151,4 +151,4 @@ class KeyLayout:
                 if t == KeyType.TRANSLATION
             }
             object.__setattr__(self, "_kj", cached)
-        return cached  # type: ignore[no-any-return]
+        return cached
