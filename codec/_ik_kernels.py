@@ -46,6 +46,17 @@ def _swing(a, b, out):
 
 
 @jit
+def _matmul(a, b, out):
+    """``out = a @ b`` for 3x3 matrices (``out`` must not alias ``a`` or ``b``)."""
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
+
+
+@jit
 def _ik(pos, parents, rotates, planar, tgt_ptr, tgt_idx, tgt_off, root_rot, use_root_rot, local):
     """Local rotations ``local (F, J, 3, 3)`` reproducing global positions ``pos (F, J, 3)``.
 
@@ -94,12 +105,7 @@ def _ik(pos, parents, rotates, planar, tgt_ptr, tgt_idx, tgt_off, root_rot, use_
                         r[a, b] = acc
                 # local = parent_glob^T @ g
                 if p >= 0:
-                    for a in range(3):
-                        for b in range(3):
-                            acc = 0.0
-                            for k in range(3):
-                                acc += glob[p, k, a] * r[k, b]
-                            loc[a, b] = acc
+                    _matmul(glob[p].T, r, loc)
                 else:
                     loc[:, :] = r
             else:
@@ -113,11 +119,6 @@ def _ik(pos, parents, rotates, planar, tgt_ptr, tgt_idx, tgt_off, root_rot, use_
                     dp[:] = d
                 _swing(tgt_off[t0], dp, loc)
             if p >= 0:
-                for a in range(3):
-                    for b in range(3):
-                        acc = 0.0
-                        for k in range(3):
-                            acc += glob[p, a, k] * loc[k, b]
-                        glob[j, a, b] = acc
+                _matmul(glob[p], loc, glob[j])
             else:
                 glob[j] = loc

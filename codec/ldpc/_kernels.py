@@ -170,6 +170,19 @@ def _bp_decode(
 
 
 @jit
+def _reduce(v, cv, basis, comb, pivot_row, rank):
+    """Reduce the bit-packed vector ``v`` against the first ``rank`` basis vectors (each
+    clears its pivot row), accumulating in ``cv`` which pivot columns were combined."""
+    one = np.uint64(1)
+    for t in range(rank):
+        p = pivot_row[t]
+        if (v[p >> 6] >> np.uint64(p & 63)) & one:
+            for w in range(v.shape[0]):
+                v[w] ^= basis[t, w]
+                cv[w] ^= comb[t, w]
+
+
+@jit
 def _osd0(chk_ptr, chk_var, cols, reliability, hard, z, bits_out):
     """Ordered-statistics decoding, order 0, for one block; returns True on success.
 
@@ -200,12 +213,7 @@ def _osd0(chk_ptr, chk_var, cols, reliability, hard, z, bits_out):
             v[w] = cols[j, w]
             cv[w] = 0
         cv[rank >> 6] = one << np.uint64(rank & 63)
-        for t in range(rank):
-            p = pivot_row[t]
-            if (v[p >> 6] >> np.uint64(p & 63)) & one:
-                for w in range(n_words):
-                    v[w] ^= basis[t, w]
-                    cv[w] ^= comb[t, w]
+        _reduce(v, cv, basis, comb, pivot_row, rank)
         low = -1
         for w in range(n_words):
             if v[w]:
@@ -236,12 +244,7 @@ def _osd0(chk_ptr, chk_var, cols, reliability, hard, z, bits_out):
                 acc ^= hard[var]
         if acc:
             v[c >> 6] |= one << np.uint64(c & 63)
-    for t in range(rank):
-        p = pivot_row[t]
-        if (v[p >> 6] >> np.uint64(p & 63)) & one:
-            for w in range(n_words):
-                v[w] ^= basis[t, w]
-                cv[w] ^= comb[t, w]
+    _reduce(v, cv, basis, comb, pivot_row, rank)
     for w in range(n_words):
         if v[w]:
             return False

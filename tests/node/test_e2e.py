@@ -49,6 +49,22 @@ def _finish(p: subprocess.Popen[str], timeout: float = 90) -> str:
     return err
 
 
+def _recorder(link: str, frames: int, tmp_path: Path) -> subprocess.Popen[str]:
+    """A receiver that stops after ``frames`` frames, writing r.npz and s.json."""
+    return _start(
+        "recv",
+        "--link",
+        link,
+        "--frames",
+        str(frames),
+        "--positions",
+        str(tmp_path / "r.npz"),
+        "--stats-json",
+        str(tmp_path / "s.json"),
+        "--quiet",
+    )
+
+
 def _mpjpe_against_clip(npz_path: Path, clip: str) -> float:
     m = load_motion(clip, fps=30)
     ref = positions(m)
@@ -162,18 +178,7 @@ def test_serial_radio_over_a_pty_pair_at_115200_baud(tmp_path: Path) -> None:
     br = PtyBridge()
     try:
         frames = 150
-        rx = _start(
-            "recv",
-            "--link",
-            f"serial://{br.names[1]}?baud=115200",
-            "--frames",
-            str(frames),
-            "--positions",
-            str(tmp_path / "r.npz"),
-            "--stats-json",
-            str(tmp_path / "s.json"),
-            "--quiet",
-        )
+        rx = _recorder(f"serial://{br.names[1]}?baud=115200", frames, tmp_path)
         time.sleep(1.5)
         tx = _start(
             "send",
@@ -200,18 +205,7 @@ def test_can_fd_over_python_can_udp_multicast(tmp_path: Path) -> None:
     pytest.importorskip("msgpack", reason="python-can[multicast] is not installed")
     url = "can://udp_multicast/239.74.163.2?hop_limit=0&id=42"
     frames = 120
-    rx = _start(
-        "recv",
-        "--link",
-        url,
-        "--frames",
-        str(frames),
-        "--positions",
-        str(tmp_path / "r.npz"),
-        "--stats-json",
-        str(tmp_path / "s.json"),
-        "--quiet",
-    )
+    rx = _recorder(url, frames, tmp_path)
     time.sleep(1.5)
     tx = _start(
         "send",

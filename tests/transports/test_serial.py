@@ -39,6 +39,23 @@ def pty_pair():  # type: ignore[no-untyped-def]
     os.close(slave)
 
 
+def _drain(
+    rx: SerialTransport, got: list[bytes], limit: int | None, timeout: float
+) -> threading.Thread:
+    """A thread that appends received packets to ``got`` until ``limit`` or a quiet spell."""
+
+    def reader() -> None:
+        while limit is None or len(got) < limit:
+            p = rx.recv(timeout)
+            if p is None:
+                return
+            got.append(p)
+
+    th = threading.Thread(target=reader)
+    th.start()
+    return th
+
+
 def _packets(n: int, seed: int) -> list[bytes]:
     rng = random.Random(seed)
     return [rng.randbytes(rng.randrange(1, 200)) for _ in range(n)]
@@ -51,16 +68,7 @@ def test_ten_thousand_packets_over_a_pty(pty_pair) -> None:  # type: ignore[no-u
     tx = open_transport(f"serial://{name}?baud=8000000", "send")
     rx = SerialTransport(None, port=FdPort(master), baud=8_000_000)
     got: list[bytes] = []
-
-    def reader() -> None:
-        while len(got) < len(sent):
-            p = rx.recv(5.0)
-            if p is None:
-                return
-            got.append(p)
-
-    th = threading.Thread(target=reader)
-    th.start()
+    th = _drain(rx, got, limit=len(sent), timeout=5.0)
     for p in sent:
         tx.send(p)
     th.join(60)
@@ -94,16 +102,7 @@ def test_noise_between_and_inside_frames_over_a_pty(pty_pair) -> None:  # type: 
     assert isinstance(tx, SerialTransport)
     rx = SerialTransport(None, port=FdPort(master))
     got: list[bytes] = []
-
-    def reader() -> None:
-        while True:
-            p = rx.recv(1.0)
-            if p is None:
-                return
-            got.append(p)
-
-    th = threading.Thread(target=reader)
-    th.start()
+    th = _drain(rx, got, limit=None, timeout=1.0)
     intact = _noisy_stream(tx, sent, random.Random(7))
     tx.write_raw(b"\x00")
     th.join(60)
