@@ -3,6 +3,8 @@
 ``bench ldpc``        decoder latency per block and per frame, against the ``ldpc`` package
 ``bench ldpc-table``  the README's trade-off table (exact share, undetected wrong decodes)
 ``bench transports``  packets per second through udp, serial (pty), can (virtual), virtual
+``bench decode``      the receive path's worst frame per preset
+``bench sim``         simulator throughput, frames per second on one core
 """
 
 from __future__ import annotations
@@ -17,12 +19,14 @@ from typing import Any
 def add_command(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench",
-        help="benchmarks that print numbers (ldpc, ldpc-table)",
+        help="benchmarks that print numbers (ldpc, ldpc-table, decode, transports, sim)",
         description="Benchmarks. Each prints a table, or one JSON object with "
         "--json. Medians over repeated runs; one core.",
     )
     p.add_argument(
-        "what", choices=["ldpc", "ldpc-table", "transports", "decode"], help="which benchmark"
+        "what",
+        choices=["ldpc", "ldpc-table", "transports", "decode", "sim"],
+        help="which benchmark",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
@@ -132,3 +136,30 @@ def run(args: argparse.Namespace) -> int:
 
 def _opt(v: float | None, fmt: str) -> str:
     return "-" if v is None else format(v, fmt)
+
+
+def _sim_throughput(seconds: float = 40.0) -> dict[str, list[dict[str, Any]]]:
+    """Simulated stream frames per second on one core (one process, 74 % / 35 loss)."""
+    from codec.skeleton import resample
+    from codec.stream import preset
+    from sim.channel import parse_loss
+    from sim.experiment import simulate_stream
+    from sim.synth import builtin_motion
+
+    motion = resample(builtin_motion("flip", seconds=seconds), 30)
+    cases = []
+    for name in ("simple", "paper", "duplicate", "default"):
+        cfg = preset(name, motion.skeleton)
+        simulate_stream(motion.slice(0, 60), cfg, parse_loss("ge:0.74,35", 1))  # warm-up
+        t0 = time.perf_counter()
+        run = simulate_stream(motion, cfg, parse_loss("ge:0.74,35", 1))
+        dt = time.perf_counter() - t0
+        cases.append(
+            {
+                "preset": name,
+                "frames": len(run.frame_index),
+                "seconds": dt,
+                "frames_per_s": len(run.frame_index) / dt,
+            }
+        )
+    return {"cases": cases}

@@ -407,6 +407,16 @@ def _side_bit_masses(a_lo, a_hi, sign, mu, s, p0, p1):
     """
     if a_hi <= a_lo:
         return
+    # the ~100 binades below 1e-13 sigma hold under 1e-13 of the mass together: lump them
+    a_floor = 1e-13 * s
+    if a_lo < a_floor:
+        m_tiny = _side_mass(a_lo, min(a_floor, a_hi), sign, mu, s)
+        for j in range(31):
+            p0[j] += 0.5 * m_tiny
+            p1[j] += 0.5 * m_tiny
+        a_lo = a_floor
+        if a_hi <= a_lo:
+            return
     u = np.int64(_u_of(a_lo))
     u_top = np.int64(min(_u_of(a_hi), _F32_MAX_BITS))
     run_mass = np.empty(80)
