@@ -51,6 +51,7 @@ class Receiver:
         self.packets_rejected = 0
         self.packets_waiting_config = 0
         self.deadline_misses = 0
+        self.frames_before_config = 0
         self.frame_ms: list[float] = []
         self.max_frames_kept = max_frames_kept
         self.frames_total = 0
@@ -125,8 +126,13 @@ class Receiver:
         frames = self.decoder.pop(now)
         for f in frames:
             dl = self.decoder.deadline(f.index) or now
-            late_ms = (now - dl) * 1e3
             self.frame_ms.append(f.decode_ms)
+            if dl < self.take.started:
+                # due before its session's config had even arrived: replayed from held data
+                # for a complete recording, counted apart from the receiver's own misses
+                self.frames_before_config += 1
+                continue
+            late_ms = (now - dl) * 1e3
             if f.decode_ms > self.deadline_ms or late_ms > self.deadline_ms:
                 self.deadline_misses += 1
         if frames and self.take.first_frame is None:
@@ -158,6 +164,7 @@ class Receiver:
         return {
             "frames": self.frames_total,
             "deadline_misses": self.deadline_misses,
+            "frames_before_config": self.frames_before_config,
             "frame_ms_p50": float(np.percentile(ms, 50)),
             "frame_ms_p99": float(np.percentile(ms, 99)),
             "frame_ms_max": float(ms.max()),

@@ -19,4 +19,4 @@ mocap-node send builtin:flip --link "udp://127.0.0.1:$a" --preset "$preset" --lo
   --duration "$secs" --quiet 2>"$out/send.log"
 wait "$rx" "$relay"
 cat "$out/send.log" "$out/relay.log" "$out/recv.log"
-python3 -c "import json,sys; s=json.load(open(sys.argv[1])); print(json.dumps({k: s[k] for k in ('frames','deadline_misses','frame_ms_p50','frame_ms_p99','frame_ms_max','packets_received','keys_received_share','keys_recovered_share')}, indent=1))" "$out/stats.json"
+python3 -c "import json,sys; s=json.load(open(sys.argv[1])); print(json.dumps({k: s[k] for k in ('frames','deadline_misses','frames_before_config','frame_ms_p50','frame_ms_p99','frame_ms_max','packets_received','keys_received_share','keys_recovered_share')}, indent=1))" "$out/stats.json"
