@@ -50,6 +50,17 @@ def run(args: argparse.Namespace) -> int:
 
         raise ConfigError(f"--blocks must be at least 100, got {args.blocks}")
     t0 = time.perf_counter()
+    if args.what == "sim":
+        sim_res = _sim_throughput()
+        if args.json:
+            print(json.dumps(sim_res))
+            return 0
+        print(f"{'preset':12} {'frames':>7} {'seconds':>8} {'frames/s/core':>14}")
+        for c in sim_res["cases"]:
+            print(
+                f"{c['preset']:12} {c['frames']:>7} {c['seconds']:>8.2f} {c['frames_per_s']:>14.0f}"
+            )
+        return 0
     if args.what == "decode":
         from .bench_decode import run_decode_bench
 

@@ -127,8 +127,17 @@ class StreamDecoder:
         self._floor = np.where(self._wrap, 0.05, q.step if q.kind == "fixed" else 1e-4)
         self._plan = c.layout.plan()
         self._key_joint = np.array(c.layout.joints)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load from numba's cache) every kernel the receive path uses, so the
+        first real frame never pays for compilation: LDPC, LLRs and IK."""
+        c = self.config
         for code in c.codes:
             code.warm_up()
+        if c.strategy == "ildpc":
+            c.quantizer.llrs(np.zeros((1, 3)), 0.01)
+        c.layout.frames_from_keys(self._rest_keys()[None], c.fps, self._plan)
 
     # -- input --------------------------------------------------------------------------------
     def push(self, data: bytes, arrival: float) -> bool:

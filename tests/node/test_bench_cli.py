@@ -44,3 +44,14 @@ def test_bench_transports_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert {"udp-64", "udp-1200", "serial-64", "serial-1200", "can-64", "virtual-64"} <= names
     for t in out["transports"]:
         assert t["received"] == t["packets"] and t["packets_per_s"] > 0
+
+
+def test_bench_decode_times_frames_that_lost_every_key() -> None:
+    from node import bench_decode
+
+    res = bench_decode.run_decode_bench(seconds=25.0, every=20)
+    presets = {c["preset"] for c in res["cases"]}  # type: ignore[union-attr]
+    assert {"paper", "duplicate", "default"} <= presets
+    for c in res["cases"]:  # type: ignore[union-attr]
+        assert c["frames_timed"] > 0 and c["all_keys_lost"]
+        assert c["frame_ms_p50"] <= c["frame_ms_p99"] <= c["frame_ms_max"]
