@@ -10,6 +10,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from types import ModuleType
+from typing import NoReturn
 
 from codec.errors import CodecError
 
@@ -18,8 +19,16 @@ from . import motion_tools
 EXIT_USAGE = 2
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Usage errors as one line (``mocap-node CMD: error: ...``) and exit status 2;
+    ``--help`` still shows the full usage."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="mocap-node",
         description="Stream motion capture over lossy links with interleaved LDPC syndromes "
         "and an inverse-kinematics representation.",
