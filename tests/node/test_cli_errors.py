@@ -15,17 +15,49 @@ CASES = [
     (["convert", "builtin:walk", "-o", "o.gif"], "must end in .bvh or .npz"),
     (["send", "missing.bvh", "--link", "udp://127.0.0.1:9"], "file not found"),
     (["send", "builtin:walk", "--link", "nowhere"], "bad link URL 'nowhere'"),
-    (["send", "builtin:walk", "--link", "udp://127.0.0.1:9", "--preset", "fastest"],
-     "invalid choice: 'fastest'"),
+    (
+        ["send", "builtin:walk", "--link", "udp://127.0.0.1:9", "--preset", "fastest"],
+        "invalid choice: 'fastest'",
+    ),
     (["send", "builtin:walk", "--link", "udp://127.0.0.1:9", "--fps", "-1"], "positive"),
     (["recv", "--link", "ftp://x"], "unknown scheme 'ftp'"),
     (["recv", "--link", "udp://127.0.0.1:9", "--frames", "0"], "must be positive"),
-    (["relay", "--listen", "udp://127.0.0.1:9", "--forward", "udp://127.0.0.1:9", "--loss",
-      "ge:1.7,3"], "loss must be in [0, 1), got 1.7"),
-    (["relay", "--listen", "udp://127.0.0.1:9", "--forward", "udp://127.0.0.1:9", "--loss",
-      "gauss"], "bad loss spec"),
-    (["relay", "--listen", "udp://127.0.0.1:9", "--forward", "udp://127.0.0.1:9",
-      "--duplicate", "3"], "must be in [0, 1]"),
+    (
+        [
+            "relay",
+            "--listen",
+            "udp://127.0.0.1:9",
+            "--forward",
+            "udp://127.0.0.1:9",
+            "--loss",
+            "ge:1.7,3",
+        ],
+        "loss must be in [0, 1), got 1.7",
+    ),
+    (
+        [
+            "relay",
+            "--listen",
+            "udp://127.0.0.1:9",
+            "--forward",
+            "udp://127.0.0.1:9",
+            "--loss",
+            "gauss",
+        ],
+        "bad loss spec",
+    ),
+    (
+        [
+            "relay",
+            "--listen",
+            "udp://127.0.0.1:9",
+            "--forward",
+            "udp://127.0.0.1:9",
+            "--duplicate",
+            "3",
+        ],
+        "must be in [0, 1]",
+    ),
     (["sim", "--clip", "builtin:walk", "--loss", "1.7"], "--loss must be in [0, 1), got 1.7"),
     (["sim", "--clip", "builtin:walk", "--strategies", "nope"], "unknown strategy 'nope'"),
     (["sim", "--clip", "missing.amc"], "missing.amc: file not found"),
@@ -39,8 +71,13 @@ CASES = [
 @pytest.mark.parametrize("args, needle", CASES, ids=[" ".join(c[0][:2]) for c in CASES])
 def test_bad_input_is_one_clear_line(args: list[str], needle: str, tmp_path: Path) -> None:
     (tmp_path / "notes.txt").write_text("not a motion\n")
-    r = subprocess.run([sys.executable, "-m", "node.cli", *args], capture_output=True,
-                       text=True, timeout=120, cwd=tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-m", "node.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert r.returncode != 0
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1, r.stderr
@@ -51,7 +88,11 @@ def test_bad_input_is_one_clear_line(args: list[str], needle: str, tmp_path: Pat
 def test_wrong_format_file(tmp_path: Path) -> None:
     bad = tmp_path / "garbage.bvh"
     bad.write_bytes(bytes(range(256)) * 4)
-    r = subprocess.run([sys.executable, "-m", "node.cli", "send", str(bad), "--link",
-                        "udp://127.0.0.1:9"], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "node.cli", "send", str(bad), "--link", "udp://127.0.0.1:9"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode != 0 and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and str(bad) in r.stderr

@@ -1,0 +1,128 @@
+#!/usr/bin/env python3
+"""A long fuzz run (not part of the test suite): random and mutated inputs into every wire
+parser and the stream decoder. Prints counts; exits non-zero on a crash or on an accepted
+input that fails its checks.
+
+Usage: python scripts/fuzz.py [N]   (default 1,000,000 inputs in all)
+"""
+
+from __future__ import annotations
+
+import random
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from codec.errors import FragmentError, MotionFormatError
+from codec.formats import read_amc, read_asf, read_bvh
+from codec.fragment import build_packet, parse_packet, split_fragments
+from codec.stream import StreamConfig, StreamDecoder, StreamEncoder, preset
+from sim.synth import builtin_motion
+from transports.errors import MalformedFrame
+from transports.serial import frame, unframe
+
+
+def mutate(rng: random.Random, data: bytes) -> bytes:
+    b = bytearray(data)
+    for _ in range(rng.randint(1, 4)):
+        op = rng.randrange(5)
+        if op == 0 and b:
+            b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+        elif op == 1 and b:
+            b[rng.randrange(len(b))] = rng.randrange(256)
+        elif op == 2:
+            del b[rng.randrange(len(b) + 1) :]
+        elif op == 3:
+            b += rng.randbytes(rng.randint(1, 16))
+        elif b:
+            i = rng.randrange(len(b))
+            b[i:i] = rng.randbytes(rng.randint(1, 8))
+    return bytes(b)
+
+
+def main() -> int:
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 1_000_000
+    rng = random.Random(1)
+    motion = builtin_motion("flip", 30.0, 4.0)
+    cfg = preset("default", motion.skeleton)
+    keys = cfg.layout.keys_from_motion(motion)
+    enc = StreamEncoder(cfg, session_id=77)
+    valid = [p for k in keys for p in enc.push(k)] + enc.flush() + enc.config_packets()
+    frames = [frame(p) for p in valid]
+    blob = cfg.to_bytes()
+    dec = StreamDecoder(cfg, session_id=77, margin_s=0.0, start_frame=0)
+    counts = {"packet": 0, "serial": 0, "config": 0, "decoder": 0, "text": 0}
+    accepted_bad = 0
+    t0 = time.perf_counter()
+    shares = {"packet": 0.4, "serial": 0.35, "config": 0.05, "decoder": 0.195, "text": 0.005}
+    for kind, share in shares.items():
+        for i in range(int(n * share)):
+            if kind == "packet":
+                data = (
+                    mutate(rng, rng.choice(valid)) if i % 2 else rng.randbytes(rng.randint(0, 200))
+                )
+                try:
+                    p = parse_packet(data)
+                    if (
+                        build_packet(
+                            p.kind, p.session, p.seq, p.generation, p.count, p.payload, p.absent
+                        )
+                        != data
+                    ):
+                        accepted_bad += 1
+                    try:
+                        split_fragments(p, cfg.fragment_size)
+                    except FragmentError:
+                        pass
+                except FragmentError:
+                    pass
+            elif kind == "serial":
+                f = rng.choice(frames)
+                data = mutate(rng, f[1:-1]) if i % 2 else rng.randbytes(rng.randint(0, 120))
+                try:
+                    body = unframe(data)
+                    if frame(body)[1:-1] != data:
+                        accepted_bad += 1
+                except MalformedFrame:
+                    pass
+            elif kind == "config":
+                data = mutate(rng, blob)
+                try:
+                    if StreamConfig.from_bytes(data).to_bytes() != data:
+                        accepted_bad += 1
+                except FragmentError:
+                    pass
+            elif kind == "decoder":
+                data = (
+                    mutate(rng, rng.choice(valid)) if i % 2 else rng.randbytes(rng.randint(0, 300))
+                )
+                if dec.push(data, 0.0) and data not in valid:
+                    accepted_bad += 1  # a changed packet got past header, CRC and size checks
+            else:
+                text = mutate(
+                    rng,
+                    b"HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3 "
+                    b"Xrotation Yrotation Zrotation\nEnd Site\n{\nOFFSET 0 1 0\n}\n}\n"
+                    b"MOTION\nFrames: 1\nFrame Time: 0.1\n0 0 0\n",
+                )
+                with tempfile.TemporaryDirectory() as d:
+                    for name in ("m.bvh", "01.asf", "01_01.amc"):
+                        (Path(d) / name).write_bytes(text)
+                    for reader in (
+                        lambda: read_bvh(Path(d) / "m.bvh"),
+                        lambda: read_amc(Path(d) / "01_01.amc", read_asf(Path(d) / "01.asf")),
+                    ):
+                        try:
+                            reader()
+                        except MotionFormatError:
+                            pass
+            counts[kind] += 1
+        print(f"{kind:8} {counts[kind]:>9} inputs, {time.perf_counter() - t0:7.1f} s", flush=True)
+    total = sum(counts.values())
+    print(f"{total} inputs, 0 crashes, {accepted_bad} accepted inputs that failed their checks")
+    return 1 if accepted_bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
