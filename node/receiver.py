@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from codec.auth import AuthError, Verifier, load_key
 from codec.errors import FragmentError
 from codec.formats import write_bvh
 from codec.fragment import TYPE_CONFIG, ConfigAssembler, parse_packet
@@ -39,8 +40,15 @@ class Receiver:
     """Dispatches packets to the decoder of the current session; one take per session."""
 
     def __init__(
-        self, margin_s: float = 0.1, deadline_ms: float = 33.3, max_frames_kept: int | None = None
+        self,
+        margin_s: float = 0.1,
+        deadline_ms: float = 33.3,
+        max_frames_kept: int | None = None,
+        key: bytes | None = None,
     ) -> None:
+        # with a key, nothing unsigned is accepted: every packet passes the tag and the
+        # anti-replay window before it is even parsed
+        self.verifier = Verifier(key) if key is not None else None
         self.margin_s = margin_s
         self.deadline_ms = deadline_ms
         self.assembler = ConfigAssembler()
@@ -67,6 +75,12 @@ class Receiver:
 
     def handle(self, data: bytes, now: float) -> None:
         self.packets_received += 1
+        if self.verifier is not None:
+            try:
+                data = self.verifier.verify(data)
+            except AuthError:
+                self.packets_rejected += 1
+                return
         try:
             pkt = parse_packet(data)
         except FragmentError:
@@ -172,6 +186,8 @@ class Receiver:
             "packets_malformed": self.packets_malformed,
             "packets_rejected": self.packets_rejected + (d.packets_rejected if d else 0),
             "packets_waiting_config": self.packets_waiting_config,
+            "packets_forged": self.verifier.forged if self.verifier else 0,
+            "packets_replayed": self.verifier.replayed if self.verifier else 0,
             "sessions": len(self.takes),
             "keys_received_share": recv / lost if lost else 0.0,
             "keys_recovered_share": rec / lost if lost else 0.0,
@@ -255,13 +271,19 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         default=100.0,
         help="playout margin for network jitter (default 100)",
     )
+    p.add_argument(
+        "--key",
+        metavar="FILE",
+        help="accept only packets signed with this pre-shared key (HMAC-SHA256)",
+    )
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    key = load_key(args.key) if args.key else None
     link = open_transport(args.link, "recv")
-    rx = Receiver(margin_s=args.margin_ms / 1000.0, deadline_ms=args.deadline_ms)
+    rx = Receiver(margin_s=args.margin_ms / 1000.0, deadline_ms=args.deadline_ms, key=key)
     status = StatusLine(enabled=False if args.quiet else None)
     start = time.monotonic()
     first_frame_at: float | None = None

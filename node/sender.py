@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 
+from codec.auth import TAG_SIZE, Signer, load_key
 from codec.stream import PRESETS, StreamEncoder
 from transports import TransportTimeout, open_transport
 
@@ -48,15 +49,22 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         help="seconds between config repeats (default 0.5; 2 on links under 20 kB/s)",
     )
     p.add_argument("--duration", type=positive(), metavar="S", help="stop after S seconds")
+    p.add_argument(
+        "--key",
+        metavar="FILE",
+        help="sign every packet with HMAC-SHA256 using this pre-shared key file",
+    )
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     motion = load_stream_motion(args)
+    signer = Signer(load_key(args.key)) if args.key else None
     link = open_transport(args.link, "send")
     try:
-        config = config_for(args.preset, motion, link.max_packet_size)
+        room = link.max_packet_size - (TAG_SIZE if signer else 0)
+        config = config_for(args.preset, motion, room)
         if args.carousel is None:
             slow = link.rate_hint is not None and link.rate_hint < 20_000
             args.carousel = 2.0 if slow else 0.5
@@ -87,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
                     break
                 out = enc.config_packets() if t % every == 0 else []
                 for pkt in out + enc.push(keys[t % motion.n_frames]):
+                    if signer:
+                        pkt = signer.sign(pkt)
                     try:
                         link.send(pkt)
                     except TransportTimeout:
@@ -105,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
                         time.sleep(delay)
             # the rest of the last interleaving block, paced like the rest
             for pkt in enc.flush() + enc.config_packets():
+                if signer:
+                    pkt = signer.sign(pkt)
                 try:
                     link.send(pkt)
                 except TransportTimeout:

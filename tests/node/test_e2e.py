@@ -270,3 +270,56 @@ def test_late_join_and_sender_restart(tmp_path: Path) -> None:
     # nothing of the old take inside the new one: frame counters restart with the new session
     new = d["frame_index"][d["take"] == 1]
     assert new.min() < 60
+
+
+def test_signed_stream_across_processes_and_an_unsigned_intruder(tmp_path: Path) -> None:
+    key = tmp_path / "key"
+    key.write_bytes(b"a pre-shared key of 32 bytes...!")
+    port = _port()
+    url = f"udp://127.0.0.1:{port}"
+    rx = _start(
+        "recv",
+        "--link",
+        url,
+        "--frames",
+        "90",
+        "--key",
+        str(key),
+        "--stats-json",
+        str(tmp_path / "s.json"),
+        "--positions",
+        str(tmp_path / "r.npz"),
+        "--quiet",
+    )
+    time.sleep(1.5)
+    intruder = _start(
+        "send",
+        "builtin:jump",
+        "--link",
+        url,
+        "--preset",
+        "interactive",
+        "--duration",
+        "8",
+        "--quiet",
+    )  # no key: every packet must be refused
+    tx = _start(
+        "send",
+        "builtin:flip",
+        "--link",
+        url,
+        "--preset",
+        "interactive",
+        "--key",
+        str(key),
+        "--duration",
+        "8",
+        "--quiet",
+    )
+    _finish(rx)
+    _finish(tx)
+    _finish(intruder)
+    st = json.loads((tmp_path / "s.json").read_text())
+    assert st["frames"] == 90 and st["sessions"] == 1
+    assert st["packets_forged"] > 0  # the intruder's packets
+    assert _mpjpe_against_clip(tmp_path / "r.npz", "builtin:flip") < 1.0

@@ -1,0 +1,109 @@
+"""Authentication: forged, replayed and garbage packets are rejected and change nothing."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+
+from codec.auth import TAG_SIZE, AuthError, Signer, Verifier, load_key
+from codec.errors import ConfigError
+from codec.stream import StreamEncoder, preset
+from node.receiver import Receiver
+from node.sources import load_motion
+from sim.channel import parse_loss
+
+KEY = b"correct horse battery staple 0123"
+
+
+def _stream(attack: bool, n_each: int = 10_000) -> tuple[Receiver, np.ndarray]:
+    motion = load_motion("builtin:flip", fps=30)
+    cfg = preset("interactive", motion.skeleton, max_packet_size=1200 - TAG_SIZE)
+    keys = cfg.layout.keys_from_motion(motion)
+    enc = StreamEncoder(cfg, session_id=0xABCD)
+    signer = Signer(KEY)
+    rx = Receiver(margin_s=0.0, key=KEY)
+    loss = parse_loss("ge:0.3,5", 4)  # the same loss pattern in both runs
+    rng = random.Random(5)
+    delivered: list[bytes] = []
+    per_tick = -(-n_each // (motion.n_frames - 30))  # of each kind, with room to spare
+    injected = {"forged": 0, "replayed": 0, "garbage": 0}
+    for t in range(motion.n_frames):
+        now = t / cfg.fps
+        packets = (enc.config_packets() if t % 15 == 0 else []) + enc.push(keys[t])
+        for p in packets:
+            sp = signer.sign(p)
+            if not loss.lost():
+                rx.handle(sp, now)
+                delivered.append(sp)
+        if attack:
+            for kind in [k for k in injected for _ in range(per_tick)]:
+                if injected[kind] >= n_each or (kind != "garbage" and not delivered):
+                    continue
+                if kind == "forged" and delivered:
+                    b = bytearray(rng.choice(delivered))
+                    b[rng.randrange(len(b) - TAG_SIZE)] ^= 1 + rng.randrange(255)
+                    rx.handle(bytes(b), now)  # a changed body under the old tag
+                elif kind == "replayed" and delivered:
+                    rx.handle(rng.choice(delivered), now)
+                else:
+                    rx.handle(rng.randbytes(rng.randrange(1, 300)), now)
+                injected[kind] += 1
+        rx.poll(now)
+    assert not attack or min(injected.values()) == n_each
+    frames = [f for take in rx.takes for f in take.frames]
+    return rx, np.array([f.positions for f in frames])
+
+
+def test_forged_replayed_and_garbage_packets_change_nothing() -> None:
+    clean_rx, clean = _stream(attack=False)
+    rx, attacked = _stream(attack=True)
+    assert len(clean) > 200
+    assert np.array_equal(attacked, clean)  # output identical to the clean run
+    st = rx.stats()
+    assert st["packets_rejected"] - clean_rx.stats()["packets_rejected"] == 30_000
+    assert rx.verifier is not None and rx.verifier.replayed == 10_000
+    assert st["sessions"] == 1
+
+
+def test_a_keyed_receiver_accepts_nothing_unsigned() -> None:
+    motion = load_motion("builtin:walk", fps=30)
+    cfg = preset("interactive", motion.skeleton)
+    enc = StreamEncoder(cfg, session_id=1)
+    rx = Receiver(margin_s=0.0, key=KEY)
+    keys = cfg.layout.keys_from_motion(motion)
+    n = 0
+    for t in range(90):
+        for p in (enc.config_packets() if t % 15 == 0 else []) + enc.push(keys[t]):
+            rx.handle(p, t / 30)
+            n += 1
+        rx.poll(t / 30)
+    assert rx.frames_total == 0 and rx.stats()["packets_rejected"] == n
+
+
+def test_replay_window() -> None:
+    s, v = Signer(KEY), Verifier(KEY)
+    from codec.fragment import TYPE_DATA, build_packet
+
+    pk = [s.sign(build_packet(TYPE_DATA, 9, i, 0, 1, b"x")) for i in range(200)]
+    for i in (5, 3, 4, 100, 90, 150):
+        v.verify(pk[i])
+    for i in (5, 100, 150, 20):  # seen twice, or more than 64 behind the newest (150)
+        with pytest.raises(AuthError, match="replayed"):
+            v.verify(pk[i])
+    v.verify(pk[140])  # within the window and new
+    with pytest.raises(AuthError, match="bad authentication tag"):
+        v.verify(pk[160][:-1] + bytes([pk[160][-1] ^ 1]))
+    with pytest.raises(AuthError):
+        Verifier(b"another key of sixteen+").verify(pk[161])
+
+
+def test_key_files(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    (tmp_path / "k").write_bytes(KEY + b"\n")
+    assert load_key(tmp_path / "k") == KEY
+    (tmp_path / "short").write_bytes(b"abc")
+    with pytest.raises(ConfigError, match="at least 16 bytes"):
+        load_key(tmp_path / "short")
+    with pytest.raises(ConfigError, match="cannot read key file"):
+        load_key(tmp_path / "missing")
