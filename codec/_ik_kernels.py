@@ -1,4 +1,4 @@
-"""Numba kernel for :func:`codec.skeleton.inverse_kinematics` (private; arrays only)."""
+"""Numba kernels for forward and inverse kinematics (private; arrays only)."""
 
 from __future__ import annotations
 
@@ -54,6 +54,25 @@ def _matmul(a, b, out):
             for k in range(3):
                 acc += a[i, k] * b[k, j]
             out[i, j] = acc
+
+
+@jit
+def _fk(local, trans, parents, pos, glob):
+    """Forward kinematics: global positions ``pos (F, J, 3)`` and rotations ``glob``."""
+    for f in range(local.shape[0]):
+        for j in range(local.shape[1]):
+            p = parents[j]
+            if p < 0:
+                pos[f, j] = trans[f, j]
+                glob[f, j] = local[f, j]
+                continue
+            for a in range(3):
+                pos[f, j, a] = pos[f, p, a] + (
+                    glob[f, p, a, 0] * trans[f, j, 0]
+                    + glob[f, p, a, 1] * trans[f, j, 1]
+                    + glob[f, p, a, 2] * trans[f, j, 2]
+                )
+            _matmul(glob[f, p], local[f, j], glob[f, j])
 
 
 @jit

@@ -204,18 +204,19 @@ def rest_positions(skeleton: Skeleton) -> FloatArray:
 
 def forward_kinematics(motion: Motion) -> tuple[FloatArray, FloatArray]:
     """Global joint positions ``(F, J, 3)`` and orientations ``(F, J, 3, 3)``."""
+    from ._ik_kernels import _fk
+
     sk = motion.skeleton
     f = motion.n_frames
     pos = np.empty((f, sk.n_joints, 3))
     rot = np.empty((f, sk.n_joints, 3, 3))
-    rl, tl = motion.rotations, motion.translations
-    for j, p in enumerate(sk.parents):
-        if p < 0:
-            pos[:, j] = tl[:, j]
-            rot[:, j] = rl[:, j]
-        else:
-            pos[:, j] = pos[:, p] + np.einsum("fab,fb->fa", rot[:, p], tl[:, j])
-            rot[:, j] = rot[:, p] @ rl[:, j]
+    _fk(
+        np.ascontiguousarray(motion.rotations, dtype=np.float64),
+        np.ascontiguousarray(motion.translations, dtype=np.float64),
+        np.array(sk.parents, dtype=np.int64),
+        pos,
+        rot,
+    )
     return pos, rot
 
 

@@ -345,16 +345,29 @@ _F32_MAX_BITS = 0x7F7FFFFF
 
 @jit
 def _f32_of(u):
-    a = np.empty(1, dtype=np.uint32)
-    a[0] = u
-    return float(a.view(np.float32)[0])
+    """The value of the (non-negative) float32 bit pattern ``u``, without a buffer."""
+    e = int(u >> 23)
+    m = int(u & 0x7FFFFF)
+    if e == 0:
+        return math.ldexp(float(m), -149)
+    if e >= 255:
+        return 3.5e38
+    return math.ldexp(1.0 + m / 8388608.0, e - 127)
 
 
 @jit
 def _u_of(x):
-    a = np.empty(1, dtype=np.float32)
-    a[0] = x
-    return int(a.view(np.uint32)[0])
+    """The bit pattern of ``x`` (>= 0) rounded to float32, without a buffer."""
+    f = float(np.float32(x))
+    if f <= 0.0:
+        return 0
+    if f > 3.4028234663852886e38:
+        return 0x7F800000
+    mant, ex = math.frexp(f)  # f = mant * 2**ex, mant in [0.5, 1)
+    e = ex + 126
+    if e <= 0:
+        return int(math.ldexp(f, 149) + 0.5)
+    return (e << 23) | int((mant * 2.0 - 1.0) * 8388608.0 + 0.5)
 
 
 @jit

@@ -118,19 +118,12 @@ class KeyLayout:
         sk = self.skeleton
         f = keys.shape[0]
         if self.representation == "positions":
-            from ..skeleton import rest_positions
-
-            pos = np.broadcast_to(rest_positions(sk), (f, sk.n_joints, 3)).copy()
-            root_rot = None
-            for i, (j, t) in enumerate(zip(self.joints, self.types)):
-                if t == KeyType.TRANSLATION:
-                    pos[:, j] = keys[:, i]
-                else:
-                    root_rot = euler_to_matrix(keys[:, i], "ZXY")
-            # redundant joints sit on their parents
-            for j in range(sk.n_joints):
-                if j not in self._key_of_joint and sk.parents[j] >= 0:
-                    pos[:, j] = pos[:, sk.parents[j]]
+            tj, tk, redundant, rot_key = self._position_maps()
+            pos = np.empty((f, sk.n_joints, 3))
+            pos[:, tj] = keys[:, tk]
+            for j in redundant:  # joints sitting on their parents (parents come first)
+                pos[:, j] = pos[:, sk.parents[j]]
+            root_rot = None if rot_key < 0 else euler_to_matrix(keys[:, rot_key], "ZXY")
             return inverse_kinematics(sk, pos, fps, plan, root_rotation=root_rot)
         rot = np.broadcast_to(np.eye(3), (f, sk.n_joints, 3, 3)).copy()
         trans = np.broadcast_to(sk.offsets, (f, sk.n_joints, 3)).copy()
@@ -140,6 +133,21 @@ class KeyLayout:
             else:
                 rot[:, j] = euler_to_matrix(keys[:, i], sk.rotation_order(j))
         return Motion(sk, fps, rot, trans, None, "stream")
+
+    def _position_maps(self) -> tuple[NDArray[np.int64], NDArray[np.int64], list[int], int]:
+        """Joints with a TRANSLATION key and those keys, the redundant joints, the root
+        ROTATION key (-1 if none); computed once."""
+        cached = self.__dict__.get("_pm")
+        if cached is None:
+            kj = self._key_of_joint
+            tj = np.array(list(kj), dtype=np.int64)
+            tk = np.array([kj[j] for j in kj], dtype=np.int64)
+            sk = self.skeleton
+            redundant = [j for j in range(sk.n_joints) if j not in kj and sk.parents[j] >= 0]
+            rot = [i for i, t in enumerate(self.types) if t == KeyType.ROTATION]
+            cached = (tj, tk, redundant, rot[0] if rot else -1)
+            object.__setattr__(self, "_pm", cached)
+        return cached  # type: ignore[no-any-return]
 
     @property
     def _key_of_joint(self) -> dict[int, int]:
