@@ -147,7 +147,7 @@ class KeyLayout:
             rot = [i for i, t in enumerate(self.types) if t == KeyType.ROTATION]
             cached = (tj, tk, redundant, rot[0] if rot else -1)
             object.__setattr__(self, "_pm", cached)
-        return cached  # type: ignore[no-any-return]
+        return cached
 
     @property
     def _key_of_joint(self) -> dict[int, int]:
