@@ -13,11 +13,36 @@ from codec.stream import StreamEncoder, preset
 from node.receiver import Receiver
 from node.sources import load_motion
 from sim.channel import parse_loss
+from transports import open_transport
 
 KEY = b"correct horse battery staple 0123"
 
 
-def _stream(attack: bool, n_each: int = 10_000) -> tuple[Receiver, np.ndarray]:
+class _UdpPath:
+    """Real datagrams on loopback between the injecting side and the receiver (virtual time
+    stays on the test's clock, so two runs see the same arrivals)."""
+
+    def __init__(self) -> None:
+        import socket
+
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        self.rx = open_transport(f"udp://127.0.0.1:{port}", "recv")
+        self.tx = open_transport(f"udp://127.0.0.1:{port}?mtu=1400", "send")
+
+    def deliver(self, rx: Receiver, data: bytes, now: float) -> None:
+        self.tx.send(data)
+        got = self.rx.recv(1.0)
+        assert got == data  # loopback UDP: every datagram arrives, in order
+        rx.handle(got, now)
+
+    def close(self) -> None:
+        self.rx.close()
+        self.tx.close()
+
+
+def _stream(attack: bool, n_each: int = 10_000, udp: bool = False) -> tuple[Receiver, np.ndarray]:
     motion = load_motion("builtin:flip", fps=30)
     cfg = preset("interactive", motion.skeleton, max_packet_size=1200 - TAG_SIZE)
     keys = cfg.layout.keys_from_motion(motion)
@@ -28,6 +53,14 @@ def _stream(attack: bool, n_each: int = 10_000) -> tuple[Receiver, np.ndarray]:
     rng = random.Random(5)
     delivered: list[bytes] = []
     per_tick = -(-n_each // (motion.n_frames - 30))  # of each kind, with room to spare
+    path = _UdpPath() if udp else None
+
+    def handle(data: bytes, now: float) -> None:
+        if path is None:
+            rx.handle(data, now)
+        else:
+            path.deliver(rx, data, now)
+
     injected = {"forged": 0, "replayed": 0, "garbage": 0}
     for t in range(motion.n_frames):
         now = t / cfg.fps
@@ -35,7 +68,7 @@ def _stream(attack: bool, n_each: int = 10_000) -> tuple[Receiver, np.ndarray]:
         for p in packets:
             sp = signer.sign(p)
             if not loss.lost():
-                rx.handle(sp, now)
+                handle(sp, now)
                 delivered.append(sp)
         if attack:
             for kind in [k for k in injected for _ in range(per_tick)]:
@@ -44,21 +77,24 @@ def _stream(attack: bool, n_each: int = 10_000) -> tuple[Receiver, np.ndarray]:
                 if kind == "forged" and delivered:
                     b = bytearray(rng.choice(delivered))
                     b[rng.randrange(len(b) - TAG_SIZE)] ^= 1 + rng.randrange(255)
-                    rx.handle(bytes(b), now)  # a changed body under the old tag
+                    handle(bytes(b), now)  # a changed body under the old tag
                 elif kind == "replayed" and delivered:
-                    rx.handle(rng.choice(delivered), now)
+                    handle(rng.choice(delivered), now)
                 else:
-                    rx.handle(rng.randbytes(rng.randrange(1, 300)), now)
+                    handle(rng.randbytes(rng.randrange(1, 300)), now)
                 injected[kind] += 1
         rx.poll(now)
+    if path is not None:
+        path.close()
     assert not attack or min(injected.values()) == n_each
     frames = [f for take in rx.takes for f in take.frames]
     return rx, np.array([f.positions for f in frames])
 
 
-def test_forged_replayed_and_garbage_packets_change_nothing() -> None:
-    clean_rx, clean = _stream(attack=False)
-    rx, attacked = _stream(attack=True)
+@pytest.mark.parametrize("udp", [False, True], ids=["in-process", "udp-datagrams"])
+def test_forged_replayed_and_garbage_packets_change_nothing(udp: bool) -> None:
+    clean_rx, clean = _stream(attack=False, udp=udp)
+    rx, attacked = _stream(attack=True, udp=udp)
     assert len(clean) > 200
     assert np.array_equal(attacked, clean)  # output identical to the clean run
     st = rx.stats()
