@@ -96,6 +96,8 @@ class Receiver:
             except FragmentError:
                 self.packets_malformed += 1
                 return
+            if self.decoder is not None and pkt.session == self.decoder.session_id:
+                self.decoder.count_sequence(pkt.seq)
             if done is None:
                 return
             h, blob = done
@@ -189,6 +191,7 @@ class Receiver:
             "packets_forged": self.verifier.forged if self.verifier else 0,
             "packets_replayed": self.verifier.replayed if self.verifier else 0,
             "sessions": len(self.takes),
+            "packet_loss": d.packet_loss if d else 0.0,
             "keys_received_share": recv / lost if lost else 0.0,
             "keys_recovered_share": rec / lost if lost else 0.0,
             "takes": [

@@ -11,8 +11,6 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
-import numpy as np
-
 from ..errors import ConfigError, FragmentError
 from ..fragment import OVERHEAD
 from ..interleave import KINDS, Schedule
@@ -357,7 +355,3 @@ def preset(name: str, skeleton: Skeleton, **overrides: Any) -> StreamConfig:
         raise ConfigError(f"unknown preset {name!r}; expected one of {', '.join(table)}")
     kw = {**table[name], **overrides}
     return StreamConfig(skeleton=skeleton, name=name, **kw)
-
-
-def fingerprint(values: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(values).tobytes()).hexdigest()[:16]

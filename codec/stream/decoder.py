@@ -56,6 +56,7 @@ class OutputFrame:
 @dataclass
 class DecoderStats:
     packets: int = 0
+    packets_expected: int = 0  # from the extended sequence numbers (RFC 3550 A.3)
     fragments: int = 0
     duplicates: int = 0
     late: int = 0
@@ -72,6 +73,13 @@ class DecoderStats:
     @property
     def packets_rejected(self) -> int:
         return sum(self.rejected.values())
+
+    @property
+    def packet_loss(self) -> float:
+        """Share of this session's packets (data and config) that never arrived."""
+        if not self.packets_expected:
+            return 0.0
+        return max(0.0, 1.0 - self.packets / self.packets_expected)
 
 
 class StreamDecoder:
@@ -117,6 +125,7 @@ class StreamDecoder:
         self._anchor: float | None = None
         self._ref_frame: int | None = None
         self._last_seq: int | None = None
+        self._first_seq: int | None = None
         # the first frame to output: given when the stream's start is known (a recording, the
         # simulator), else the start of the block of the first packet seen (a late join)
         self.next_out: int | None = start_frame
@@ -176,8 +185,7 @@ class StreamDecoder:
         if t < 0:
             self.stats.rejected["negative frame index"] += 1
             return False
-        self._last_seq = extend_seq(self._last_seq, pkt.seq)
-        self.stats.packets += 1
+        self.count_sequence(pkt.seq)
         # clock anchor: the least-delayed packet defines the offset to the sender's schedule
         send_t = float(self.config.schedule.send_tick(t)) / self.config.fps
         off = arrival - send_t
@@ -225,6 +233,16 @@ class StreamDecoder:
             self._red[s2, i, key_ids] = raw[:, lo : lo + rb]
             self._red_have[s2, i, key_ids] = True
         return True
+
+    def count_sequence(self, seq16: int) -> None:
+        """Count an arrived packet of this session (data, or config via the receiver) for the
+        RFC 3550 loss estimate: expected = extended sequence range, lost = expected - got."""
+        seq = extend_seq(self._last_seq, seq16)
+        if self._first_seq is None or seq < self._first_seq:
+            self._first_seq = seq
+        self._last_seq = max(seq, self._last_seq if self._last_seq is not None else seq)
+        self.stats.packets_expected = self._last_seq - self._first_seq + 1
+        self.stats.packets += 1
 
     def _slot(self, t: int) -> int:
         s = t % self.ring

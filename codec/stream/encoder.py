@@ -10,7 +10,6 @@ from numpy.typing import NDArray
 from ..errors import ConfigError
 from ..fragment import TYPE_CONFIG, TYPE_DATA, build_packet, config_segments
 from .config import StreamConfig
-from .keys import KeyType
 
 FloatArray = NDArray[np.float64]
 
@@ -76,7 +75,6 @@ class StreamEncoder:
             (self._ring, len(config.offsets), k, config.redundancy_bytes), dtype=np.uint8
         )
         self._key_ids = np.arange(k, dtype=np.uint8)
-        self.ended_at: int | None = None
 
     # -- config carousel -----------------------------------------------------------------------
     def config_packets(self) -> list[bytes]:
@@ -123,7 +121,6 @@ class StreamEncoder:
     def flush(self) -> list[bytes]:
         """Packets still owed after the last frame (the rest of the last block)."""
         out: list[bytes] = []
-        self.ended_at = self.n_pushed
         c = self.config
         tail = np.arange(max(0, self.n_pushed - 2 * c.window - c.lead), self.n_pushed)
         end = int(c.schedule.send_tick(tail).max()) if len(tail) else self._tick
@@ -131,9 +128,6 @@ class StreamEncoder:
             out += self._packets_for_tick(self._tick)
             self._tick += 1
         return out
-
-    def packets_for_tick_count(self) -> int:
-        return self._tick
 
     def _packets_for_tick(self, tick: int) -> list[bytes]:
         c = self.config
@@ -179,7 +173,3 @@ class StreamEncoder:
         s = self.seq
         self.seq = (self.seq + 1) & 0xFFFF
         return s
-
-
-def key_type_names(config: StreamConfig) -> list[str]:
-    return [KeyType(t).name for t in config.layout.types]
