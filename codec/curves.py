@@ -119,7 +119,8 @@ def interpolate(
     per = 360.0
     w = wrap[:, None]
     p0 = nb.v_p1
-    p3 = np.where(w, _unwrap_to(p0, nb.v_n1, per), nb.v_n1)
+    # (only unwrap against a key that exists: a one-sided key keeps its own value)
+    p3 = np.where(w & nb.has_p1[:, None], _unwrap_to(p0, nb.v_n1, per), nb.v_n1)
     pm = np.where(w, _unwrap_to(p0, nb.v_p2, per), nb.v_p2)
     pn = np.where(w, _unwrap_to(p3, nb.v_n2, per), nb.v_n2)
     both = nb.has_p1 & nb.has_n1
@@ -159,3 +160,39 @@ def interpolate(
     est = np.where(w, ((est + 180.0) % 360.0) - 180.0, est)
     held = only_p | only_n
     return est, np.nan_to_num(sigma, nan=1.0), held
+
+
+def estimate_lost(
+    have: NDArray[np.bool_],
+    values: FloatArray,
+    center: int,
+    cols: IntArray,
+    wrap: NDArray[np.bool_],
+    floor: FloatArray,
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """:func:`find_neighbours` then :func:`interpolate` in one jitted pass (the per-frame
+    hot path); ``floor (N,)``. Same results as the numpy pair, which remains its oracle."""
+    from ._curve_kernels import _interp
+
+    n = len(cols)
+    est = np.empty((n, 3))
+    sigma = np.empty((n, 3))
+    held = np.empty(n, dtype=np.bool_)
+    _interp(
+        np.ascontiguousarray(have),
+        np.ascontiguousarray(values),
+        int(center),
+        np.ascontiguousarray(cols, dtype=np.int64),
+        np.ascontiguousarray(wrap),
+        np.ascontiguousarray(floor, dtype=np.float64),
+        SIGMA_SCALE * np.exp(SIGMA_C),
+        SIGMA_A,
+        SIGMA_B,
+        SIGMA_D,
+        SIGMA_E,
+        _TINY,
+        est,
+        sigma,
+        held,
+    )
+    return est, sigma, held

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from ..curves import find_neighbours, interpolate
+from ..curves import estimate_lost
 from ..errors import FragmentError
 from ..fragment import TYPE_DATA, extend_frame, extend_seq, parse_packet, split_fragments
 from ..skeleton import forward_kinematics
@@ -302,8 +302,9 @@ class StreamDecoder:
         status = self._status[slot].copy()
         if len(lost):
             have, vals, center = self._window(t)
-            nb = find_neighbours(have, vals, center, lost)
-            est, _, held = interpolate(nb, self._wrap[lost], self._floor[lost][:, None])
+            est, _, held = estimate_lost(
+                have, vals, center, lost, self._wrap[lost], self._floor[lost]
+            )
             none = np.isnan(est).any(axis=1)
             if none.any():
                 est[none] = self._last_out[lost[none]] if self._have_last_out else 0.0
@@ -362,8 +363,7 @@ class StreamDecoder:
                     self._accept(slot, rows, vals)
             return
         have, vals, center = self._window(t)
-        nb = find_neighbours(have, vals, center, cand)
-        est, sigma, _ = interpolate(nb, self._wrap[cand], self._floor[cand][:, None])
+        est, sigma, _ = estimate_lost(have, vals, center, cand, self._wrap[cand], self._floor[cand])
         ok_est: NDArray[np.bool_] = np.asarray(~np.isnan(est).any(axis=1))
         q = c.quantizer
         est = np.where(ok_est[:, None], est, 0.0)
