@@ -21,6 +21,7 @@ def _interp(
 ):
     """Per lost key ``cols[i]``: the Bezier estimate at row ``center`` and its sigma."""
     w_rows = have.shape[0]
+    tmp = np.empty((4, 3))  # p0, p3, pm, pn of the current key
     for i in range(cols.shape[0]):
         c = cols[i]
         # nearest two known keys before and after
@@ -50,7 +51,6 @@ def _interp(
         both = hp1 and hn1
         h = float(n1 - p1) if both else 1.0
         speed2 = 0.0
-        tmp = np.empty((4, 3))  # p0, p3, pm, pn
         for a in range(3):
             v0 = values[center + p1, c, a] if hp1 else np.nan
             v3 = values[center + n1, c, a] if hn1 else np.nan

@@ -404,7 +404,7 @@ def _runs_exact(u_lo, u_hi, run, a_lo, a_hi, sign, mu, s):
 
 
 @jit
-def _side_bit_masses(a_lo, a_hi, sign, mu, s, p0, p1):
+def _side_bit_masses(a_lo, a_hi, sign, mu, s, p0, p1, run_mass):
     """Add to ``p0[j]``, ``p1[j]`` (j = 0..30) the Gaussian mass of the values ``sign * a``,
     ``a in [a_lo, a_hi]``, where bit ``j`` of the float32 pattern of ``a`` is 0 or 1.
 
@@ -432,7 +432,6 @@ def _side_bit_masses(a_lo, a_hi, sign, mu, s, p0, p1):
             return
     u = np.int64(_u_of(a_lo))
     u_top = np.int64(min(_u_of(a_hi), _F32_MAX_BITS))
-    run_mass = np.empty(80)
     while u <= u_top:
         e = u >> np.int64(23)
         u_b0 = e << np.int64(23)
@@ -524,6 +523,7 @@ def _float32_llrs(x_hat, sigma, clip, out):
     n = x_hat.shape[0]
     p0 = np.empty(31)
     p1 = np.empty(31)
+    run_mass = np.empty(80)  # scratch for _side_bit_masses (at most 66 runs per binade)
     for i in range(n):
         mu = x_hat[i]
         s = max(sigma[i], 1e-30)
@@ -534,9 +534,9 @@ def _float32_llrs(x_hat, sigma, clip, out):
         p0[:] = 0.0
         p1[:] = 0.0
         if hi > 0.0:
-            _side_bit_masses(max(lo, 0.0), hi, 1.0, mu, s, p0, p1)
+            _side_bit_masses(max(lo, 0.0), hi, 1.0, mu, s, p0, p1, run_mass)
         if lo < 0.0:
-            _side_bit_masses(max(-hi, 0.0), -lo, -1.0, mu, s, p0, p1)
+            _side_bit_masses(max(-hi, 0.0), -lo, -1.0, mu, s, p0, p1, run_mass)
         for j in range(31):
             out[i, 31 - j] = _llr(p0[j], p1[j], clip)
 

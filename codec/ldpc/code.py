@@ -270,6 +270,7 @@ class LdpcCode:
 
     def warm_up(self) -> None:
         """Compile (or load from cache) every kernel, so the first real frame pays nothing."""
+        _ = self.rank  # the stream decoder's plausibility rule asks for it on first use
         x = np.zeros((2, self.k), dtype=np.uint8)
         z = self.syndrome(x)
         llr = np.full((2, self.k), 0.1)

@@ -146,6 +146,16 @@ class StreamDecoder:
             code.warm_up()
         if c.strategy == "ildpc":
             c.quantizer.llrs(np.zeros((1, 3)), 0.01)
+        have = np.zeros((3, 1), dtype=bool)
+        have[0] = have[2] = True
+        estimate_lost(
+            have,
+            np.zeros((3, 1, 3)),
+            1,
+            np.zeros(1, dtype=np.int64),
+            np.zeros(1, dtype=bool),
+            np.full(1, 1e-3),
+        )
         c.layout.frames_from_keys(self._rest_keys()[None], c.fps, self._plan)
 
     # -- input --------------------------------------------------------------------------------
