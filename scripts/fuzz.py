@@ -3,7 +3,10 @@
 parser and the stream decoder. Prints counts; exits non-zero on a crash or on an accepted
 input that fails its checks.
 
-Usage: python scripts/fuzz.py [N]   (default 1,000,000 inputs in all)
+Usage: python scripts/fuzz.py [N] [--hypothesis K]
+    N: random and mutated inputs in all (default 1,000,000)
+    --hypothesis K: then run the suite's hypothesis properties (tests/test_fuzz_parsers.py)
+                    with K examples each (default 0: skip)
 """
 
 from __future__ import annotations
@@ -42,7 +45,13 @@ def mutate(rng: random.Random, data: bytes) -> bytes:
 
 
 def main() -> int:
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 1_000_000
+    args = sys.argv[1:]
+    hyp = 0
+    if "--hypothesis" in args:
+        i = args.index("--hypothesis")
+        hyp = int(args[i + 1])
+        del args[i : i + 2]
+    n = int(args[0]) if args else 1_000_000
     rng = random.Random(1)
     motion = builtin_motion("flip", 30.0, 4.0)
     cfg = preset("default", motion.skeleton)
@@ -121,7 +130,28 @@ def main() -> int:
         print(f"{kind:8} {counts[kind]:>9} inputs, {time.perf_counter() - t0:7.1f} s", flush=True)
     total = sum(counts.values())
     print(f"{total} inputs, 0 crashes, {accepted_bad} accepted inputs that failed their checks")
-    return 1 if accepted_bad else 0
+    if accepted_bad:
+        return 1
+    if hyp:
+        import os
+        import subprocess
+
+        here = Path(__file__).resolve().parents[1]
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pytest",
+                "-q",
+                "-p",
+                "no:cacheprovider",
+                str(here / "tests" / "test_fuzz_parsers.py"),
+            ],
+            env=dict(os.environ, MOCAP_FUZZ_EXAMPLES=str(hyp)),
+            cwd=here,
+        )
+        return r.returncode
+    return 0
 
 
 if __name__ == "__main__":

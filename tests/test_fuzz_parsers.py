@@ -4,6 +4,7 @@ on a million inputs."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +21,10 @@ from transports.errors import MalformedFrame
 from transports.serial import frame, unframe
 
 CFG = preset("default", builtin_skeleton())
+# scripts/fuzz.py raises this for its long hypothesis phase
+N = int(os.environ.get("MOCAP_FUZZ_EXAMPLES", "300"))
 SETTINGS = settings(
-    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=N, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 
 
@@ -70,7 +73,7 @@ def test_cobs_frames(data: bytes) -> None:
     assert frame(body)[1:-1] == data  # accepted only when COBS and CRC agree
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=max(150, N // 2), deadline=None)
 @given(st.binary(max_size=200), st.integers(0, 200))
 def test_config_blob_parser(noise: bytes, cut: int) -> None:
     blob = CFG.to_bytes()
@@ -82,7 +85,7 @@ def test_config_blob_parser(noise: bytes, cut: int) -> None:
         assert cfg.to_bytes() == data
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=max(100, N // 3), deadline=None)
 @given(st.lists(st.binary(min_size=1, max_size=120), max_size=30))
 def test_decoder_never_raises_and_never_takes_garbage(junk: list[bytes]) -> None:
     dec = StreamDecoder(CFG, session_id=1, margin_s=0.0, start_frame=0)
@@ -94,7 +97,7 @@ def test_decoder_never_raises_and_never_takes_garbage(junk: list[bytes]) -> None
 BVH_HEAD = "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3 Xrotation Yrotation Zrotation\n"
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=max(200, N // 10), deadline=None)
 @given(st.text(max_size=300), st.sampled_from(["", BVH_HEAD]))
 def test_bvh_reader_raises_only_format_errors(text: str, head: str) -> None:
     p = Path("/tmp") / f"fuzz-{abs(hash(text)) % 10**9}.bvh"
@@ -107,7 +110,7 @@ def test_bvh_reader_raises_only_format_errors(text: str, head: str) -> None:
         p.unlink()
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=max(200, N // 10), deadline=None)
 @given(st.text(max_size=300))
 def test_asf_and_amc_readers_raise_only_format_errors(text: str) -> None:
     p = Path("/tmp") / f"fuzz-{abs(hash(text)) % 10**9}"
