@@ -119,6 +119,10 @@ class StatusLine:
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
         self._last = 0.0
 
+    def due(self) -> bool:
+        """Whether :meth:`show` would draw now (so callers skip building the text)."""
+        return self.enabled and time.monotonic() - self._last >= self.period
+
     def show(self, text: str, force: bool = False) -> None:
         now = time.monotonic()
         if not self.enabled or (not force and now - self._last < self.period):

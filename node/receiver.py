@@ -168,7 +168,7 @@ class Receiver:
     def stats(self) -> dict[str, Any]:
         ms = np.array(self.frame_ms) if self.frame_ms else np.zeros(1)
         d = self.decoder.stats if self.decoder else None
-        lost = sum(t.config.n_keys * len(t.frames) for t in self.takes)
+        keys_total = sum(t.config.n_keys * len(t.frames) for t in self.takes)
         rec = sum(
             int(np.sum([f.key_status == JointStatus.RECOVERED for f in t.frames]))
             for t in self.takes
@@ -192,8 +192,8 @@ class Receiver:
             "packets_replayed": self.verifier.replayed if self.verifier else 0,
             "sessions": len(self.takes),
             "packet_loss": d.packet_loss if d else 0.0,
-            "keys_received_share": recv / lost if lost else 0.0,
-            "keys_recovered_share": rec / lost if lost else 0.0,
+            "keys_received_share": recv / keys_total if keys_total else 0.0,
+            "keys_recovered_share": rec / keys_total if keys_total else 0.0,
             "takes": [
                 {
                     "session": f"{t.session:08x}",
@@ -314,7 +314,8 @@ def run(args: argparse.Namespace) -> int:
                     del rx.take.frames[len(rx.take.frames) - over :]
                     rx.take.n_frames -= over
                     rx.frames_total = args.frames
-            st = rx.stats() if status.enabled else {}
+            # the status walks every kept frame: build it only when it will be drawn
+            st = rx.stats() if status.due() else {}
             if st:
                 d = rx.decoder.stats if rx.decoder else None
                 loss = 100.0 * (1 - st["keys_received_share"]) if st["frames"] else 0.0

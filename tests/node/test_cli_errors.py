@@ -13,6 +13,9 @@ CASES = [
     (["info", "missing.bvh"], "missing.bvh: file not found"),
     (["convert", "notes.txt", "-o", "o.bvh"], "unknown motion format"),
     (["convert", "builtin:walk", "-o", "o.gif"], "must end in .bvh or .npz"),
+    (["info", "notes.txt"], "unknown motion format"),
+    (["info", "builtin:dance"], "unknown built-in motion 'dance'"),
+    (["convert", "builtin:walk", "--fps", "-3", "-o", "o.bvh"], "--fps must be positive"),
     (["send", "missing.bvh", "--link", "udp://127.0.0.1:9"], "file not found"),
     (["send", "builtin:walk", "--link", "nowhere"], "bad link URL 'nowhere'"),
     (

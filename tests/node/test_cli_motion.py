@@ -41,32 +41,6 @@ def test_convert_builtin_to_bvh_and_npz(tmp_path: Path, capsys: pytest.CaptureFi
     assert json.loads(capsys.readouterr().out.splitlines()[-1])["frames"] == 300
 
 
-@pytest.mark.parametrize(
-    "args, needle",
-    [
-        (["info", "missing.bvh"], "missing.bvh: file not found"),
-        (["info", "motion.txt"], "unknown motion format"),
-        (["info", "builtin:dance"], "unknown built-in motion 'dance'"),
-        (["convert", "builtin:walk", "-o", "out.txt"], "must end in .bvh or .npz"),
-        (["convert", "builtin:walk", "--fps", "-3", "-o", "o.bvh"], "--fps must be positive"),
-    ],
-)
-def test_cli_errors_are_one_line_without_traceback(
-    args: list[str], needle: str, tmp_path: Path
-) -> None:
-    r = subprocess.run(
-        [sys.executable, "-m", "node.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=tmp_path,
-    )
-    assert r.returncode != 0
-    assert needle in r.stderr, r.stderr
-    assert "Traceback" not in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
-
-
 def test_cli_error_for_a_malformed_file(tmp_path: Path) -> None:
     bad = tmp_path / "bad.bvh"
     bad.write_text("HIERARCHY\nROOT hips\n{\n  OFFSET 0 0\n")

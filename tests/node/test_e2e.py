@@ -88,18 +88,7 @@ def _sim_mpjpe(clip: str, name: str, spec: str, seed: int, frames: int) -> float
 def test_udp_through_the_relay_matches_the_simulator(tmp_path: Path) -> None:
     a, b = _port(), _port()
     frames = 240
-    rx = _start(
-        "recv",
-        "--link",
-        f"udp://127.0.0.1:{b}",
-        "--frames",
-        str(frames),
-        "--positions",
-        str(tmp_path / "r.npz"),
-        "--stats-json",
-        str(tmp_path / "s.json"),
-        "--quiet",
-    )
+    rx = _recorder(f"udp://127.0.0.1:{b}", frames, tmp_path)
     relay = _start(
         "relay",
         "--listen",
