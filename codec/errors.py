@@ -6,7 +6,8 @@ Every class also inherits the builtin a caller would naturally catch::
      +-- MotionFormatError (ValueError)   a motion or skeleton file is malformed
      +-- ConfigError (ValueError)         parameters that cannot work together
      +-- FragmentError (ValueError)       a wire structure failed its checks
-     +-- DecodeFailure                    a decoder gave up on a block
+     +-- InputError (ValueError)          an array handed to a kernel wrapper has the wrong
+                                          dtype, shape or non-finite values
 """
 
 from __future__ import annotations
@@ -41,5 +42,6 @@ class FragmentError(CodecError, ValueError):
     """A packet, fragment or config blob failed a length, version or CRC check."""
 
 
-class DecodeFailure(CodecError):
-    """A decoder could not produce a verified result."""
+class InputError(CodecError, ValueError):
+    """An array handed to a typed kernel wrapper has the wrong dtype or shape, or holds
+    non-finite values; checked before the kernel runs, so a kernel never sees bad input."""

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -109,6 +111,26 @@ def link_budget(config: StreamConfig, transport: Transport, carousel_s: float) -
                 )
             )
     return lines
+
+
+def add_ready_file_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--ready-file",
+        metavar="FILE",
+        help="write FILE (JSON: pid, link) once the link is open and packets are taken, so "
+        "scripts and tests can wait for it instead of sleeping",
+    )
+
+
+def write_ready_file(path: str | None, link: str) -> None:
+    """Announce readiness: written to a temporary name and renamed, so a reader that sees
+    the file always sees all of it."""
+    if not path:
+        return
+    tmp = f"{path}.{os.getpid()}.tmp"
+    with open(tmp, "w") as f:
+        json.dump({"pid": os.getpid(), "link": link}, f)
+    os.replace(tmp, path)
 
 
 class StatusLine:

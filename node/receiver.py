@@ -20,7 +20,7 @@ from codec.skeleton import Motion
 from codec.stream import JointStatus, OutputFrame, StreamConfig, StreamDecoder
 from transports import open_transport
 
-from .common import StatusLine, positive
+from .common import StatusLine, add_ready_file_arg, positive, write_ready_file
 
 
 @dataclass
@@ -280,12 +280,14 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         help="accept only packets signed with this pre-shared key (HMAC-SHA256)",
     )
     p.add_argument("--quiet", action="store_true", help="no status line")
+    add_ready_file_arg(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     key = load_key(args.key) if args.key else None
     link = open_transport(args.link, "recv")
+    write_ready_file(args.ready_file, args.link)
     rx = Receiver(margin_s=args.margin_ms / 1000.0, deadline_ms=args.deadline_ms, key=key)
     status = StatusLine(enabled=False if args.quiet else None)
     start = time.monotonic()
