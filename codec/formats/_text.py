@@ -12,12 +12,12 @@ def read_lines(path: str | Path) -> list[str]:
     p = Path(path)
     try:
         data = p.read_bytes()
-    except FileNotFoundError:
-        raise MotionFormatError(p, None, "file not found") from None
-    except IsADirectoryError:
-        raise MotionFormatError(p, None, "is a directory, expected a motion file") from None
+    except FileNotFoundError as e:
+        raise MotionFormatError(p, None, "file not found") from e
+    except IsADirectoryError as e:
+        raise MotionFormatError(p, None, "is a directory, expected a motion file") from e
     except OSError as e:
-        raise MotionFormatError(p, None, f"cannot read: {e.strerror}") from None
+        raise MotionFormatError(p, None, f"cannot read: {e.strerror}") from e
     if not data.strip():
         raise MotionFormatError(p, None, "file is empty")
     try:
@@ -35,8 +35,6 @@ def parse_floats(path: str | Path, line_no: int, tokens: list[str], what: str) -
     for t in tokens:
         try:
             out.append(float(t))
-        except ValueError:
-            raise MotionFormatError(
-                path, line_no, f"expected a number in {what}, got {t!r}"
-            ) from None
+        except ValueError as e:
+            raise MotionFormatError(path, line_no, f"expected a number in {what}, got {t!r}") from e
     return out

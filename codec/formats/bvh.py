@@ -93,10 +93,10 @@ def read_bvh(path: str | Path, units: str = "auto") -> Motion:
             lnc, n_tok = take()
             try:
                 n = int(n_tok)
-            except ValueError:
+            except ValueError as e:
                 raise MotionFormatError(
                     path, lnc, f"expected a channel count, got {n_tok!r}"
-                ) from None
+                ) from e
             if n not in (0, 3, 6):
                 raise MotionFormatError(path, lnc, f"expected 0, 3 or 6 channels, got {n}")
             ch = []
@@ -150,8 +150,8 @@ def read_bvh(path: str | Path, units: str = "auto") -> Motion:
     frames_s = header(i, "Frames:")
     try:
         n_frames = int(frames_s)
-    except ValueError:
-        raise MotionFormatError(path, i, f"expected a frame count, got {frames_s!r}") from None
+    except ValueError as e:
+        raise MotionFormatError(path, i, f"expected a frame count, got {frames_s!r}") from e
     if n_frames <= 0:
         raise MotionFormatError(path, i, f"expected at least one frame, got {n_frames}")
     ft_s = header(i + 1, "Frame Time:")
