@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigError
-from .ldpc import _kernels as kernels
+from . import _quantize_kernels as kernels
+from .errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
 LLR_CLIP = 30.0
@@ -99,17 +99,59 @@ class Quantizer:
     def llrs(
         self, x_hat: FloatArray, sigma: FloatArray | float, clip: float = LLR_CLIP
     ) -> FloatArray:
-        """Per-bit LLRs ``(..., n * bits)`` for values believed ``N(x_hat, sigma^2)``."""
-        xh = np.asarray(x_hat, dtype=np.float64)
-        sg = np.broadcast_to(np.asarray(sigma, dtype=np.float64), xh.shape)
+        """Per-bit LLRs for values believed ``N(x_hat, sigma^2)``.
+
+        Parameters
+        ----------
+        x_hat : ``(..., n)`` real estimates, finite
+        sigma : their standard deviations, finite and ``>= 0``, broadcastable to ``x_hat``
+        clip : the largest ``|LLR|``, positive
+
+        Returns
+        -------
+        ``(..., n * bits)`` float64 LLRs ``log P(bit = 0) / P(bit = 1)``, MSB first per value.
+
+        Raises
+        ------
+        InputError
+            when an argument has the wrong dtype or shape or holds non-finite values.
+        """
+        xh = _real_array(x_hat, "x_hat")
+        if xh.ndim < 1:
+            raise InputError(f"x_hat must have shape (..., n), got a scalar {xh!r}")
+        sg = _real_array(sigma, "sigma")
+        try:
+            sg = np.broadcast_to(sg, xh.shape)
+        except ValueError:
+            raise InputError(
+                f"sigma of shape {sg.shape} does not broadcast to x_hat's {xh.shape}"
+            ) from None
+        if not np.isfinite(xh).all():
+            raise InputError("x_hat must be finite")
+        if not (np.isfinite(sg).all() and (sg >= 0).all()):
+            raise InputError("sigma must be finite and >= 0")
+        if not clip > 0:
+            raise InputError(f"clip must be positive, got {clip}")
         flat_x = np.ascontiguousarray(xh.reshape(-1))
         flat_s = np.ascontiguousarray(sg.reshape(-1))
         out = np.empty((flat_x.size, self.bits))
         if self.kind == "float32":
-            kernels._float32_llrs(flat_x, np.maximum(flat_s, 1e-30), clip, out)
+            kernels._float32_llrs(flat_x, np.maximum(flat_s, 1e-30), float(clip), out)
         else:
             step = self.step
             kernels._gray_llrs(
-                (flat_x - self.lo) / step, np.maximum(flat_s / step, 1e-6), self.bits, clip, out
+                (flat_x - self.lo) / step,
+                np.maximum(flat_s / step, 1e-6),
+                self.bits,
+                float(clip),
+                out,
             )
         return out.reshape(*xh.shape[:-1], -1)
+
+
+def _real_array(a: object, what: str) -> FloatArray:
+    """``a`` as a float64 array; integers and floats pass, anything else is an InputError."""
+    arr = np.asarray(a)
+    if arr.dtype.kind not in "fiu":
+        raise InputError(f"{what} must hold real numbers, got dtype {arr.dtype}")
+    return np.asarray(arr, dtype=np.float64)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from . import _kernels as kernels
 
 BP_METHODS = {
@@ -215,17 +215,34 @@ class LdpcCode:
         return self.params.m
 
     def _bits2d(self, bits: NDArray[np.uint8], width: int, what: str) -> NDArray[np.uint8]:
+        """``bits`` as a C-contiguous ``(B, width)`` uint8 array of 0/1, or an InputError."""
         a = np.asarray(bits)
         if a.dtype != np.uint8:
-            raise TypeError(f"{what} must be uint8 0/1 bits, got dtype {a.dtype}")
+            raise InputError(f"{what} must be uint8 0/1 bits, got dtype {a.dtype}")
         if a.ndim == 1:
             a = a[None, :]
         if a.ndim != 2 or a.shape[1] != width:
-            raise ValueError(f"{what} must have shape (B, {width}), got {np.shape(bits)}")
+            raise InputError(f"{what} must have shape (B, {width}), got {np.shape(bits)}")
+        if a.size and a.max() > 1:
+            raise InputError(f"{what} must hold only 0 and 1, got a {int(a.max())}")
         return np.ascontiguousarray(a)
 
     def syndrome(self, x_k: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """``z_m = H x_k mod 2`` for a batch ``(B, k)`` of blocks; returns ``(B, m)``."""
+        """The syndromes of a batch of blocks.
+
+        Parameters
+        ----------
+        x_k : ``(B, k)`` (or ``(k,)``) uint8 0/1 data bits
+
+        Returns
+        -------
+        z_m : ``(B, m)`` uint8, ``H x_k mod 2`` (sparse rows, then the check rows)
+
+        Raises
+        ------
+        InputError
+            when ``x_k`` is not uint8 0/1 of width ``k``.
+        """
         x = self._bits2d(x_k, self.k, "x_k")
         z = kernels._syndrome(self.chk_ptr, self.chk_var, x)
         if self.params.check_bits:
@@ -233,15 +250,35 @@ class LdpcCode:
         return z
 
     def decode(self, llr_k: NDArray[np.float64], z_m: NDArray[np.uint8]) -> DecodeResult:
-        """Find ``x`` with ``H x = z_m`` closest to the prior LLRs ``llr_k (B, k)``."""
-        llr = np.ascontiguousarray(np.atleast_2d(np.asarray(llr_k, dtype=np.float64)))
-        if llr.shape[1] != self.k:
-            raise ValueError(f"llr_k must have shape (B, {self.k}), got {np.shape(llr_k)}")
+        """Find, per block, the ``x`` with ``H x = z_m`` that the prior LLRs favour.
+
+        Parameters
+        ----------
+        llr_k : ``(B, k)`` (or ``(k,)``) finite real prior LLRs, ``log P(0) / P(1)``
+        z_m : ``(B, m)`` (or ``(m,)``) uint8 0/1 syndromes, one row per block of ``llr_k``
+
+        Returns
+        -------
+        DecodeResult
+            ``bits (B, k)``, ``status (B,)`` and ``iterations (B,)``.
+
+        Raises
+        ------
+        InputError
+            when an argument has the wrong dtype or shape, the batch sizes differ, or an LLR
+            is not finite.
+        """
+        a = np.asarray(llr_k)
+        if a.dtype.kind not in "fiu":
+            raise InputError(f"llr_k must hold real numbers, got dtype {a.dtype}")
+        llr = np.ascontiguousarray(np.atleast_2d(a), dtype=np.float64)
+        if llr.ndim != 2 or llr.shape[1] != self.k:
+            raise InputError(f"llr_k must have shape (B, {self.k}), got {np.shape(llr_k)}")
         z = self._bits2d(z_m, self.m, "z_m")
         if z.shape[0] != llr.shape[0]:
-            raise ValueError(f"llr_k has {llr.shape[0]} blocks, z_m has {z.shape[0]}")
-        if not np.all(np.isfinite(llr)):
-            raise ValueError("llr_k must be finite")
+            raise InputError(f"llr_k has {llr.shape[0]} blocks, z_m has {z.shape[0]}")
+        if not np.isfinite(llr).all():
+            raise InputError("llr_k must be finite")
         b = llr.shape[0]
         bits = np.zeros((b, self.k), dtype=np.uint8)
         status = np.zeros(b, dtype=np.int8)

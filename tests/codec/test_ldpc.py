@@ -1,19 +1,24 @@
-"""LDPC kernels against slow, obviously correct oracles (also run with NUMBA_DISABLE_JIT=1)."""
+"""LDPC kernels against the oracles of tests/naive.py (also run with NUMBA_DISABLE_JIT=1)."""
 
 from __future__ import annotations
 
-import itertools
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
-from codec.errors import ConfigError
+from codec.errors import ConfigError, InputError
 from codec.ldpc import LdpcCode, LdpcParams, Status
-from codec.ldpc.code import build_parity_check
+from codec.ldpc.code import build_parity_check, gf2_rank
+from tests import naive
+
+pytestmark = pytest.mark.kernels
 
 
 def _four_cycles(h: np.ndarray) -> int:
@@ -51,22 +56,18 @@ def test_params_are_checked() -> None:
 def test_syndrome_matches_dense_product(check_bits: int) -> None:
     code = LdpcCode(LdpcParams(96, 48, check_bits=check_bits))
     x = np.random.default_rng(0).integers(0, 2, size=(50, 96), dtype=np.uint8)
-    dense = (x.astype(np.int64) @ code.h.T.astype(np.int64)) % 2
-    np.testing.assert_array_equal(code.syndrome(x), dense)
+    np.testing.assert_array_equal(code.syndrome(x), naive.syndrome(code.h, x))
+    np.testing.assert_array_equal(code.syndrome(x[0]), naive.syndrome(code.h, x[:1]))
+    assert code.syndrome(x[:0]).shape == (0, 48)
 
 
-def _ml_oracle(h: np.ndarray, llr: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Exhaustive maximum-likelihood decoding: the x with Hx = z maximising sum log P(x_i)."""
-    k = h.shape[1]
-    best, best_score = None, -np.inf
-    for bits in itertools.product((0, 1), repeat=k):
-        x = np.array(bits, dtype=np.int64)
-        if np.array_equal(h @ x % 2, z):
-            score = float(np.sum(np.where(x == 0, 0.5 * llr, -0.5 * llr)))
-            if score > best_score:
-                best, best_score = x, score
-    assert best is not None
-    return best.astype(np.uint8)
+@pytest.mark.parametrize("k, m, check_bits", [(12, 6, 0), (12, 8, 2), (10, 10, 0), (16, 4, 1)])
+def test_rank_matches_the_row_space_size(k: int, m: int, check_bits: int) -> None:
+    for seed in range(1, 6):
+        code = LdpcCode(LdpcParams(k, m, seed=seed, check_bits=check_bits))
+        sparse = code.h[: code.params.m_sparse]
+        assert code.rank == naive.gf2_rank(sparse)
+        assert gf2_rank(code.h) == naive.gf2_rank(code.h)
 
 
 @pytest.mark.parametrize("method", ["min-sum", "offset-min-sum", "sum-product"])
@@ -74,7 +75,6 @@ def test_decoder_agrees_with_exhaustive_ml_on_a_tiny_code(method: str) -> None:
     rng = np.random.default_rng(5)
     # OSD-first off: this test is about BP itself
     code = LdpcCode(LdpcParams(12, 6, seed=3), method=method, max_iter=50, osd_first_margin=-1)
-    h = code.h.astype(np.int64)
     agree = bp_converged = bp_agree = 0
     trials = 120
     for _ in range(trials):
@@ -86,8 +86,8 @@ def test_decoder_agrees_with_exhaustive_ml_on_a_tiny_code(method: str) -> None:
         z = code.syndrome(x)[0]
         res = code.decode(llr[None], z[None])
         if res.ok[0]:
-            assert np.array_equal(h @ res.bits[0] % 2, z), "a success must satisfy H x = z"
-        ml = _ml_oracle(h, llr, z)
+            assert np.array_equal(naive.syndrome(code.h, res.bits)[0], z), "must satisfy H x = z"
+        ml = naive.ml_decode(code.h, llr, z)
         same = bool(res.ok[0] and np.array_equal(res.bits[0], ml))
         agree += same
         if res.status[0] == Status.BP:
@@ -124,7 +124,7 @@ def test_osd_always_satisfies_a_consistent_syndrome() -> None:
     z = code.syndrome(x)
     res = code.decode(llr, z)
     assert np.all(res.ok)
-    np.testing.assert_array_equal(code.syndrome(res.bits), z)
+    np.testing.assert_array_equal(naive.syndrome(code.h, res.bits), z)
 
 
 def test_check_bits_reject_wrong_decodes() -> None:
@@ -140,18 +140,54 @@ def test_check_bits_reject_wrong_decodes() -> None:
     assert accepted_wrong.sum() <= 0.02 * wrong.sum()
 
 
-def test_inputs_are_validated() -> None:
+_BITS_48 = np.zeros((2, 48), dtype=np.uint8)
+_Z_24 = np.zeros((2, 24), dtype=np.uint8)
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (
+            lambda c: c.syndrome(_BITS_48.astype(np.int64)),
+            "x_k must be uint8 0/1 bits, got dtype int64",
+        ),
+        (lambda c: c.syndrome(_BITS_48.astype(bool)), "x_k must be uint8 0/1 bits, got dtype bool"),
+        (lambda c: c.syndrome(_BITS_48[:, :47]), r"x_k must have shape \(B, 48\), got \(2, 47\)"),
+        (lambda c: c.syndrome(np.zeros((2, 2, 48), np.uint8)), r"x_k must have shape \(B, 48\)"),
+        (lambda c: c.syndrome(_BITS_48 + 2), "x_k must hold only 0 and 1, got a 2"),
+        (lambda c: c.decode(np.zeros((2, 48)), np.zeros((3, 24), np.uint8)), "2 blocks, z_m has 3"),
+        (lambda c: c.decode(np.zeros((2, 47)), _Z_24), r"llr_k must have shape \(B, 48\)"),
+        (lambda c: c.decode(np.zeros((2, 2, 48)), _Z_24), r"llr_k must have shape \(B, 48\)"),
+        (lambda c: c.decode(np.full((2, 48), np.nan), _Z_24), "llr_k must be finite"),
+        (lambda c: c.decode(np.full((2, 48), -np.inf), _Z_24), "llr_k must be finite"),
+        (lambda c: c.decode(np.zeros((2, 48), complex), _Z_24), "llr_k must hold real numbers"),
+        (lambda c: c.decode(np.zeros((2, 48)), _Z_24.astype(np.int8)), "z_m must be uint8"),
+        (lambda c: c.decode(np.zeros((2, 48)), _Z_24 + 2), "z_m must hold only 0 and 1"),
+    ],
+)
+def test_inputs_are_checked_before_the_kernel_runs(
+    call: Callable[[LdpcCode], object], message: str
+) -> None:
     code = LdpcCode(LdpcParams(48, 24))
-    with pytest.raises(TypeError):
-        code.syndrome(np.zeros((2, 48), dtype=np.int64))
-    with pytest.raises(ValueError):
-        code.syndrome(np.zeros((2, 47), dtype=np.uint8))
-    with pytest.raises(ValueError):
-        code.decode(np.zeros((2, 48)), np.zeros((3, 24), dtype=np.uint8))
-    with pytest.raises(ValueError):
-        code.decode(np.full((1, 48), np.nan), np.zeros((1, 24), dtype=np.uint8))
+    with pytest.raises(InputError, match=message):
+        call(code)
+
+
+def test_any_real_llr_dtype_and_a_single_block_are_accepted() -> None:
+    code = LdpcCode(LdpcParams(48, 24))
+    x = np.random.default_rng(1).integers(0, 2, 48, dtype=np.uint8)
+    llr = (1 - 2 * x.astype(np.int32)) * 5
+    priors: list[NDArray[Any]] = [llr, llr.astype(np.float32), llr.astype(np.float64)]
+    for prior in priors:
+        res = code.decode(prior, code.syndrome(x)[0])
+        assert res.ok[0] and np.array_equal(res.bits[0], x)
+
+
+def test_bad_decoder_settings() -> None:
     with pytest.raises(ConfigError):
         LdpcCode(LdpcParams(48, 24), method="magic")
+    with pytest.raises(ConfigError):
+        LdpcCode(LdpcParams(48, 24), max_iter=0)
 
 
 @pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="already without JIT")

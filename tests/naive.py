@@ -1,0 +1,338 @@
+"""Slow, obviously correct versions of the codec's numba kernels: the tests' oracles.
+
+Only the tests import this module (stumpy's ``tests/naive.py`` pattern). Each function says
+which kernel it stands for; none is tuned for speed, and each is written the plainest way
+numpy allows, so that a kernel that agrees with it is right.
+
+Oracle -> kernel (and the wrapper that calls it):
+
+* :func:`syndrome` -> ``codec.ldpc._kernels._syndrome`` (``LdpcCode.syndrome``)
+* :func:`ml_decode` -> ``codec.ldpc._kernels._decode_batch`` (``LdpcCode.decode``)
+* :func:`gf2_rank` -> ``codec.ldpc.code.gf2_rank`` (``LdpcCode.rank``)
+* :func:`gray_llrs`, :func:`float32_llrs` -> ``codec._quantize_kernels`` (``Quantizer.llrs``)
+* :func:`find_neighbours` then :func:`interpolate` -> ``codec._curve_kernels._interp``
+  (``codec.curves.estimate_lost``)
+* :func:`forward_kinematics` -> ``codec._ik_kernels._fk`` (``codec.skeleton``)
+* :func:`rotation_between` -> ``codec._ik_kernels._swing``; :func:`kabsch` -> the Procrustes
+  step of ``codec._ik_kernels._ik``; :func:`inverse_kinematics` -> ``_ik`` itself
+  (``codec.skeleton.inverse_kinematics``)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import erf, sqrt
+
+import numpy as np
+from numpy.typing import NDArray
+
+from codec.curves import _TINY, SIGMA_A, SIGMA_B, SIGMA_C, SIGMA_D, SIGMA_E, SIGMA_SCALE
+from codec.quantize import LLR_CLIP, Quantizer
+from codec.skeleton import IkPlan
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BitArray = NDArray[np.uint8]
+
+
+# --- LDPC ----------------------------------------------------------------------------------
+def syndrome(h: BitArray, x_k: BitArray) -> BitArray:
+    """``z = H x mod 2`` by a dense integer product; ``x_k (B, k)`` -> ``(B, m)``."""
+    return np.asarray((x_k.astype(np.int64) @ h.T.astype(np.int64)) % 2, dtype=np.uint8)
+
+
+def ml_decode(h: BitArray, llr: FloatArray, z: BitArray) -> BitArray:
+    """Exhaustive maximum-likelihood decoding of one block of a tiny code.
+
+    Over every ``x`` in ``{0, 1}^k`` with ``H x = z``, the one maximising
+    ``sum_i log P(x_i) = sum_i (1 - 2 x_i) llr_i / 2 + const``.
+    """
+    k = h.shape[1]
+    if k > 20:
+        raise ValueError(f"exhaustive decoding of k = {k} bits would take too long")
+    every_x = (np.arange(1 << k)[:, None] >> np.arange(k)) & 1  # (2^k, k)
+    fits = np.all(syndrome(h, every_x.astype(np.uint8)) == z, axis=1)
+    if not fits.any():
+        raise ValueError("no x satisfies H x = z")
+    score = 0.5 * ((1 - 2 * every_x) * llr).sum(axis=1)
+    score[~fits] = -np.inf
+    return np.asarray(every_x[int(np.argmax(score))], dtype=np.uint8)
+
+
+def gf2_rank(h: BitArray) -> int:
+    """Rank over GF(2) of a matrix with a few rows: ``log2`` of the size of its row space."""
+    m = h.shape[0]
+    if m > 16:
+        raise ValueError(f"enumerating the row space of {m} rows would take too long")
+    combos = (np.arange(1 << m)[:, None] >> np.arange(m)) & 1  # every subset of rows
+    space = {row.tobytes() for row in (combos @ h.astype(np.int64)) % 2}
+    return len(space).bit_length() - 1
+
+
+# --- quantiser LLRs ------------------------------------------------------------------------
+def _phi(x: float) -> float:
+    return 0.5 * (1 + erf(x / sqrt(2)))
+
+
+def gray_llrs(q: Quantizer, x_hat: float, sigma: float, clip: float = LLR_CLIP) -> FloatArray:
+    """Per-bit LLRs ``(bits,)`` of a fixed-point value believed ``N(x_hat, sigma^2)``.
+
+    Sums the Gaussian mass of every one of the ``2^bits`` code values (each owns the interval
+    of half a step either side of its level; the two end values own the tails) into the bits
+    of its Gray code.
+    """
+    n = 1 << q.bits
+    levels = np.asarray(q.lo + np.arange(n) * q.step, dtype=np.float64)
+    lo = np.concatenate([[-np.inf], levels[:-1] + q.step / 2])
+    hi = np.concatenate([levels[1:] - q.step / 2, [np.inf]])
+    mass = np.array([_phi((b - x_hat) / sigma) - _phi((a - x_hat) / sigma) for a, b in zip(lo, hi)])
+    codes = q.to_codes(levels)
+    out = []
+    for j in range(q.bits - 1, -1, -1):
+        one = ((codes >> j) & 1).astype(bool)
+        p1, p0 = mass[one].sum(), mass[~one].sum()
+        out.append(np.clip(np.log(max(p0, 1e-300) / max(p1, 1e-300)), -clip, clip))
+    return np.array(out)
+
+
+def float32_llrs(
+    x_hat: float, sigma: float, clip: float = LLR_CLIP, n: int = 400_001
+) -> FloatArray:
+    """Per-bit LLRs ``(32,)`` of the float32 pattern of ``x ~ N(x_hat, sigma^2)``.
+
+    A fine Riemann sum over ``x_hat +- 9 sigma``: each sample's weight goes to the bits of
+    its float32 pattern. Its resolution limits LLRs beyond about 25.
+    """
+    xs = np.linspace(x_hat - 9 * sigma, x_hat + 9 * sigma, n)
+    w = np.exp(-0.5 * ((xs - x_hat) / sigma) ** 2)
+    bits = (xs.astype(np.float32).view(np.uint32)[:, None] >> np.arange(31, -1, -1)) & 1
+    p1 = (w[:, None] * bits).sum(0)
+    p0 = w.sum() - p1
+    return np.asarray(np.clip(np.log(np.maximum(p0, 1e-300) / np.maximum(p1, 1e-300)), -clip, clip))
+
+
+# --- lost-key interpolation (codec.curves) -------------------------------------------------
+@dataclass
+class Neighbours:
+    """Frame offsets (relative to ``t``; 0 where absent) and values of the keys around ``t``.
+
+    ``p2, p1`` are before ``t`` (negative offsets), ``n1, n2`` after; ``has_*`` flag presence.
+    Values are ``(N, 3)``.
+    """
+
+    p2: IntArray
+    p1: IntArray
+    n1: IntArray
+    n2: IntArray
+    has_p2: NDArray[np.bool_]
+    has_p1: NDArray[np.bool_]
+    has_n1: NDArray[np.bool_]
+    has_n2: NDArray[np.bool_]
+    v_p2: FloatArray
+    v_p1: FloatArray
+    v_n1: FloatArray
+    v_n2: FloatArray
+
+
+def find_neighbours(
+    have: NDArray[np.bool_], values: FloatArray, center: int, cols: IntArray
+) -> Neighbours:
+    """Nearest two known keys on each side of row ``center`` for the columns ``cols``.
+
+    ``have (W, K)`` marks known keys in a window of frames, ``values (W, K, 3)``.
+    """
+    h = have[:, cols]
+    before = h[:center][::-1]
+    after = h[center + 1 :]
+    cb = np.cumsum(before, axis=0, dtype=np.int64)
+    ca = np.cumsum(after, axis=0, dtype=np.int64)
+    n = len(cols)
+
+    def pick(c: NDArray[np.integer], k: int) -> tuple[IntArray, NDArray[np.bool_]]:
+        if c.shape[0] == 0:
+            return np.zeros(n, dtype=np.int64), np.zeros(n, dtype=bool)
+        ok = c[-1] >= k
+        return np.argmax(c >= k, axis=0).astype(np.int64), ok
+
+    i_p1, has_p1 = pick(cb, 1)
+    i_p2, has_p2 = pick(cb, 2)
+    i_n1, has_n1 = pick(ca, 1)
+    i_n2, has_n2 = pick(ca, 2)
+    p1, p2 = -(i_p1 + 1), -(i_p2 + 1)
+    n1, n2 = i_n1 + 1, i_n2 + 1
+
+    def val(off: IntArray, ok: NDArray[np.bool_]) -> FloatArray:
+        rows = np.clip(center + off, 0, have.shape[0] - 1)
+        v = values[rows, cols]
+        return np.where(ok[:, None], v, np.nan)
+
+    return Neighbours(
+        p2,
+        p1,
+        n1,
+        n2,
+        has_p2,
+        has_p1,
+        has_n1,
+        has_n2,
+        val(p2, has_p2),
+        val(p1, has_p1),
+        val(n1, has_n1),
+        val(n2, has_n2),
+    )
+
+
+def _unwrap_to(ref: FloatArray, v: FloatArray, period: float) -> FloatArray:
+    return v - period * np.round((v - ref) / period)
+
+
+def interpolate(
+    nb: Neighbours, wrap: NDArray[np.bool_], floor: FloatArray | float
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Estimates ``(N, 3)``, their sigma ``(N, 3)``, and a mask of keys that are only held.
+
+    ``wrap (N,)`` marks angle keys (degrees): neighbours are unwrapped to the nearest turn
+    before the curve is built. Keys with no neighbour on either side get NaN (the caller
+    holds its last output).
+    """
+    per = 360.0
+    w = wrap[:, None]
+    p0 = nb.v_p1
+    # (only unwrap against a key that exists: a one-sided key keeps its own value)
+    p3 = np.where(w & nb.has_p1[:, None], _unwrap_to(p0, nb.v_n1, per), nb.v_n1)
+    pm = np.where(w, _unwrap_to(p0, nb.v_p2, per), nb.v_p2)
+    pn = np.where(w, _unwrap_to(p3, nb.v_n2, per), nb.v_n2)
+    both = nb.has_p1 & nb.has_n1
+    h = (nb.n1 - nb.p1).astype(np.float64)
+    h_safe = np.where(both, h, 1.0)[:, None]
+    chord = (p3 - p0) / h_safe
+    m0 = np.where(nb.has_p2[:, None], (p3 - pm) / np.maximum(nb.n1 - nb.p2, 1)[:, None], chord)
+    m1 = np.where(nb.has_n2[:, None], (pn - p0) / np.maximum(nb.n2 - nb.p1, 1)[:, None], chord)
+    u = (-nb.p1 / np.where(both, h, 1.0))[:, None]  # t is at offset 0
+    b1 = p0 + m0 * h_safe / 3
+    b2 = p3 - m1 * h_safe / 3
+    est = ((1 - u) ** 3) * p0 + 3 * (1 - u) ** 2 * u * b1 + 3 * (1 - u) * u**2 * b2 + u**3 * p3
+    bend = np.abs(m1 - m0) * ((-nb.p1) * nb.n1 / np.where(both, h, 1.0))[:, None]
+    near = np.minimum(-nb.p1, nb.n1).astype(np.float64)[:, None]
+    speed = (np.linalg.norm(p3 - p0, axis=1) / np.where(both, h, 1.0))[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        model = (
+            SIGMA_SCALE
+            * np.exp(SIGMA_C)
+            * np.maximum(bend + 0.5 * floor, _TINY) ** SIGMA_A
+            * np.where(both, h, 1.0)[:, None] ** SIGMA_B
+            * near**SIGMA_D
+            * np.maximum(speed, _TINY) ** SIGMA_E
+        )
+    sigma = floor + model
+    # one-sided: hold the nearest key; the error grows with distance times the last speed
+    only_p = nb.has_p1 & ~nb.has_n1
+    only_n = nb.has_n1 & ~nb.has_p1
+    speed_p = np.where(
+        nb.has_p2[:, None], np.abs(p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None], 0.0
+    )
+    speed_p = np.nan_to_num(speed_p)
+    est = np.where(only_p[:, None], p0, est)
+    est = np.where(only_n[:, None], p3, est)
+    sigma = np.where(only_p[:, None], floor + speed_p * (-nb.p1)[:, None], sigma)
+    sigma = np.where(only_n[:, None], floor + 0.0 * p3 + np.abs(nb.n1)[:, None] * 0.01, sigma)
+    est = np.where(w, ((est + 180.0) % 360.0) - 180.0, est)
+    held = only_p | only_n
+    return est, np.nan_to_num(sigma, nan=1.0), held
+
+
+# --- kinematics ----------------------------------------------------------------------------
+def forward_kinematics(
+    rotations: FloatArray, translations: FloatArray, parents: tuple[int, ...]
+) -> tuple[FloatArray, FloatArray]:
+    """Global positions ``(F, J, 3)`` and rotations ``(F, J, 3, 3)``, joint by joint:
+    ``G_j = G_p R_j`` and ``x_j = x_p + G_p t_j``."""
+    pos = np.empty(translations.shape)
+    glob = np.empty(rotations.shape)
+    for j, p in enumerate(parents):
+        if p < 0:
+            pos[:, j] = translations[:, j]
+            glob[:, j] = rotations[:, j]
+        else:
+            pos[:, j] = pos[:, p] + np.einsum("fab,fb->fa", glob[:, p], translations[:, j])
+            glob[:, j] = glob[:, p] @ rotations[:, j]
+    return pos, glob
+
+
+def rotation_between(a: FloatArray, b: FloatArray) -> FloatArray:
+    """The smallest rotation taking direction ``a`` onto direction ``b`` (both ``(..., 3)``):
+    Rodrigues' formula, a half turn where they are opposite."""
+    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-300)
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-300)
+    v = np.cross(a, b)
+    c = np.sum(a * b, axis=-1)
+    vx = _skew(v)
+    eye = np.broadcast_to(np.eye(3), vx.shape)
+    opposite = c < -1.0 + 1e-12
+    k = 1.0 / np.where(opposite, 1.0, 1.0 + c)
+    r = eye + vx + (vx @ vx) * k[..., None, None]
+    if np.any(opposite):
+        # a half turn about any axis perpendicular to a
+        helper = np.where(np.abs(a[..., :1]) < 0.9, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
+        axis = np.cross(a, helper)
+        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+        half = 2.0 * axis[..., :, None] * axis[..., None, :] - eye
+        r = np.where(opposite[..., None, None], half, r)
+    return r
+
+
+def _skew(v: FloatArray) -> FloatArray:
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
+
+
+def kabsch(src: FloatArray, dst: FloatArray, weights: FloatArray) -> FloatArray:
+    """Best rotations ``R`` with ``R @ src_i ~ dst_i``; ``src (n, 3)``, ``dst (..., n, 3)``."""
+    h = np.einsum("n,ni,...nj->...ij", weights, src, dst)  # sum w * src dst^T
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
+    fix = np.ones(h.shape[:-2] + (3,))
+    fix[..., 2] = d
+    return np.swapaxes(vt, -1, -2) @ (fix[..., :, None] * np.swapaxes(u, -1, -2))
+
+
+def inverse_kinematics(
+    positions: FloatArray, plan: IkPlan, root_rotation: FloatArray | None = None
+) -> FloatArray:
+    """Local rotations ``(F, J, 3, 3)`` from global positions ``(F, J, 3)`` by ``plan``.
+
+    Joint by joint, parents first: a joint whose targets span a plane takes the weighted
+    Kabsch fit of its target offsets onto the target directions (weights ``1 / |offset|``);
+    one with a single target direction the smallest rotation from its parent's frame that
+    points the offset at it; a joint without rotation or targets the identity.
+    """
+    sk = plan.skeleton
+    f, j_count = positions.shape[:2]
+    eye = np.broadcast_to(np.eye(3), (f, 3, 3))
+    local = np.empty((f, j_count, 3, 3))
+    glob = np.empty((f, j_count, 3, 3))
+    for j, p in enumerate(sk.parents):
+        targets = list(plan.targets[j])
+        offs = plan.target_offsets[j]
+        if p < 0 and root_rotation is not None:
+            loc = root_rotation
+        elif not sk.rotation_order(j) or not targets:
+            loc = eye
+        elif plan.planar[j]:
+            d = positions[:, targets] - positions[:, j, None]  # (F, n, 3)
+            g = kabsch(offs, d, 1.0 / np.maximum(np.linalg.norm(offs, axis=1), 1e-9))
+            loc = g if p < 0 else np.swapaxes(glob[:, p], -1, -2) @ g
+        else:
+            d = positions[:, targets[0]] - positions[:, j]
+            if p >= 0:
+                d = np.einsum("fab,fa->fb", glob[:, p], d)  # into the parent's frame
+            loc = rotation_between(np.broadcast_to(offs[0], d.shape), d)
+        local[:, j] = loc
+        glob[:, j] = loc if p < 0 else glob[:, p] @ loc
+    return local
