@@ -107,6 +107,10 @@ class Quantizer:
         sigma : their standard deviations, finite and ``>= 0``, broadcastable to ``x_hat``
         clip : the largest ``|LLR|``, positive
 
+        For ``"float32"`` the LLRs are exact only while ``sigma`` is well above the float32
+        resolution at ``x_hat`` (measured at 0.1234: errors of 0.01 at 130 ulp, 0.1 at 13
+        ulp, 1 at 1 ulp); the stream's sigma floors keep it hundreds of ulp above.
+
         Returns
         -------
         ``(..., n * bits)`` float64 LLRs ``log P(bit = 0) / P(bit = 1)``, MSB first per value.

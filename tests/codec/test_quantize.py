@@ -1,14 +1,15 @@
-"""Quantisation and exact LLRs, against brute-force sums over every code value."""
+"""Quantisation, and the exact LLR kernels against the brute-force sums of tests/naive.py."""
 
 from __future__ import annotations
-
-from math import erf, sqrt
 
 import numpy as np
 import pytest
 
-from codec.errors import ConfigError
-from codec.quantize import Quantizer
+from codec.errors import ConfigError, InputError
+from codec.quantize import LLR_CLIP, Quantizer
+from tests import naive
+
+pytestmark = pytest.mark.kernels
 
 
 def test_fixed_point_round_trip_within_half_a_step() -> None:
@@ -33,52 +34,72 @@ def test_float32_is_bit_exact() -> None:
     assert q.to_bits(v).shape == (50, 96)
 
 
-def _phi(x: float) -> float:
-    return 0.5 * (1 + erf(x / sqrt(2)))
-
-
-def _brute_fixed_llrs(q: Quantizer, x_hat: float, sigma: float) -> np.ndarray:
-    n = 1 << q.bits
-    levels = q.lo + np.arange(n) * q.step
-    lo = np.concatenate([[-np.inf], levels[:-1] + q.step / 2])
-    hi = np.concatenate([levels[1:] - q.step / 2, [np.inf]])
-    mass = np.array([_phi((h - x_hat) / sigma) - _phi((a - x_hat) / sigma) for a, h in zip(lo, hi)])
-    codes = q.to_codes(levels)
-    out = []
-    for j in range(q.bits - 1, -1, -1):
-        one = ((codes >> j) & 1).astype(bool)
-        p1, p0 = mass[one].sum(), mass[~one].sum()
-        out.append(np.clip(np.log(max(p0, 1e-300) / max(p1, 1e-300)), -30, 30))
-    return np.array(out)
-
-
 @pytest.mark.parametrize("sigma_steps", [0.1, 0.7, 3.0, 40.0, 300.0])
 def test_gray_llrs_match_brute_force(sigma_steps: float) -> None:
     q = Quantizer("fixed", 10, -1.0, 1.0)
     rng = np.random.default_rng(int(sigma_steps * 10))
     for x_hat in rng.uniform(-1.1, 1.1, 6):
         got = q.llrs(np.array([[x_hat]]), sigma_steps * q.step)[0]
-        want = _brute_fixed_llrs(q, x_hat, sigma_steps * q.step)
+        want = naive.gray_llrs(q, x_hat, sigma_steps * q.step)
         np.testing.assert_allclose(got, want, atol=2e-6, rtol=1e-4)
-
-
-def _brute_float_llrs(x_hat: float, sigma: float, n: int = 400_001) -> np.ndarray:
-    # fine Riemann sum of the Gaussian over the value line, bits of each sample's float32
-    xs = np.linspace(x_hat - 9 * sigma, x_hat + 9 * sigma, n)
-    w = np.exp(-0.5 * ((xs - x_hat) / sigma) ** 2)
-    bits = (xs.astype(np.float32).view(np.uint32)[:, None] >> np.arange(31, -1, -1)) & 1
-    p1 = (w[:, None] * bits).sum(0)
-    p0 = w.sum() - p1
-    return np.clip(np.log(np.maximum(p0, 1e-300) / np.maximum(p1, 1e-300)), -30, 30)
 
 
 @pytest.mark.parametrize("x_hat, sigma", [(0.1234, 0.001), (-1.7, 0.05), (0.002, 0.01), (2.0, 0.3)])
 def test_float32_llrs_match_a_fine_numerical_integral(x_hat: float, sigma: float) -> None:
     got = Quantizer("float32").llrs(np.array([[x_hat]]), sigma)[0]
-    want = _brute_float_llrs(x_hat, sigma)
+    want = naive.float32_llrs(x_hat, sigma)
     informative = np.abs(want) < 25  # the integral's resolution limits the saturated ones
     np.testing.assert_allclose(got[informative], want[informative], atol=0.02)
     assert np.all(np.sign(got[~informative]) == np.sign(want[~informative]))
+
+
+def test_a_certain_value_gives_saturated_llrs_of_its_own_bits() -> None:
+    # (fixed point only: the float32 kernel assumes sigma well above the float32 resolution
+    # at x_hat, see Quantizer.llrs)
+    q = Quantizer("fixed", 12, -1.0, 1.0)
+    v = np.array([[-0.75 + 0.3 * q.step, 0.1234, 0.5]])  # not on a rounding boundary
+    sign = 1.0 - 2.0 * q.to_bits(v)
+    np.testing.assert_array_equal(q.llrs(v, 0.0), LLR_CLIP * sign)
+    np.testing.assert_array_equal(q.llrs(v, 0.0, clip=3.0), 3.0 * sign)
+
+
+def test_llrs_keep_the_leading_shape_and_broadcast_sigma() -> None:
+    q = Quantizer("fixed", 10, -1.0, 1.0)
+    x = np.random.default_rng(4).uniform(-1, 1, (4, 5, 3))
+    sigma = np.array([0.01, 0.02, 0.05])
+    out = q.llrs(x, sigma)
+    assert out.shape == (4, 5, 30)
+    np.testing.assert_array_equal(out[2, 3, 10:20], q.llrs(x[2, 3, 1:2], sigma[1]))
+    np.testing.assert_array_equal(
+        q.llrs(x.astype(np.float32), 0.01), q.llrs(x.astype(np.float32).astype(np.float64), 0.01)
+    )
+
+
+@pytest.mark.parametrize(
+    "x_hat, sigma, message",
+    [
+        (np.array([[0.1, np.nan, 0.2]]), 0.1, "x_hat must be finite"),
+        (np.array([[0.1, np.inf, 0.2]]), 0.1, "x_hat must be finite"),
+        (np.array([[0.1, 0.2, 0.3]]), np.array([0.1, np.nan, 0.1]), "sigma must be finite"),
+        (np.array([[0.1, 0.2, 0.3]]), -0.1, "sigma must be finite and >= 0"),
+        (np.array([[0.1, 0.2, 0.3]]), np.array([0.1, 0.1]), "does not broadcast"),
+        (np.array([["a", "b", "c"]]), 0.1, "x_hat must hold real numbers, got dtype <U1"),
+        (np.array([[1j, 0, 0]]), 0.1, "x_hat must hold real numbers, got dtype complex128"),
+        (np.array([[0.1, 0.2, 0.3]]), "0.1", "sigma must hold real numbers"),
+        (np.float64(0.3), 0.1, "x_hat must have shape"),
+    ],
+)
+@pytest.mark.parametrize("kind", ["fixed", "float32"])
+def test_llr_inputs_are_checked_before_the_kernel_runs(
+    kind: str, x_hat: np.ndarray, sigma: object, message: str
+) -> None:
+    with pytest.raises(InputError, match=message):
+        Quantizer(kind).llrs(x_hat, sigma)  # type: ignore[arg-type]
+
+
+def test_llr_clip_must_be_positive() -> None:
+    with pytest.raises(InputError, match="clip must be positive"):
+        Quantizer().llrs(np.zeros((1, 3)), 0.1, clip=0.0)
 
 
 def test_float32_llr_magnitude_rises_with_significance() -> None:
