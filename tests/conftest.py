@@ -7,8 +7,19 @@ from pathlib import Path
 
 import pytest
 
+import codec
+
 _HERE = Path(__file__).resolve().parent
+# Default: ../shared/data/cmu beside the repo, found from this file. scripts/test.sh runs a copy
+# of tests/ in a temporary directory, where that guess is wrong, so it sets MOCAP_DATA.
 DATA = Path(os.environ.get("MOCAP_DATA", _HERE.parent.parent / "shared" / "data" / "cmu"))
+
+
+def pytest_report_header() -> str:
+    # Says which copy of the code is under test: the source tree (editable install) or an
+    # installed wheel in site-packages.
+    return f"mocap-node under test: {Path(codec.__file__).resolve().parent.parent}"
+
 
 # Frame counts from ../shared/data/cmu/README.md
 CLIP_FRAMES = {
