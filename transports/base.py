@@ -9,6 +9,9 @@ URLs
 ``can://INTERFACE/CHANNEL[?id=N]``       python-can with CAN FD, one packet per 64-byte frame
 ``virtual://NAME?loss=SPEC&seed=N...``   an in-process link with the simulator's loss models
 
+Each transport's module documents the query options it takes; any other option is a
+:class:`~transports.errors.UrlError` that names it and lists the accepted ones, never ignored.
+
 Each scheme maps to ``(module, class)`` and is imported only when used, so a missing
 ``pyserial`` or ``python-can`` breaks only the transport that needs it (python-can's
 ``can/interfaces`` registry works the same way).
@@ -20,6 +23,7 @@ import abc
 import importlib
 import time
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
@@ -180,14 +184,29 @@ class ParsedUrl:
     query: dict[str, str]
     raw: str
 
+    def check_options(self, accepted: Iterable[str]) -> None:
+        """Raise :class:`UrlError` naming every query option not in ``accepted``.
+
+        A misspelt or unsupported option must never be ignored silently: the link would run
+        with a default the user did not ask for.
+        """
+        allowed = set(accepted)
+        unknown = sorted(set(self.query) - allowed)
+        if not unknown:
+            return
+        names = ", ".join(repr(k) for k in unknown)
+        expected = ", ".join(sorted(allowed)) if allowed else "none"
+        plural = "s" if len(unknown) > 1 else ""
+        raise UrlError(f"{self.raw}: unknown option{plural} {names}; accepted: {expected}")
+
     def get_float(self, key: str, default: float) -> float:
         v = self.query.get(key)
         if v is None:
             return default
         try:
             return float(v)
-        except ValueError:
-            raise UrlError(f"{self.raw}: {key}={v!r} is not a number") from None
+        except ValueError as e:
+            raise UrlError(f"{self.raw}: {key}={v!r} is not a number") from e
 
     def get_int(self, key: str, default: int) -> int:
         v = self.query.get(key)
@@ -195,8 +214,8 @@ class ParsedUrl:
             return default
         try:
             return int(v, 0)
-        except ValueError:
-            raise UrlError(f"{self.raw}: {key}={v!r} is not an integer") from None
+        except ValueError as e:
+            raise UrlError(f"{self.raw}: {key}={v!r} is not an integer") from e
 
 
 def parse_url(url: str) -> ParsedUrl:
@@ -216,8 +235,8 @@ def parse_url(url: str) -> ParsedUrl:
         return ParsedUrl(scheme, parts.netloc, None, parts.path, query, url)
     try:
         port = parts.port
-    except ValueError:
-        raise UrlError(f"bad link URL {url!r}: the port must be a number in 0-65535") from None
+    except ValueError as e:
+        raise UrlError(f"bad link URL {url!r}: the port must be a number in 0-65535") from e
     return ParsedUrl(scheme, parts.hostname or "", port, parts.path, query, url)
 
 

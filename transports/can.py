@@ -1,12 +1,18 @@
 """CAN FD through python-can: one packet per frame, at most 64 bytes, no ISO-TP.
 
-``can://INTERFACE/CHANNEL[?id=N&hop_limit=H&bitrate=B]``, for example
-``can://socketcan/vcan0``, ``can://virtual/bus1`` or ``can://udp_multicast/239.74.163.2``.
+``can://INTERFACE/CHANNEL[?id=N&bitrate=B]``, for example ``can://socketcan/vcan0``,
+``can://virtual/bus1`` or ``can://udp_multicast/239.74.163.2?hop_limit=H``. ``hop_limit`` is
+accepted only by ``udp_multicast``; any other option is an error.
 
 CAN FD carries 0-8, 12, 16, 20, 24, 32, 48 or 64 data bytes, so a packet is padded to the next
 valid size. Its true length rides in the low 7 bits of the 29-bit arbitration id
 (``id = (base << 7) | length``, base from ``?id=``, default 0x100), which costs no payload and
 lets a receiver ignore other senders' ids.
+
+python-can's ``CanError`` is translated at the boundary: a failed send raises
+:class:`~transports.errors.TransportSendError` (``TransportTimeout`` when the bus does not take
+the frame in ``SEND_TIMEOUT`` seconds), a failed receive
+:class:`~transports.errors.TransportRecvError`.
 """
 
 from __future__ import annotations
@@ -14,7 +20,15 @@ from __future__ import annotations
 from typing import Any
 
 from .base import ParsedUrl, Transport
-from .errors import MalformedFrame, TransportInitError, TransportUnavailable, UrlError
+from .errors import (
+    MalformedFrame,
+    TransportInitError,
+    TransportRecvError,
+    TransportSendError,
+    TransportTimeout,
+    TransportUnavailable,
+    UrlError,
+)
 
 try:
     import can as pycan
@@ -24,6 +38,11 @@ except ImportError:  # pragma: no cover - python-can is a declared dependency
 FD_SIZES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 MAX_FD = 64
 _LEN_BITS = 7
+#: seconds a send waits for the bus to take a frame
+SEND_TIMEOUT = 1.0
+OPTIONS = ("id", "bitrate")
+#: options only some python-can interfaces take
+INTERFACE_OPTIONS = {"udp_multicast": ("hop_limit",)}
 
 
 def fd_size(n: int) -> int:
@@ -47,6 +66,7 @@ class CanTransport(Transport):
             raise UrlError(
                 f"{url.raw}: expected can://INTERFACE/CHANNEL, e.g. can://socketcan/vcan0"
             )
+        url.check_options(OPTIONS + INTERFACE_OPTIONS.get(interface, ()))
         self.base_id = url.get_int("id", 0x100)
         if not 0 <= self.base_id < (1 << (29 - _LEN_BITS)):
             raise UrlError(f"{url.raw}: id must be below {1 << (29 - _LEN_BITS)}")
@@ -66,7 +86,7 @@ class CanTransport(Transport):
         try:
             self.bus = pycan.Bus(**kwargs)
         except (pycan.CanError, OSError, ValueError, ImportError, NotImplementedError) as e:
-            raise TransportInitError(f"{url.raw}: cannot open CAN bus ({e})") from None
+            raise TransportInitError(f"{url.raw}: cannot open CAN bus ({e})") from e
 
     def _send(self, packet: bytes) -> None:
         size = fd_size(len(packet))
@@ -79,12 +99,19 @@ class CanTransport(Transport):
             check=True,
         )
         try:
-            self.bus.send(msg, timeout=1.0)
-        except pycan.CanError as e:
-            raise TransportInitError(f"{self.url}: CAN send failed ({e})") from None
+            self.bus.send(msg, timeout=SEND_TIMEOUT)
+        except pycan.CanTimeoutError as e:
+            raise TransportTimeout(
+                f"{self.url}: the bus did not take the frame in {SEND_TIMEOUT:g} s"
+            ) from e
+        except (pycan.CanError, OSError) as e:
+            raise TransportSendError(f"{self.url}: CAN send failed ({e})") from e
 
     def _recv(self, timeout: float | None) -> bytes | None:
-        msg = self.bus.recv(timeout)
+        try:
+            msg = self.bus.recv(timeout)
+        except (pycan.CanError, OSError) as e:
+            raise TransportRecvError(f"{self.url}: CAN receive failed ({e})") from e
         if msg is None:
             return None
         if not msg.is_extended_id or (msg.arbitration_id >> _LEN_BITS) != self.base_id:

@@ -2,7 +2,8 @@
 
 URL forms: ``serial://DEVICE?baud=115200`` (``serial:///dev/ttyUSB0?baud=57600``), or any
 pyserial URL such as ``loop://`` and ``socket://HOST:PORT``, with the same ``?baud=`` and
-``?mtu=`` options.
+``?mtu=`` options (default 115200 and 250). No other option is accepted, and pyserial's own URL
+options are not passed through.
 
 A frame on the wire is ``0x00 COBS(packet + CRC-32) 0x00``. The reader splits the byte stream at
 zeros; a frame that fails COBS decoding, is too short or fails its CRC is dropped and counted,
@@ -10,6 +11,11 @@ and reading resumes at the next delimiter, so noise can never swallow the frame 
 The writer paces itself with a token bucket at ``baud / 10`` bytes per second (8N1), so it
 never queues more than the line carries: a PTY or USB adapter would otherwise accept bytes far
 faster than the radio behind it sends them.
+
+A write the port refuses (a PTY whose other side is gone, an unplugged adapter) raises
+:class:`~transports.errors.TransportSendError`, one that does not drain within the write
+timeout :class:`~transports.errors.TransportTimeout`; a failing read raises
+:class:`~transports.errors.TransportRecvError`.
 """
 
 from __future__ import annotations
@@ -24,8 +30,9 @@ from . import cobs
 from .base import ParsedUrl, Transport
 from .errors import (
     MalformedFrame,
-    TransportClosed,
     TransportInitError,
+    TransportRecvError,
+    TransportSendError,
     TransportTimeout,
     TransportUnavailable,
     UrlError,
@@ -38,6 +45,9 @@ except ImportError:  # pragma: no cover - pyserial is a declared dependency
 
 DEFAULT_BAUD = 115200
 DEFAULT_MTU = 250
+#: seconds a write may block on a line that does not drain
+WRITE_TIMEOUT = 5.0
+OPTIONS = ("baud", "mtu")
 _CRC_LEN = 4
 _MAX_BUFFER = 1 << 16
 
@@ -59,20 +69,32 @@ class PySerialPort:
         if pyserial is None:
             raise TransportUnavailable("serial transport needs pyserial: pip install pyserial")
         try:
-            self.ser = pyserial.serial_for_url(target, baudrate=baud, timeout=0, write_timeout=5.0)
+            self.ser = pyserial.serial_for_url(
+                target, baudrate=baud, timeout=0, write_timeout=WRITE_TIMEOUT
+            )
         except (pyserial.SerialException, ValueError, OSError) as e:
-            raise TransportInitError(f"cannot open serial port {target!r}: {e}") from None
+            raise TransportInitError(f"cannot open serial port {target!r}: {e}") from e
+        self.target = target
 
     def write(self, data: bytes) -> int | None:
         try:
             n: int | None = self.ser.write(data)
-        except pyserial.SerialTimeoutException:
-            raise TransportTimeout("serial write timed out: the line is not draining") from None
-        except pyserial.SerialException as e:
-            raise TransportClosed(f"serial port failed: {e}") from None
+        except pyserial.SerialTimeoutException as e:
+            raise TransportTimeout(
+                f"{self.target}: serial write timed out after {self.ser.write_timeout:g} s: "
+                "the line is not draining"
+            ) from e
+        except (pyserial.SerialException, OSError) as e:
+            raise TransportSendError(f"{self.target}: serial write failed ({e})") from e
         return n
 
     def read_available(self, timeout: float | None) -> bytes:
+        try:
+            return self._read_available(timeout)
+        except (pyserial.SerialException, OSError) as e:
+            raise TransportRecvError(f"{self.target}: serial read failed ({e})") from e
+
+    def _read_available(self, timeout: float | None) -> bytes:
         waiting = self.ser.in_waiting
         if waiting:
             return bytes(self.ser.read(waiting))
@@ -112,6 +134,8 @@ class FdPort:
             except BlockingIOError:
                 select.select([], [self.fd], [], 1.0)
                 continue
+            except OSError as e:
+                raise TransportSendError(f"fd {self.fd}: write failed ({e.strerror})") from e
             view = view[n:]
         return len(data)
 
@@ -164,8 +188,8 @@ def unframe(raw: bytes) -> bytes:
     """A packet from one delimited frame, or :class:`MalformedFrame` with the reason."""
     try:
         data = cobs.decode(raw)
-    except cobs.CobsError:
-        raise MalformedFrame("cobs") from None
+    except cobs.CobsError as e:
+        raise MalformedFrame("cobs") from e
     if len(data) < _CRC_LEN + 1:
         raise MalformedFrame("short")
     body, crc = data[:-_CRC_LEN], data[-_CRC_LEN:]
@@ -185,11 +209,15 @@ class SerialTransport(Transport):
     ) -> None:
         raw = url.raw if url is not None else "serial:fd"
         super().__init__(raw)
+        if url is not None:
+            url.check_options(OPTIONS)
         q_baud = url.get_int("baud", DEFAULT_BAUD) if url is not None else DEFAULT_BAUD
         self.baud = baud or q_baud
         if self.baud <= 0:
             raise UrlError(f"{raw}: baud must be positive")
         self.max_packet_size = url.get_int("mtu", DEFAULT_MTU) if url is not None else DEFAULT_MTU
+        if self.max_packet_size <= 0:
+            raise UrlError(f"{raw}: mtu must be positive")
         self.rate_hint = self.baud / 10.0
         if port is None:
             assert url is not None

@@ -4,7 +4,12 @@
 (``udp://0.0.0.0:9000`` listens on every interface). A HOST in 224.0.0.0/4 is a multicast
 group: the sender sets ``IP_MULTICAST_TTL`` from ``?ttl=N`` (default 1; 0 keeps datagrams on
 this machine) and the receivers join the group. ``?mtu=N`` sets ``max_packet_size``
-(default 1200, safe on any path without IP fragmentation).
+(default 1200, safe on any path without IP fragmentation). No other option is accepted.
+
+A send the kernel refuses (the socket failed, say) raises
+:class:`~transports.errors.TransportSendError`; a send buffer that stays full for
+``SEND_TIMEOUT`` seconds raises :class:`~transports.errors.TransportTimeout`. An ICMP "port
+unreachable" left by an earlier datagram is not an error: UDP carries on.
 """
 
 from __future__ import annotations
@@ -15,9 +20,18 @@ import socket
 import struct
 
 from .base import RECV, ParsedUrl, Transport
-from .errors import TransportInitError, UrlError
+from .errors import (
+    TransportInitError,
+    TransportRecvError,
+    TransportSendError,
+    TransportTimeout,
+    UrlError,
+)
 
 DEFAULT_MTU = 1200
+#: seconds a send waits for room in a full kernel send buffer before it gives up
+SEND_TIMEOUT = 1.0
+OPTIONS = ("mtu", "ttl")
 _RECV_BUFFER = 65535
 
 
@@ -26,21 +40,26 @@ class UdpTransport(Transport):
         super().__init__(url.raw)
         if not url.host or url.port is None:
             raise UrlError(f"{url.raw}: expected udp://HOST:PORT")
+        url.check_options(OPTIONS)
         self.max_packet_size = url.get_int("mtu", DEFAULT_MTU)
         if not 1 <= self.max_packet_size <= 65507:
             raise UrlError(f"{url.raw}: mtu must be in 1-65507")
         try:
             addr = ipaddress.ip_address(socket.gethostbyname(url.host))
         except (OSError, ValueError) as e:
-            raise UrlError(f"{url.raw}: cannot resolve host {url.host!r} ({e})") from None
+            raise UrlError(f"{url.raw}: cannot resolve host {url.host!r} ({e})") from e
         self.multicast = addr.is_multicast
         self.address = (str(addr), url.port)
         self.mode = mode
         ttl = url.get_int("ttl", 1)
         if not 0 <= ttl <= 255:
             raise UrlError(f"{url.raw}: ttl must be in 0-255")
+        failed = f"{url.raw}: cannot open UDP socket"
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        except OSError as e:
+            raise TransportInitError(f"{failed} ({e.strerror})") from e
+        try:
             if mode == RECV:
                 self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 if self.multicast:
@@ -59,38 +78,44 @@ class UdpTransport(Transport):
                 self.sock.connect(self.address)
         except OSError as e:
             self.sock.close()
-            raise TransportInitError(f"{url.raw}: cannot open UDP socket ({e.strerror})") from None
+            raise TransportInitError(f"{failed} ({e.strerror})") from e
         self.sock.setblocking(False)
 
-    @property
-    def local_address(self) -> tuple[str, int]:
-        host, port = self.sock.getsockname()[:2]
-        return str(host), int(port)
-
     def _send(self, packet: bytes) -> None:
+        if self._send_once(packet):
+            return
+        # the kernel's send buffer is full: wait for room rather than drop silently
+        _, room, _ = select.select([], [self.sock], [], SEND_TIMEOUT)
+        if not room or not self._send_once(packet):
+            raise TransportTimeout(f"{self.url}: send buffer still full after {SEND_TIMEOUT:g} s")
+
+    def _send_once(self, packet: bytes) -> bool:
+        """Hand one datagram to the kernel; False when its send buffer is full."""
         try:
             self.sock.send(packet)
         except BlockingIOError:
-            # the kernel's send buffer is full: wait for room rather than drop silently
-            select.select([], [self.sock], [], 1.0)
-            self.sock.send(packet)
+            return False
         except ConnectionRefusedError:
             pass  # an ICMP "port unreachable" from an earlier datagram; UDP carries on
+        except OSError as e:
+            raise TransportSendError(f"{self.url}: send failed ({e.strerror or e})") from e
+        return True
 
     def _recv(self, timeout: float | None) -> bytes | None:
-        try:
-            return self.sock.recv(_RECV_BUFFER)
-        except BlockingIOError:
-            pass
-        except ConnectionRefusedError:
-            return None
+        data = self._recv_once()
+        if data is not None:
+            return data
         ready, _, _ = select.select([self.sock], [], [], timeout)
-        if not ready:
-            return None
+        return self._recv_once() if ready else None
+
+    def _recv_once(self) -> bytes | None:
+        """One waiting datagram, or None when there is none."""
         try:
             return self.sock.recv(_RECV_BUFFER)
         except (BlockingIOError, ConnectionRefusedError):
             return None
+        except OSError as e:
+            raise TransportRecvError(f"{self.url}: receive failed ({e.strerror or e})") from e
 
     def _close(self) -> None:
         self.sock.close()

@@ -5,8 +5,9 @@
 Any number of endpoints can attach to one NAME; a packet sent by one endpoint reaches every
 other endpoint (not itself), after passing the link model of :mod:`sim.channel`, applied once
 per sent packet so every receiver sees the same loss pattern. SPEC is the simulator's loss
-spec (``ge:0.74,35``, ``bernoulli:0.1``, ``trace:FILE``, ``none``). Channels are kept in a
-module-level table under a lock, like python-can's virtual bus.
+spec (``ge:0.74,35``, ``bernoulli:0.1``, ``trace:FILE``, ``none``). A packet held back by
+``reorder`` arrives the link model's fixed 20 ms late. Any option not in the URL above is an
+error. Channels are kept in a module-level table under a lock, like python-can's virtual bus.
 """
 
 from __future__ import annotations
@@ -20,6 +21,11 @@ from sim.channel import ChannelSpecError, Impairments, LinkModel, parse_loss
 
 from .base import ParsedUrl, Transport
 from .errors import UrlError
+
+#: options that configure the channel's link model (the last configured endpoint wins;
+#: ``seed`` alone does not reconfigure it)
+LINK_OPTIONS = ("loss", "delay_ms", "jitter_ms", "reorder", "duplicate", "corrupt")
+OPTIONS = (*LINK_OPTIONS, "seed", "mtu")
 
 _lock = threading.Lock()
 
@@ -45,7 +51,10 @@ class VirtualTransport(Transport):
         self.name = url.host + url.path
         if not self.name:
             raise UrlError(f"{url.raw}: expected virtual://NAME")
+        url.check_options(OPTIONS)
         self.max_packet_size = url.get_int("mtu", 1200)
+        if self.max_packet_size <= 0:
+            raise UrlError(f"{url.raw}: mtu must be positive")
         try:
             seed = url.get_int("seed", 0)
             loss = parse_loss(url.query.get("loss", "none"), seed)
@@ -57,11 +66,8 @@ class VirtualTransport(Transport):
                 corrupt=url.get_float("corrupt", 0.0),
             )
         except ChannelSpecError as e:
-            raise UrlError(f"{url.raw}: {e}") from None
-        configured = any(
-            k in url.query
-            for k in ("loss", "delay_ms", "jitter_ms", "reorder", "duplicate", "corrupt")
-        )
+            raise UrlError(f"{url.raw}: {e}") from e
+        configured = any(k in url.query for k in LINK_OPTIONS)
         self._queue: list[tuple[float, int, bytes]] = []
         self._seq = 0
         self._cond = threading.Condition()

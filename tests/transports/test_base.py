@@ -2,7 +2,18 @@ from __future__ import annotations
 
 import pytest
 
-from transports import PacketTooLarge, TransportClosed, UrlError, open_transport
+from transports import (
+    PacketTooLarge,
+    TransportClosed,
+    TransportError,
+    TransportInitError,
+    TransportRecvError,
+    TransportSendError,
+    TransportTimeout,
+    TransportUnavailable,
+    UrlError,
+    open_transport,
+)
 from transports.base import Timeout
 
 
@@ -24,6 +35,61 @@ def test_bad_urls_say_what_is_wrong(url: str, needle: str) -> None:
     with pytest.raises(UrlError) as e:
         open_transport(url, "recv")
     assert needle in str(e.value)
+
+
+@pytest.mark.parametrize(
+    "url, message",
+    [
+        (
+            "udp://127.0.0.1:5000?mtu=1400&reorder_ms=5",
+            "unknown option 'reorder_ms'; accepted: mtu, ttl",
+        ),
+        ("serial:///dev/null?baud=9600&parity=E", "unknown option 'parity'; accepted: baud, mtu"),
+        ("loop://?timeout=1", "unknown option 'timeout'; accepted: baud, mtu"),
+        ("socket://127.0.0.1:9?logging=debug", "unknown option 'logging'; accepted: baud, mtu"),
+        ("can://virtual/opt?hop_limit=0", "unknown option 'hop_limit'; accepted: bitrate, id"),
+        (
+            "can://udp_multicast/239.74.163.2?ttl=0",
+            "unknown option 'ttl'; accepted: bitrate, hop_limit, id",
+        ),
+        (
+            "virtual://opt?reorder_ms=5",
+            "unknown option 'reorder_ms'; accepted: corrupt, delay_ms, duplicate, jitter_ms, "
+            "loss, mtu, reorder, seed",
+        ),
+        ("virtual://opt?b=1&a=2", "unknown options 'a', 'b'; accepted: "),
+    ],
+)
+def test_unknown_url_options_are_an_error_that_names_them(url: str, message: str) -> None:
+    """A misspelt option is never ignored: the link would quietly run on a default."""
+    with pytest.raises(UrlError) as e:
+        open_transport(url, "send")
+    assert str(e.value).startswith(f"{url}: {message}")
+    assert "\n" not in str(e.value)
+
+
+def test_the_exception_tree() -> None:
+    """Each error is a TransportError and the builtin a caller would catch."""
+    builtin = {
+        UrlError: ValueError,
+        PacketTooLarge: ValueError,
+        TransportUnavailable: ImportError,
+        TransportInitError: OSError,
+        TransportSendError: OSError,
+        TransportRecvError: OSError,
+        TransportTimeout: TimeoutError,
+        TransportClosed: ConnectionError,
+    }
+    for cls, base in builtin.items():
+        assert issubclass(cls, TransportError) and issubclass(cls, base), cls
+    assert issubclass(TransportTimeout, TransportSendError)
+    assert not issubclass(TransportSendError, TransportInitError)
+
+
+def test_a_bad_number_keeps_its_cause() -> None:
+    with pytest.raises(UrlError, match=r"mtu='x' is not an integer") as e:
+        open_transport("virtual://num?mtu=x")
+    assert isinstance(e.value.__cause__, ValueError)
 
 
 def test_close_is_idempotent_and_context_managed() -> None:

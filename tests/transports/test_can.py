@@ -3,10 +3,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import can
 import pytest
 
-from transports import open_transport
-from transports.can import FD_SIZES, fd_size
+from transports import TransportInitError, TransportRecvError, TransportSendError, open_transport
+from transports.can import FD_SIZES, CanTransport, fd_size
 
 
 def test_fd_sizes() -> None:
@@ -61,3 +62,17 @@ def test_can_fd_over_socketcan_vcan0() -> None:
     if os.geteuid() != 0 and not os.access("/sys/class/net/vcan0", os.R_OK):
         pytest.skip("vcan0 is not accessible")
     _exchange("can://socketcan/vcan0", "can://socketcan/vcan0")
+
+
+def test_a_send_the_bus_refuses_is_a_send_error() -> None:
+    """python-can's CanOperationError (here: the bus was shut down under the transport) is
+    translated to TransportSendError with the CanError as its cause."""
+    with open_transport("can://virtual/refuses", "send") as tx:
+        assert isinstance(tx, CanTransport)
+        tx.bus.shutdown()
+        with pytest.raises(TransportSendError, match="CAN send failed") as e:
+            tx.send(b"x")
+        assert not isinstance(e.value, TransportInitError)
+        assert isinstance(e.value.__cause__, can.CanError)
+        with pytest.raises(TransportRecvError, match="CAN receive failed"):
+            tx.recv(0)

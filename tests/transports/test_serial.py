@@ -6,12 +6,20 @@ import os
 import random
 import threading
 import tty
+from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
-from transports import open_transport
+from transports import (
+    TransportInitError,
+    TransportRecvError,
+    TransportSendError,
+    TransportTimeout,
+    open_transport,
+)
 from transports.errors import MalformedFrame
-from transports.serial import FdPort, SerialTransport, frame, unframe
+from transports.serial import FdPort, PySerialPort, SerialTransport, frame, unframe
 
 
 def test_frame_round_trip_and_rejections() -> None:
@@ -21,20 +29,25 @@ def test_frame_round_trip_and_rejections() -> None:
         f = frame(p)
         assert f[0] == 0 and f[-1] == 0 and b"\x00" not in f[1:-1]
         assert unframe(f[1:-1]) == p
-    f = bytearray(frame(b"hello world")[1:-1])
-    f[3] ^= 0x10
+    flipped = bytearray(frame(b"hello world")[1:-1])
+    flipped[3] ^= 0x10
     with pytest.raises(MalformedFrame):
-        unframe(bytes(f))
+        unframe(bytes(flipped))
     with pytest.raises(MalformedFrame, match="short"):
         unframe(frame(b"")[1:-1])
 
 
-@pytest.fixture
-def pty_pair():  # type: ignore[no-untyped-def]
+def _pty() -> tuple[int, int, str]:
+    """A raw pseudo-terminal: master fd, slave fd and the slave's device name."""
     master, slave = os.openpty()
     tty.setraw(master)
     tty.setraw(slave)
-    name = os.ttyname(slave)
+    return master, slave, os.ttyname(slave)
+
+
+@pytest.fixture
+def pty_pair() -> Iterator[tuple[int, str]]:
+    master, slave, name = _pty()
     yield master, name
     os.close(slave)
 
@@ -61,7 +74,7 @@ def _packets(n: int, seed: int) -> list[bytes]:
     return [rng.randbytes(rng.randrange(1, 200)) for _ in range(n)]
 
 
-def test_ten_thousand_packets_over_a_pty(pty_pair) -> None:  # type: ignore[no-untyped-def]
+def test_ten_thousand_packets_over_a_pty(pty_pair: tuple[int, str]) -> None:
     master, name = pty_pair
     sent = _packets(10_000, 1)
     # pyserial opens the slave by name; the reader holds the master end
@@ -95,7 +108,7 @@ def _noisy_stream(tx: SerialTransport, sent: list[bytes], rng: random.Random) ->
     return intact
 
 
-def test_noise_between_and_inside_frames_over_a_pty(pty_pair) -> None:  # type: ignore[no-untyped-def]
+def test_noise_between_and_inside_frames_over_a_pty(pty_pair: tuple[int, str]) -> None:
     master, name = pty_pair
     sent = [b"pkt-%05d-" % i + bytes(range(i % 50)) for i in range(3000)]
     tx = open_transport(f"serial://{name}?baud=8000000", "send")
@@ -131,3 +144,44 @@ def test_loop_url_with_noise() -> None:
             got.append(p)
     tx.close()
     assert got == [sent[i] for i in sorted(intact)]
+
+
+def test_a_write_on_a_pty_whose_other_side_is_gone_is_a_send_error() -> None:
+    master, slave, name = _pty()
+    tx = open_transport(f"serial://{name}?baud=8000000", "send")
+    tx.send(b"while the line is up")
+    os.close(master)
+    os.close(slave)
+    try:
+        with pytest.raises(TransportSendError, match=f"{name}: serial write failed") as e:
+            tx.send(b"after the other side closed")
+        assert not isinstance(e.value, (TransportInitError, TransportTimeout))
+        assert isinstance(e.value.__cause__, OSError)  # pyserial's SerialException
+        assert tx.stats.packets_sent == 1
+        with pytest.raises(TransportRecvError, match=f"{name}: serial read failed"):
+            tx.recv(0.1)
+    finally:
+        tx.close()
+
+
+def test_a_line_that_does_not_drain_is_a_send_timeout() -> None:
+    """Nobody reads the PTY's other side, so its buffer fills and the write times out."""
+    master, slave, name = _pty()
+    tx = open_transport(f"serial://{name}?baud=8000000", "send")
+    assert isinstance(tx, SerialTransport) and isinstance(tx.port, PySerialPort)
+    tx.port.ser.write_timeout = 0.2  # the 5 s default, shortened for the test
+    try:
+        with pytest.raises(TransportTimeout, match=r"timed out after 0\.2 s") as e:
+            for _ in range(100_000):  # a PTY buffers some kilobytes; 20 MB is far beyond
+                tx.send(bytes(200))
+        assert isinstance(e.value, TransportSendError)
+    finally:
+        tx.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_missing_device_is_an_init_error(tmp_path: Path) -> None:
+    with pytest.raises(TransportInitError, match="cannot open serial port") as e:
+        open_transport(f"serial://{tmp_path}/ttyNONE", "send")
+    assert e.value.__cause__ is not None

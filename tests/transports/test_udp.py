@@ -4,7 +4,8 @@ import socket
 
 import pytest
 
-from transports import open_transport
+from transports import TransportInitError, TransportRecvError, TransportSendError, open_transport
+from transports.udp import UdpTransport
 
 
 def _free_port() -> int:
@@ -50,3 +51,35 @@ def test_multicast_on_loopback_with_ttl_zero() -> None:
 def test_recv_times_out() -> None:
     with open_transport(f"udp://127.0.0.1:{_free_port()}", "recv") as rx:
         assert rx.recv(0.05) is None
+
+
+def test_a_send_the_kernel_refuses_is_a_send_error() -> None:
+    """The socket fails under an open transport (its descriptor is closed): the send raises
+    TransportSendError with the OSError as its cause, not an init error."""
+    with open_transport(f"udp://127.0.0.1:{_free_port()}", "send") as tx:
+        assert isinstance(tx, UdpTransport)
+        tx.send(b"fine")
+        tx.sock.close()
+        with pytest.raises(TransportSendError, match=r"send failed \(Bad file descriptor\)") as e:
+            tx.send(b"refused")
+        assert not isinstance(e.value, TransportInitError)
+        assert isinstance(e.value.__cause__, OSError)
+        assert tx.stats.packets_sent == 1
+
+
+def test_a_receive_the_kernel_refuses_is_a_recv_error() -> None:
+    with open_transport(f"udp://127.0.0.1:{_free_port()}", "recv") as rx:
+        assert isinstance(rx, UdpTransport)
+        rx.sock.close()
+        with pytest.raises(TransportRecvError, match="receive failed") as e:
+            rx.recv(0)
+        assert isinstance(e.value.__cause__, OSError)
+
+
+def test_a_port_in_use_is_an_init_error() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        with pytest.raises(TransportInitError, match="cannot open UDP socket") as e:
+            open_transport(f"udp://127.0.0.1:{port}", "recv")
+        assert isinstance(e.value.__cause__, OSError)

@@ -51,7 +51,8 @@ def test_every_endpoint_sees_the_same_pattern_and_not_itself() -> None:
 
 
 def test_delay_reorder_duplicate_corrupt() -> None:
-    url = "virtual://imp?delay_ms=20&reorder=0.3&reorder_ms=5&duplicate=0.2&corrupt=0.1&seed=2"
+    # a reordered packet is held back by the link model's fixed extra delay (not a URL option)
+    url = "virtual://imp?delay_ms=20&reorder=0.3&duplicate=0.2&corrupt=0.1&seed=2"
     with open_transport(url) as a, open_transport("virtual://imp") as b:
         for i in range(300):
             a.send(i.to_bytes(2, "big") * 8)
