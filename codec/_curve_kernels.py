@@ -1,5 +1,8 @@
-"""Numba kernel for :mod:`codec.curves` (private; arrays only). Mirrors ``find_neighbours``
-followed by ``interpolate`` exactly; the numpy pair stays as its test oracle."""
+"""Numba kernel of :mod:`codec.curves` (private; arrays only; ``estimate_lost`` checks them).
+
+Its test oracle is the numpy pair ``find_neighbours`` / ``interpolate`` in ``tests/naive.py``,
+which it matches to rounding.
+"""
 
 from __future__ import annotations
 

@@ -1,10 +1,17 @@
-"""Bezier interpolation of lost keys: the numpy reference and the jitted hot path agree."""
+"""Bezier interpolation of lost keys: the kernel against the numpy oracle of tests/naive.py."""
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Any
 
-from codec.curves import estimate_lost, find_neighbours, interpolate
+import numpy as np
+import pytest
+
+from codec.curves import estimate_lost
+from codec.errors import InputError
+from tests import naive
+
+pytestmark = pytest.mark.kernels
 
 
 def test_linear_motion_is_interpolated_exactly() -> None:
@@ -41,7 +48,7 @@ def test_angles_are_unwrapped_across_the_turn() -> None:
     assert abs(((est[0, 0] - 186.0 + 180) % 360) - 180) < 0.5
 
 
-def test_jitted_path_matches_the_numpy_reference() -> None:
+def test_kernel_matches_the_numpy_oracle() -> None:
     rng = np.random.default_rng(0)
     for _ in range(300):
         w, k = 60, 12
@@ -53,9 +60,78 @@ def test_jitted_path_matches_the_numpy_reference() -> None:
             continue
         wrap = rng.random(len(cols)) < 0.3
         floor = np.full(len(cols), 1e-3)
-        e1, s1, h1 = interpolate(find_neighbours(have, vals, center, cols), wrap, floor[:, None])
+        nb = naive.find_neighbours(have, vals, center, cols)
+        e1, s1, h1 = naive.interpolate(nb, wrap, floor[:, None])
         e2, s2, h2 = estimate_lost(have, vals, center, cols, wrap, floor)
         assert np.array_equal(np.isnan(e1), np.isnan(e2)) and np.array_equal(h1, h2)
         ok = ~np.isnan(e1).any(axis=1)
         np.testing.assert_allclose(e2[ok], e1[ok], atol=1e-9, rtol=1e-12)
         np.testing.assert_allclose(s2[ok], s1[ok], atol=1e-9, rtol=1e-12)
+
+
+def test_edge_rows_and_no_lost_keys() -> None:
+    rng = np.random.default_rng(1)
+    have = rng.random((9, 4)) < 0.5
+    vals = rng.normal(size=(9, 4, 3))
+    for center in (0, 8):
+        cols = np.arange(4)
+        e1, s1, h1 = naive.interpolate(
+            naive.find_neighbours(have, vals, center, cols),
+            np.zeros(4, bool),
+            np.full((4, 1), 1e-3),
+        )
+        e2, s2, h2 = estimate_lost(have, vals, center, cols, np.zeros(4, bool), np.full(4, 1e-3))
+        np.testing.assert_allclose(e2, e1, atol=1e-12)
+        np.testing.assert_allclose(s2, s1, atol=1e-12)
+        assert np.array_equal(h1, h2)
+    est, sigma, held = estimate_lost(
+        have, vals, 3, np.zeros(0, np.int64), np.zeros(0, bool), np.zeros(0)
+    )
+    assert est.shape == sigma.shape == (0, 3) and held.shape == (0,)
+
+
+def _args(**change: Any) -> dict[str, Any]:
+    args: dict[str, Any] = {
+        "have": np.ones((5, 4), dtype=bool),
+        "values": np.zeros((5, 4, 3)),
+        "center": 2,
+        "cols": np.array([0, 3]),
+        "wrap": np.zeros(2, dtype=bool),
+        "floor": np.full(2, 1e-3),
+    }
+    args.update(change)
+    return args
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"have": np.ones((5, 4), dtype=np.uint8)}, r"have must be a \(W, K\) bool array"),
+        ({"have": np.ones(5, dtype=bool)}, r"have must be a \(W, K\) bool array"),
+        ({"values": np.zeros((5, 4, 2))}, r"values must be a \(5, 4, 3\) float array"),
+        ({"values": np.zeros((5, 4, 3), dtype=np.int64)}, "got dtype int64"),
+        ({"center": 5}, r"center must be an integer row in \[0, 5\), got 5"),
+        ({"center": -1}, "center must be an integer row"),
+        ({"center": 2.0}, "center must be an integer row"),
+        ({"cols": np.array([0.0, 3.0])}, r"cols must be an \(N,\) integer array"),
+        ({"cols": np.array([[0, 3]])}, r"cols must be an \(N,\) integer array"),
+        ({"cols": np.array([0, 4])}, r"cols must be key indices in \[0, 4\), got 0..4"),
+        ({"cols": np.array([-1, 3])}, "cols must be key indices"),
+        ({"wrap": np.zeros(3, dtype=bool)}, r"wrap must be an \(2,\) bool array"),
+        ({"wrap": np.zeros(2)}, "wrap must be an"),
+        ({"floor": np.full(3, 1e-3)}, r"floor must be an \(2,\) float array"),
+        ({"floor": np.array([1e-3, np.nan])}, "floor must be finite and >= 0"),
+        ({"floor": np.array([1e-3, -1.0])}, "floor must be finite and >= 0"),
+    ],
+)
+def test_inputs_are_checked_before_the_kernel_runs(change: dict[str, Any], message: str) -> None:
+    with pytest.raises(InputError, match=message):
+        estimate_lost(**_args(**change))
+
+
+def test_values_need_not_be_finite_where_keys_are_unknown() -> None:
+    args = _args()
+    args["have"][1] = False
+    args["values"][1] = np.nan
+    est, _, _ = estimate_lost(**args)
+    assert np.isfinite(est).all()
