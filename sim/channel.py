@@ -61,9 +61,6 @@ class LossModel:
     def expected_loss(self) -> float:
         raise NotImplementedError
 
-    def describe(self) -> str:
-        raise NotImplementedError
-
 
 class NoLoss(LossModel):
     def lost(self) -> bool:
@@ -75,9 +72,6 @@ class NoLoss(LossModel):
     @property
     def expected_loss(self) -> float:
         return 0.0
-
-    def describe(self) -> str:
-        return "none"
 
 
 class Bernoulli(LossModel):
@@ -92,9 +86,6 @@ class Bernoulli(LossModel):
     @property
     def expected_loss(self) -> float:
         return self.p
-
-    def describe(self) -> str:
-        return f"bernoulli:{self.p:g}"
 
 
 class GilbertElliott(LossModel):
@@ -155,9 +146,6 @@ class GilbertElliott(LossModel):
     def expected_loss(self) -> float:
         return self.pi_bad * self.loss_bad + (1 - self.pi_bad) * self.loss_good
 
-    def describe(self) -> str:
-        return f"ge:p={self.p:.4g},r={self.r:.4g},1-h={self.loss_bad:g},1-k={self.loss_good:g}"
-
 
 class TraceReplay(LossModel):
     def __init__(self, pattern: NDArray[np.bool_], source: str = "trace") -> None:
@@ -165,7 +153,6 @@ class TraceReplay(LossModel):
         if self._pattern.size == 0:
             raise ChannelSpecError(f"{source}: empty loss trace")
         self._i = 0
-        self.source = source
 
     @classmethod
     def from_file(cls, path: str | Path) -> TraceReplay:
@@ -173,7 +160,7 @@ class TraceReplay(LossModel):
         try:
             text = p.read_text()
         except OSError as e:
-            raise ChannelSpecError(f"{p}: cannot read loss trace ({e.strerror})") from None
+            raise ChannelSpecError(f"{p}: cannot read loss trace ({e.strerror})") from e
         bits: list[bool] = []
         for n, line in enumerate(text.splitlines(), start=1):
             for ch in line.split("#", 1)[0]:
@@ -192,13 +179,13 @@ class TraceReplay(LossModel):
     def expected_loss(self) -> float:
         return float(self._pattern.mean())
 
-    def describe(self) -> str:
-        return f"trace:{self.source}"
-
 
 def _check_prob(name: str, v: float) -> None:
     if not 0.0 <= v <= 1.0:
         raise ChannelSpecError(f"{name} must be a probability in [0, 1], got {v:g}")
+
+
+_SPEC_FORMS = "none, bernoulli:P, ge:LOSS,BURST, ge:P,R,1-H,1-K or trace:FILE"
 
 
 def parse_loss(spec: str, seed: int = 0) -> LossModel:
@@ -206,10 +193,14 @@ def parse_loss(spec: str, seed: int = 0) -> LossModel:
     s = spec.strip()
     kind, _, arg = s.partition(":")
     kind = kind.lower()
+    if kind not in ("none", "0", "bernoulli", "ge", "trace"):
+        raise ChannelSpecError(
+            f"bad loss spec {spec!r}: unknown model {kind!r}; expected {_SPEC_FORMS}"
+        )
     try:
         nums = [float(x) for x in arg.split(",")] if arg and kind != "trace" else []
-    except ValueError:
-        raise ChannelSpecError(f"loss spec {spec!r}: expected numbers after '{kind}:'") from None
+    except ValueError as e:
+        raise ChannelSpecError(f"loss spec {spec!r}: expected numbers after '{kind}:'") from e
     if kind in ("none", "0") and not arg:
         return NoLoss()
     if kind == "bernoulli" and len(nums) == 1:
@@ -220,10 +211,7 @@ def parse_loss(spec: str, seed: int = 0) -> LossModel:
         return GilbertElliott(nums[0], nums[1], nums[2], nums[3], seed=seed)
     if kind == "trace" and arg:
         return TraceReplay.from_file(arg)
-    raise ChannelSpecError(
-        f"bad loss spec {spec!r}: expected none, bernoulli:P, ge:LOSS,BURST, ge:P,R,1-H,1-K "
-        "or trace:FILE"
-    )
+    raise ChannelSpecError(f"bad loss spec {spec!r}: expected {_SPEC_FORMS}")
 
 
 @dataclass

@@ -77,6 +77,31 @@ def test_bad_specs(spec: str) -> None:
         parse_loss(spec)
 
 
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("gauss:3", "bad loss spec 'gauss:3': unknown model 'gauss'; expected none, bernoulli:P"),
+        ("x:abc", "unknown model 'x'"),
+        ("ge:p=0.1,r=0.5", "loss spec 'ge:p=0.1,r=0.5': expected numbers after 'ge:'"),
+        ("bernoulli:0.1,0.2", "bad loss spec 'bernoulli:0.1,0.2': expected none, bernoulli:P"),
+        ("none:3", "bad loss spec 'none:3'"),
+    ],
+)
+def test_bad_specs_say_what_is_wrong_in_one_line(spec: str, message: str) -> None:
+    with pytest.raises(ChannelSpecError) as e:
+        parse_loss(spec)
+    assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_translated_errors_keep_their_cause(tmp_path: Path) -> None:
+    with pytest.raises(ChannelSpecError, match="cannot read loss trace") as e:
+        parse_loss(f"trace:{tmp_path / 'missing.txt'}")
+    assert isinstance(e.value.__cause__, FileNotFoundError)
+    with pytest.raises(ChannelSpecError, match="expected numbers") as e:
+        parse_loss("bernoulli:abc")
+    assert isinstance(e.value.__cause__, ValueError)
+
+
 def test_link_model_impairments_are_seeded() -> None:
     def run() -> list[tuple[float, bytes]]:
         link = LinkModel(
