@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 from .rotations import (
     euler_to_matrix,
     matrix_to_euler,
@@ -80,15 +80,22 @@ class Skeleton:
     def n_joints(self) -> int:
         return len(self.names)
 
+    @property
+    def parents_array(self) -> NDArray[np.int64]:
+        """``parents`` as a read-only int64 array (built once), as the kernels take it."""
+        cached = self.__dict__.get("_parents_array")
+        if cached is None:
+            cached = np.array(self.parents, dtype=np.int64)
+            cached.setflags(write=False)
+            object.__setattr__(self, "_parents_array", cached)
+        return cached
+
     def rotation_order(self, j: int) -> str:
         """Rotation axes of joint ``j`` in channel order, e.g. ``"ZXY"``; ``""`` if it has none."""
         return "".join(c[0] for c in self.channels[j] if c in ROTATION_CHANNELS)
 
     def has_position(self, j: int) -> bool:
         return any(c in POSITION_CHANNELS for c in self.channels[j])
-
-    def children(self, j: int) -> list[int]:
-        return [i for i, p in enumerate(self.parents) if p == j]
 
     def bone_lengths(self) -> FloatArray:
         return np.asarray(np.linalg.norm(self.offsets, axis=1))
@@ -203,20 +210,22 @@ def rest_positions(skeleton: Skeleton) -> FloatArray:
 
 
 def forward_kinematics(motion: Motion) -> tuple[FloatArray, FloatArray]:
-    """Global joint positions ``(F, J, 3)`` and orientations ``(F, J, 3, 3)``."""
-    from ._ik_kernels import _fk
+    """Global joint positions ``(F, J, 3)`` and orientations ``(F, J, 3, 3)``.
+
+    Raises
+    ------
+    InputError
+        when the motion's rotations or translations are not real or not finite.
+    """
+    from ._ik_kernels import _fk  # numba is imported on the first use, not by the readers
 
     sk = motion.skeleton
     f = motion.n_frames
+    rotations = _finite_real(motion.rotations, "motion.rotations")
+    translations = _finite_real(motion.translations, "motion.translations")
     pos = np.empty((f, sk.n_joints, 3))
     rot = np.empty((f, sk.n_joints, 3, 3))
-    _fk(
-        np.ascontiguousarray(motion.rotations, dtype=np.float64),
-        np.ascontiguousarray(motion.translations, dtype=np.float64),
-        np.array(sk.parents, dtype=np.int64),
-        pos,
-        rot,
-    )
+    _fk(rotations, translations, sk.parents_array, pos, rot)
     return pos, rot
 
 
@@ -230,19 +239,29 @@ class IkPlan:
     """Per-joint recipe for :func:`inverse_kinematics`, derived once from a skeleton.
 
     For each rotating joint, the descendants that pin its orientation: the nearest joints
-    below it through channel-less (fixed) joints, with their offsets in its frame.
+    below it through channel-less (fixed) joints, with their offsets in its frame. A plan
+    belongs to the skeleton it was made from (its offsets are in the targets' offsets):
+    build it with :func:`ik_plan`.
     """
 
+    skeleton: Skeleton
     targets: tuple[tuple[int, ...], ...]
     target_offsets: tuple[FloatArray, ...]
     planar: tuple[bool, ...]
 
-    def arrays(self, skeleton: Skeleton) -> tuple[NDArray[Any], ...]:
-        """Flat arrays for the IK kernel: parents, rotates, planar, target pointers,
-        target joints, target offsets."""
+    def __post_init__(self) -> None:
+        j = self.skeleton.n_joints
+        if not len(self.targets) == len(self.target_offsets) == len(self.planar) == j:
+            raise ConfigError(f"an IK plan needs one entry per joint ({j})")
+
+    @property
+    def arrays(self) -> tuple[NDArray[Any], ...]:
+        """Flat arrays for the IK kernel, built once: parents, rotates, planar, target
+        pointers, target joints, target offsets."""
         cached = self.__dict__.get("_arrays")
         if cached is not None:
             return cached
+        sk = self.skeleton
         ptr = np.zeros(len(self.targets) + 1, dtype=np.int64)
         np.cumsum([len(t) for t in self.targets], out=ptr[1:])
         idx = np.array([c for t in self.targets for c in t], dtype=np.int64)
@@ -252,13 +271,15 @@ class IkPlan:
             else np.zeros((0, 3))
         )
         out = (
-            np.array(skeleton.parents, dtype=np.int64),
-            np.array([bool(skeleton.rotation_order(j)) for j in range(skeleton.n_joints)]),
+            sk.parents_array,
+            np.array([bool(sk.rotation_order(j)) for j in range(sk.n_joints)]),
             np.array(self.planar, dtype=np.bool_),
             ptr,
             idx,
             np.ascontiguousarray(off, dtype=np.float64),
         )
+        for a in out:
+            a.setflags(write=False)
         object.__setattr__(self, "_arrays", out)
         return out
 
@@ -294,7 +315,7 @@ def ik_plan(skeleton: Skeleton) -> IkPlan:
         targets.append(tuple(found))
         offs.append(o)
         planar.append(is_planar)
-    return IkPlan(tuple(targets), tuple(offs), tuple(planar))
+    return IkPlan(skeleton, tuple(targets), tuple(offs), tuple(planar))
 
 
 def inverse_kinematics(
@@ -304,28 +325,63 @@ def inverse_kinematics(
     plan: IkPlan | None = None,
     root_rotation: FloatArray | None = None,
 ) -> Motion:
-    """Local rotations on ``skeleton`` that reproduce ``global_positions`` ``(F, J, 3)``.
+    """Local rotations on ``skeleton`` that reproduce ``global_positions``.
 
     Bone lengths come from the skeleton, not from the positions, so noisy or interpolated
     positions still give a well-formed skeleton. See the module docstring for what is and is
-    not recovered. ``root_rotation (F, 3, 3)``, when given, sets the root's orientation (for
-    skeletons whose root children do not span a plane).
-    """
-    from ._ik_kernels import _ik
+    not recovered.
 
-    plan = plan or ik_plan(skeleton)
-    p = np.ascontiguousarray(global_positions, dtype=np.float64)
+    Parameters
+    ----------
+    skeleton : the joint tree (``J`` joints)
+    global_positions : ``(F, J, 3)`` finite real global joint positions, metres
+    fps : frame rate of the result
+    plan : :func:`ik_plan` of this skeleton, to reuse across calls (built when omitted)
+    root_rotation : ``(F, 3, 3)`` finite root orientations, for skeletons whose root
+        children do not span a plane
+
+    Raises
+    ------
+    InputError
+        when an array has the wrong dtype or shape or non-finite values, or ``plan`` was
+        made for another skeleton.
+    """
+    from ._ik_kernels import _ik  # numba is imported on the first use, not by the readers
+
+    if plan is None:
+        plan = ik_plan(skeleton)
+    elif plan.skeleton is not skeleton and not plan.skeleton.same_as(skeleton):
+        raise InputError("plan was made for another skeleton: build it with ik_plan(skeleton)")
+    p = _finite_real(global_positions, "global_positions")
+    if p.ndim != 3 or p.shape[1:] != (skeleton.n_joints, 3):
+        raise InputError(
+            f"global_positions must have shape (F, {skeleton.n_joints}, 3), got {p.shape}"
+        )
     f, j_count = p.shape[:2]
-    if j_count != skeleton.n_joints:
-        raise ConfigError(f"positions have {j_count} joints, skeleton has {skeleton.n_joints}")
-    arrays = plan.arrays(skeleton)
-    local = np.empty((f, j_count, 3, 3))
     use_root = root_rotation is not None
-    rr = np.ascontiguousarray(root_rotation, dtype=np.float64) if use_root else np.zeros((1, 3, 3))
+    if root_rotation is not None:
+        rr = _finite_real(root_rotation, "root_rotation")
+        if rr.shape != (f, 3, 3):
+            raise InputError(f"root_rotation must have shape ({f}, 3, 3), got {rr.shape}")
+    else:
+        rr = np.zeros((1, 3, 3))
+    arrays = plan.arrays
+    local = np.empty((f, j_count, 3, 3))
     _ik(p, arrays[0], arrays[1], arrays[2], arrays[3], arrays[4], arrays[5], rr, use_root, local)
     trans = np.broadcast_to(skeleton.offsets, (f, j_count, 3)).copy()
     trans[:, 0] = p[:, 0]
     return Motion(skeleton, fps, local, trans, None, "ik")
+
+
+def _finite_real(a: object, what: str) -> FloatArray:
+    """``a`` as a C-contiguous float64 array, or an InputError if it is not real and finite."""
+    arr = np.asarray(a)
+    if arr.dtype.kind not in "fiu":
+        raise InputError(f"{what} must hold real numbers, got dtype {arr.dtype}")
+    out = np.ascontiguousarray(arr, dtype=np.float64)
+    if not np.isfinite(out).all():
+        raise InputError(f"{what} must be finite")
+    return out
 
 
 def resample(motion: Motion, fps: float) -> Motion:

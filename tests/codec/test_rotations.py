@@ -3,11 +3,9 @@ import pytest
 
 from codec.rotations import (
     euler_to_matrix,
-    kabsch,
     matrix_to_euler,
     matrix_to_quat,
     quat_to_matrix,
-    rotation_between,
     slerp,
 )
 
@@ -50,17 +48,3 @@ def test_quaternions_and_slerp() -> None:
     # the half-way rotation, applied twice relative to the start, reaches the end
     rel = r @ m[0].T
     np.testing.assert_allclose(rel @ rel @ m[0], m[1], atol=1e-9)
-
-
-def test_rotation_between_and_kabsch() -> None:
-    rng = np.random.default_rng(3)
-    a, b = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
-    r = rotation_between(a, b)
-    got = np.einsum("nij,nj->ni", r, a / np.linalg.norm(a, axis=1, keepdims=True))
-    np.testing.assert_allclose(got, b / np.linalg.norm(b, axis=1, keepdims=True), atol=1e-12)
-    opp = rotation_between(a, -a)
-    np.testing.assert_allclose(np.einsum("nij,nj->ni", opp, a), -a, atol=1e-9)
-    true = euler_to_matrix(rng.uniform(-180, 180, (10, 3)), "XYZ")
-    src = rng.normal(size=(4, 3))
-    dst = np.einsum("fij,nj->fni", true, src)
-    np.testing.assert_allclose(kabsch(src, dst, np.ones(4)), true, atol=1e-9)
