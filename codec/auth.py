@@ -12,16 +12,18 @@ from __future__ import annotations
 import hmac
 from pathlib import Path
 
-from .errors import CodecError, ConfigError
-from .fragment import HEADER, extend_seq
+from .errors import AuthError, ConfigError
+from .wire import TAG_SIZE, PacketHeader, SignedPacket, extend_seq
 
-TAG_SIZE = 8
+__all__ = ["AuthError", "Signer", "Verifier", "load_key"]
+
+# Anti-replay window in packets (RFC 4303's default is 32 or 64): reordering deeper than this
+# many packets of one session is taken for a replay.
 WINDOW = 64
+# Shorter keys than 128 bits are guessable; HMAC-SHA256 gains nothing past 64 bytes.
 MIN_KEY = 16
-
-
-class AuthError(CodecError, ValueError):
-    """A packet without a valid tag, or a replay."""
+# Sessions whose windows are kept; a sender restart opens a new one.
+MAX_SESSIONS = 16
 
 
 def load_key(path: str | Path) -> bytes:
@@ -30,11 +32,15 @@ def load_key(path: str | Path) -> bytes:
     try:
         key = p.read_bytes()
     except OSError as e:
-        raise ConfigError(f"{p}: cannot read key file ({e.strerror})") from None
+        raise ConfigError(f"{p}: cannot read key file ({e.strerror})") from e
     key = key.strip()
     if len(key) < MIN_KEY:
         raise ConfigError(f"{p}: a key needs at least {MIN_KEY} bytes, found {len(key)}")
     return key
+
+
+def _tag(key: bytes, packet: bytes) -> bytes:
+    return hmac.digest(key, packet, "sha256")[:TAG_SIZE]
 
 
 class Signer:
@@ -42,13 +48,13 @@ class Signer:
         self._key = key
 
     def sign(self, packet: bytes) -> bytes:
-        return packet + hmac.digest(self._key, packet, "sha256")[:TAG_SIZE]
+        return SignedPacket(packet, _tag(self._key, packet)).pack()
 
 
 class Verifier:
     """Checks tags and replays; keeps a bounded window per session."""
 
-    def __init__(self, key: bytes, max_sessions: int = 16) -> None:
+    def __init__(self, key: bytes, max_sessions: int = MAX_SESSIONS) -> None:
         self._key = key
         self._state: dict[int, tuple[int, int]] = {}  # session -> (highest seq, seen bitmap)
         self.max_sessions = max_sessions
@@ -58,14 +64,20 @@ class Verifier:
     def verify(self, data: bytes) -> bytes:
         """The plain packet, or :class:`AuthError`. Only a packet that passes both checks
         moves the window, so forgeries cannot push it forward."""
-        if len(data) < TAG_SIZE + HEADER.size:
+        try:
+            signed = SignedPacket.parse(data)
+        except AuthError:
             self.forged += 1
-            raise AuthError("packet too short to carry a tag")
-        body, tag = data[:-TAG_SIZE], data[-TAG_SIZE:]
-        if not hmac.compare_digest(hmac.digest(self._key, body, "sha256")[:TAG_SIZE], tag):
+            raise
+        body = signed.body
+        if not hmac.compare_digest(self._tag(body), signed.tag):
             self.forged += 1
             raise AuthError("bad authentication tag")
-        _, session, seq16, _, _ = HEADER.unpack_from(body)
+        try:
+            head = PacketHeader.parse(body)
+        except ValueError as err:  # signed with our key, yet malformed: not for this window
+            raise AuthError(f"signed packet with a bad header: {err}") from err
+        session, seq16 = head.session, head.seq
         last, seen = self._state.get(session, (None, 0))
         seq = extend_seq(last, seq16)
         if last is None:
@@ -82,6 +94,9 @@ class Verifier:
             raise AuthError("replayed packet")
         self._remember(session, last, seen | (1 << age))
         return body
+
+    def _tag(self, body: bytes) -> bytes:
+        return _tag(self._key, body)
 
     def _remember(self, session: int, seq: int, seen: int) -> None:
         self._state[session] = (seq, seen)

@@ -6,6 +6,7 @@ Every class also inherits the builtin a caller would naturally catch::
      +-- MotionFormatError (ValueError)   a motion or skeleton file is malformed
      +-- ConfigError (ValueError)         parameters that cannot work together
      +-- FragmentError (ValueError)       a wire structure failed its checks
+     +-- AuthError (ValueError)           a packet without a valid tag, or a replay
      +-- InputError (ValueError)          an array handed to a kernel wrapper has the wrong
                                           dtype, shape or non-finite values
 """
@@ -40,6 +41,10 @@ class ConfigError(CodecError, ValueError):
 
 class FragmentError(CodecError, ValueError):
     """A packet, fragment or config blob failed a length, version or CRC check."""
+
+
+class AuthError(CodecError, ValueError):
+    """A packet without a valid authentication tag, or a replay of one already seen."""
 
 
 class InputError(CodecError, ValueError):

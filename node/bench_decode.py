@@ -12,16 +12,15 @@ import time
 
 import numpy as np
 
-from codec.fragment import parse_packet
 from codec.skeleton import resample
-from codec.stream import PRESETS, StreamDecoder, StreamEncoder, preset
+from codec.stream import PRESETS, StreamConfig, StreamDecoder, StreamEncoder, preset
+from codec.wire import Fragments, Packet
 from sim.synth import builtin_motion
 
 
-def _frame_of(packet: bytes) -> int:
-    p = parse_packet(packet)
-    t16 = p.payload[1] | (p.payload[2] << 8)
-    return int(t16)
+def _frame_of(packet: bytes, config: StreamConfig) -> int:
+    p = Packet.parse(packet)
+    return Fragments.parse(p.payload, p.header.count, config.fragment_layout).key_time
 
 
 def run_decode_bench(every: int = 6, seconds: float = 40.0) -> dict[str, object]:
@@ -42,7 +41,7 @@ def run_decode_bench(every: int = 6, seconds: float = 40.0) -> dict[str, object]
         all_lost = []
         for t in range(motion.n_frames):
             now = t / cfg.fps
-            pk = [p for p in enc.push(keys[t]) if not target(_frame_of(p))]
+            pk = [p for p in enc.push(keys[t]) if not target(_frame_of(p, cfg))]
             t0 = time.perf_counter()
             for p in pk:
                 dec.push(p, now)

@@ -16,12 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from codec.skeleton import Motion, positions
-from codec.stream import StreamEncoder
+from codec.stream import OutputFrame, ReceiverStats, StreamEncoder, StreamReceiver
 from sim.metrics import position_metrics
 from transports import open_transport
 
 from .common import config_for
-from .receiver import Receiver
 from .sources import load_motion
 
 STRATEGIES = ("simple", "interleaved", "paper", "duplicate", "default")
@@ -31,7 +30,7 @@ _ids = itertools.count()
 
 def stream_once(
     motion: Motion, preset_name: str, loss: float, burst: float, seed: int, carousel_s: float = 0.5
-) -> tuple[np.ndarray, np.ndarray, dict[str, object]]:
+) -> tuple[np.ndarray, np.ndarray, ReceiverStats]:
     """Stream ``motion`` through a lossy virtual link; returns (frame indices, positions,
     receiver statistics)."""
     cfg = config_for(preset_name, motion)
@@ -40,7 +39,8 @@ def stream_once(
     tx = open_transport(f"virtual://{name}?loss={spec}&seed={seed}", "send")
     rx_link = open_transport(f"virtual://{name}", "recv")
     enc = StreamEncoder(cfg, session_id=seed)
-    rx = Receiver(margin_s=0.0)
+    rx = StreamReceiver(margin_s=0.0)
+    frames: list[OutputFrame] = []
     keys = cfg.layout.keys_from_motion(motion)
     every = max(1, round(carousel_s * cfg.fps))
     try:
@@ -50,21 +50,17 @@ def stream_once(
                 tx.send(p)
             while (got := rx_link.recv(0)) is not None:
                 rx.handle(got, now)
-            rx.poll(now)
+            frames.extend(rx.poll(now))
 
         for t in range(motion.n_frames):
             now = t / cfg.fps
             pk = enc.config_packets() if t % every == 0 else []
             step(pk + enc.push(keys[t]), now)
         step(enc.flush(), motion.n_frames / cfg.fps)
-        if rx.decoder is not None and rx.take is not None:
-            rest = rx.decoder.flush(motion.n_frames)
-            rx.take.frames.extend(rest)
-            rx.frames_total += len(rest)
+        frames.extend(rx.finish(motion.n_frames))
     finally:
         tx.close()
         rx_link.close()
-    frames = [f for t in rx.takes for f in t.frames]
     idx = np.array([f.index for f in frames], dtype=np.int64)
     pos = np.array([f.positions for f in frames]).reshape(len(frames), -1, 3)
     return idx, pos, rx.stats()
@@ -124,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
                     mp.append(m)
                     p95.append(p)
                     nf.append(len(idx))
-                    rec.append(float(st["keys_recovered_share"]))  # type: ignore[arg-type]
+                    rec.append(st.keys_recovered_share)
                     if seed == 1 and clip == clips[0] and (loss, burst) == CONDITIONS[0]:
                         full = np.full_like(ref, np.nan)  # frames never delivered stay empty
                         full[idx] = pos

@@ -19,8 +19,8 @@ from pathlib import Path
 
 from codec.errors import FragmentError, MotionFormatError
 from codec.formats import read_amc, read_asf, read_bvh
-from codec.fragment import build_packet, parse_packet, split_fragments
 from codec.stream import StreamConfig, StreamDecoder, StreamEncoder, preset
+from codec.wire import Fragments, Packet
 from sim.synth import builtin_motion
 from transports.errors import MalformedFrame
 from transports.serial import frame, unframe
@@ -72,16 +72,11 @@ def main() -> int:
                     mutate(rng, rng.choice(valid)) if i % 2 else rng.randbytes(rng.randint(0, 200))
                 )
                 try:
-                    p = parse_packet(data)
-                    if (
-                        build_packet(
-                            p.kind, p.session, p.seq, p.generation, p.count, p.payload, p.absent
-                        )
-                        != data
-                    ):
+                    p = Packet.parse(data)
+                    if p.pack() != data:
                         accepted_bad += 1
                     try:
-                        split_fragments(p, cfg.fragment_size)
+                        Fragments.parse(p.payload, p.header.count, cfg.fragment_layout)
                     except FragmentError:
                         pass
                 except FragmentError:

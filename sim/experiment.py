@@ -18,7 +18,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from codec.skeleton import Motion, positions
-from codec.stream import JointStatus, StreamConfig, StreamDecoder, StreamEncoder
+from codec.stream import (
+    JointStatus,
+    OutputFrame,
+    ReceiverStats,
+    StreamConfig,
+    StreamEncoder,
+    StreamReceiver,
+)
 from codec.stream.config import preset
 
 from .channel import LossModel, loss_stats, parse_loss
@@ -32,7 +39,7 @@ class StreamRun:
     """Everything one simulated stream produced."""
 
     config: StreamConfig
-    frame_index: NDArray[np.int64]
+    frame_index: NDArray[np.int64]  # (F,) the motion frame each output frame shows
     positions: FloatArray  # (F, J, 3) receiver output
     keys: FloatArray  # (F, K, 3)
     key_status: NDArray[np.int8]  # (F, K)
@@ -41,6 +48,8 @@ class StreamRun:
     packets_lost: int
     realised_loss: float
     realised_burst: float
+    take: NDArray[np.int64]  # (F,) which take (sender start) each frame came from
+    stats: ReceiverStats
 
 
 def simulate_stream(
@@ -49,48 +58,69 @@ def simulate_stream(
     loss: LossModel,
     session_id: int = 1,
     carousel_every: int | None = None,
+    join_at: int | None = None,
+    restart_at: int | None = None,
 ) -> StreamRun:
-    """Stream ``motion`` (already at ``config.fps``) through ``loss``; returns the output.
+    """Stream ``motion`` (already at ``config.fps``) through ``loss`` to the render node's
+    receive session; returns what it played.
 
-    With ``carousel_every``, the config packets the sender node puts out every that many
-    frames go through the channel too, so the packet sequence (and, for a seeded loss model,
-    the loss pattern) is exactly the node's.
+    ``carousel_every``: the sender puts its config packets out every that many frames, and
+    they go through the channel like data (the packet sequence, and a seeded loss pattern,
+    are then exactly the node's). ``None``: both ends know the config before the stream
+    starts (the paper's assumption); it is handed to the receiver outside the channel.
+    ``join_at``: the receiver starts listening at that frame (a late join); packets sent
+    before it still draw from the loss model, so the pattern after it is unchanged.
+    ``restart_at``: the sender restarts at that frame (a new session, its frame counter back
+    at 0), and the receiver must open a second take.
     """
-    keys = config.layout.keys_from_motion(motion)
-    enc = StreamEncoder(config, session_id=session_id)
-    dec = StreamDecoder(config, margin_s=0.0, start_frame=0)
     fps = config.fps
-    out = []
+    keys = config.layout.keys_from_motion(motion)
+    rx = StreamReceiver(margin_s=0.0, start_frame=0 if join_at is None else None)
+    out: list[OutputFrame] = []
     lost_flags: list[bool] = []
+    starts = [0]  # motion frame at which each sender start began
 
-    def send(packets: Iterable[bytes], now: float) -> None:
+    def send(packets: Iterable[bytes], t: int, now: float) -> None:
         for p in packets:
             lost = loss.lost()
             lost_flags.append(lost)
-            if not lost:
-                dec.push(p, now)
+            if not lost and (join_at is None or t >= join_at):
+                rx.handle(p, now)
 
+    enc = StreamEncoder(config, session_id=session_id)
+    if carousel_every is None:
+        for p in enc.config_packets():
+            rx.handle(p, 0.0)
     for t in range(motion.n_frames):
         now = t / fps
-        if carousel_every and t % carousel_every == 0:
-            send(enc.config_packets(), now)
-        send(enc.push(keys[t]), now)
-        out += dec.pop(now)
+        if restart_at is not None and t == restart_at:
+            enc = StreamEncoder(config, session_id=session_id + 1)
+            starts.append(t)
+        local = t - starts[-1]
+        if carousel_every and local % carousel_every == 0:
+            send(enc.config_packets(), t, now)
+        send(enc.push(keys[t]), t, now)
+        out += rx.poll(now)
     end = motion.n_frames / fps
-    send(enc.flush(), end)
-    out += dec.flush(motion.n_frames)
+    send(enc.flush(), motion.n_frames, end)
+    out += rx.finish(motion.n_frames - starts[-1])
+    # a take's frame counter starts at its sender start: the i-th start used session_id + i
+    start_of = {(session_id + i) & 0xFFFFFFFF: s for i, s in enumerate(starts)}
+    take_start = {tk.index: start_of[tk.session] for tk in rx.takes}
     stats = loss_stats(np.array(lost_flags, dtype=bool))
     return StreamRun(
         config,
-        np.array([o.index for o in out], dtype=np.int64),
-        np.array([o.positions for o in out]),
-        np.array([o.keys for o in out]),
-        np.array([o.key_status for o in out]),
+        np.array([take_start[o.take] + o.index for o in out], dtype=np.int64),
+        np.array([o.positions for o in out]).reshape(len(out), -1, 3),
+        np.array([o.keys for o in out]).reshape(len(out), config.n_keys, 3),
+        np.array([o.key_status for o in out], dtype=np.int8).reshape(len(out), config.n_keys),
         np.array([o.decode_ms for o in out]),
         len(lost_flags),
         stats.lost,
         stats.loss_rate,
         stats.mean_burst,
+        np.array([o.take for o in out], dtype=np.int64),
+        rx.stats(),
     )
 
 

@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 
 from codec.errors import FragmentError, MotionFormatError
 from codec.formats import read_amc, read_asf, read_bvh
-from codec.fragment import TYPE_DATA, build_packet, parse_packet, split_fragments
-from codec.stream import StreamConfig, StreamDecoder, StreamEncoder, preset
-from sim.synth import builtin_skeleton
+from codec.stream import StreamConfig, StreamDecoder, StreamEncoder, StreamReceiver, preset
+from codec.wire import Fragments, Packet, PacketHeader, PacketType
+from sim.synth import builtin_motion, builtin_skeleton
 from transports import cobs
 from transports.errors import MalformedFrame
 from transports.serial import frame, unframe
@@ -32,16 +32,11 @@ SETTINGS = settings(
 @given(st.binary(max_size=300))
 def test_packet_parser_accepts_only_valid_packets(data: bytes) -> None:
     try:
-        pkt = parse_packet(data)
+        pkt = Packet.parse(data)
     except FragmentError:
         return
     # accepted: it must re-encode to the same bytes (CRC and header were right)
-    assert (
-        build_packet(
-            pkt.kind, pkt.session, pkt.seq, pkt.generation, pkt.count, pkt.payload, pkt.absent
-        )
-        == data
-    )
+    assert pkt.pack() == data
 
 
 @SETTINGS
@@ -51,14 +46,19 @@ def test_packet_parser_accepts_only_valid_packets(data: bytes) -> None:
 def test_packet_round_trip_and_fragment_split(
     session: int, seq: int, count: int, payload: bytes
 ) -> None:
-    pkt = parse_packet(build_packet(TYPE_DATA, session, seq, 0, count, payload))
+    head = PacketHeader(PacketType.DATA, session, seq, 0, count)
+    pkt = Packet.parse(Packet(head, payload).pack())
     assert (pkt.session, pkt.seq, pkt.payload) == (session, seq, payload)
+    layout = CFG.fragment_layout
     try:
-        frags = split_fragments(pkt, CFG.fragment_size)
+        frags = Fragments.parse(pkt.payload, count, layout)
     except FragmentError:
-        assert len(payload) != count * CFG.fragment_size
+        if len(payload) == count * layout.size:  # right size: only ids or times can be off
+            raw = np.frombuffer(payload, dtype=np.uint8).reshape(count, layout.size)
+            times = raw[:, 1].astype(int) | raw[:, 2].astype(int) << 8
+            assert raw[:, 0].max() >= layout.n_keys or (times != times[0]).any()
         return
-    assert b"".join(frags) == payload and len(frags) == count
+    assert frags.pack() == payload and len(frags.key_ids) == count
 
 
 @SETTINGS
@@ -90,8 +90,19 @@ def test_config_blob_parser(noise: bytes, cut: int) -> None:
 def test_decoder_never_raises_and_never_takes_garbage(junk: list[bytes]) -> None:
     dec = StreamDecoder(CFG, session_id=1, margin_s=0.0, start_frame=0)
     for i, d in enumerate(junk):
-        assert dec.push(d, i / 30.0) is False or parse_packet(d).session == 1
+        assert dec.push(d, i / 30.0) is False or Packet.parse(d).session == 1
     assert np.isfinite(np.array([f.positions for f in dec.flush(5)])).all()
+
+
+@settings(max_examples=max(100, N // 3), deadline=None)
+@given(st.lists(st.binary(min_size=1, max_size=120), max_size=30))
+def test_receive_session_never_raises_on_garbage(junk: list[bytes]) -> None:
+    rx = StreamReceiver(margin_s=0.0)
+    for i, d in enumerate(junk):
+        rx.handle(d, i / 30.0)
+        assert rx.poll(i / 30.0) == []
+    st_ = rx.stats()
+    assert st_.packets_received == len(junk) and st_.sessions == 0
 
 
 BVH_HEAD = "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3 Xrotation Yrotation Zrotation\n"
@@ -134,9 +145,10 @@ def test_asf_and_amc_readers_raise_only_format_errors(text: str) -> None:
 
 def test_encoder_output_always_parses() -> None:
     enc = StreamEncoder(CFG, session_id=9)
-    keys = CFG.layout.keys_from_motion(
-        __import__("sim.synth", fromlist=["x"]).builtin_motion("walk", 30.0, 2.0)
-    )
-    for k in keys:
-        for p in enc.push(k):
-            split_fragments(parse_packet(p), CFG.fragment_size)
+    keys = CFG.layout.keys_from_motion(builtin_motion("walk", 30.0, 2.0))
+    n = 0
+    for p in [p for k in keys for p in enc.push(k)] + enc.flush():
+        pkt = Packet.parse(p)
+        if pkt.kind == PacketType.DATA:
+            n += len(Fragments.parse(pkt.payload, pkt.header.count, CFG.fragment_layout).key_ids)
+    assert n == len(keys) * CFG.n_keys  # every key of every frame, once

@@ -5,24 +5,19 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import struct
-import zlib
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
 from ..errors import ConfigError, FragmentError
-from ..fragment import OVERHEAD
 from ..interleave import KINDS, Schedule
 from ..ldpc import LdpcCode, LdpcParams
 from ..quantize import Quantizer
 from ..skeleton import Skeleton
+from ..wire import MAX_KEYS, MAX_REDUNDANCY_OFFSETS, PACKET_OVERHEAD, ConfigBlob, FragmentLayout
 from .keys import KeyLayout
 
 STRATEGIES = ("simple", "interleaved", "ildpc", "duplicate")
-_MAGIC = b"MCFG"
-_BLOB_VERSION = 1
-KEY_HEAD = 3  # key id (1) + key time (2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,16 +81,23 @@ class StreamConfig:
                     f"offset D_L={d} exceeds the interleaving window D_I="
                     f"{self.window} (the paper's constraint D_L <= D_I)"
                 )
-        if len(set(self.offsets)) != len(self.offsets) or len(self.offsets) > 2:
-            raise ConfigError("offsets must be distinct, at most 2")
+        if (
+            len(set(self.offsets)) != len(self.offsets)
+            or len(self.offsets) > MAX_REDUNDANCY_OFFSETS
+        ):
+            raise ConfigError(f"offsets must be distinct, at most {MAX_REDUNDANCY_OFFSETS}")
+        if self.n_keys > MAX_KEYS:
+            raise ConfigError(
+                f"the skeleton needs {self.n_keys} keys; a stream carries at most {MAX_KEYS}"
+            )
         if self.strategy == "ildpc":
             k = self.key_bits
             if not 1 <= self.syndrome_bits <= k:
                 raise ConfigError(f"syndrome_bits must be in [1, {k}] (the key's data bits)")
-        if self.max_packet_size < OVERHEAD + self.fragment_size:
+        if self.max_packet_size < PACKET_OVERHEAD + self.fragment_size:
             raise ConfigError(
                 f"max_packet_size {self.max_packet_size} cannot hold one fragment "
-                f"({OVERHEAD} + {self.fragment_size} bytes)"
+                f"({PACKET_OVERHEAD} + {self.fragment_size} bytes)"
             )
         if self.representation == "fk" and self.strategy in ("ildpc",):
             raise ConfigError("ildpc sends positions: use representation='positions'")
@@ -130,13 +132,19 @@ class StreamConfig:
             return self.value_bytes
         return 0
 
+    @cached_property
+    def fragment_layout(self) -> FragmentLayout:
+        return FragmentLayout(
+            self.n_keys, self.value_bytes, len(self.offsets), self.redundancy_bytes
+        )
+
     @property
     def fragment_size(self) -> int:
-        return KEY_HEAD + self.value_bytes + len(self.offsets) * self.redundancy_bytes
+        return self.fragment_layout.size
 
     @property
     def keys_per_packet(self) -> int:
-        return min(255, (self.max_packet_size - OVERHEAD) // self.fragment_size)
+        return self.fragment_layout.per_packet(self.max_packet_size)
 
     @property
     def packets_per_frame(self) -> int:
@@ -145,7 +153,7 @@ class StreamConfig:
     @property
     def bytes_per_frame(self) -> int:
         """Bytes on the wire per frame, headers included (config carousel excluded)."""
-        return self.n_keys * self.fragment_size + self.packets_per_frame * OVERHEAD
+        return self.n_keys * self.fragment_size + self.packets_per_frame * PACKET_OVERHEAD
 
     @property
     def lead(self) -> int:
@@ -210,48 +218,21 @@ class StreamConfig:
 
     def to_bytes(self) -> bytes:
         """Versioned, compressed, CRC-protected serialisation (round-trips exactly)."""
-        body = zlib.compress(json.dumps(self.to_dict(), sort_keys=True).encode(), 9)
-        head = _MAGIC + struct.pack("<BI", _BLOB_VERSION, len(body))
-        blob = head + body
-        return blob + zlib.crc32(blob).to_bytes(4, "little")
+        return ConfigBlob(json.dumps(self.to_dict(), sort_keys=True).encode()).pack()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> StreamConfig:
-        if len(data) < 13:
-            raise FragmentError(f"config blob of {len(data)} bytes is truncated")
-        if data[:4] != _MAGIC:
-            raise FragmentError("config blob has a bad magic number")
-        if zlib.crc32(data[:-4]).to_bytes(4, "little") != data[-4:]:
-            raise FragmentError("config blob CRC mismatch")
-        version, n = struct.unpack_from("<BI", data, 4)
-        if version != _BLOB_VERSION:
-            raise FragmentError(f"config blob version {version} is not supported")
-        if 9 + n + 4 != len(data):
-            raise FragmentError("config blob length field disagrees with its size")
+        blob = ConfigBlob.parse(data)
         try:
-            d = json.loads(zlib.decompress(data[9 : 9 + n]))
+            d = json.loads(blob.json)
             return cls.from_dict(d)
-        except (ValueError, KeyError, TypeError, zlib.error) as e:
-            raise FragmentError(f"config blob does not decode: {e}") from None
+        except (ValueError, KeyError, TypeError, RecursionError, OverflowError) as err:
+            raise FragmentError(f"config blob does not decode: {err}") from err
 
     @cached_property
     def config_hash(self) -> int:
         """32 bits of SHA-256 of the serialised config: identifies it on the wire."""
         return int.from_bytes(hashlib.sha256(self.to_bytes()).digest()[:4], "little")
-
-    def describe(self) -> dict[str, Any]:
-        """Derived figures for reports: sizes, rate, latency."""
-        return {
-            "preset": self.name,
-            "strategy": self.strategy,
-            "keys_per_frame": self.n_keys,
-            "fragment_bytes": self.fragment_size,
-            "packets_per_frame": self.packets_per_frame,
-            "bytes_per_frame": self.bytes_per_frame,
-            "bytes_per_s": self.bytes_per_frame * self.fps,
-            "latency_frames": self.latency_frames,
-            "latency_s": self.latency_s,
-        }
 
 
 # -- presets ------------------------------------------------------------------------------

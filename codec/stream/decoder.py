@@ -19,6 +19,7 @@ on the earliest packet relative to its scheduled send time, so a frame plays
 
 from __future__ import annotations
 
+import re
 import time as _time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -28,9 +29,9 @@ from numpy.typing import NDArray
 
 from ..curves import estimate_lost
 from ..errors import FragmentError
-from ..fragment import TYPE_DATA, extend_frame, extend_seq, parse_packet, split_fragments
 from ..skeleton import forward_kinematics
-from .config import KEY_HEAD, StreamConfig
+from ..wire import Fragments, Packet, PacketType, extend_frame
+from .config import StreamConfig
 from .encoder import unpack_values
 from .keys import JointStatus
 
@@ -51,12 +52,11 @@ class OutputFrame:
     joint_status: NDArray[np.int8]  # (J,)
     keys: FloatArray  # (K, 3) the decoded key values
     decode_ms: float = 0.0
+    take: int = 0  # which take of the receive session it belongs to (set by StreamReceiver)
 
 
 @dataclass
 class DecoderStats:
-    packets: int = 0
-    packets_expected: int = 0  # from the extended sequence numbers (RFC 3550 A.3)
     fragments: int = 0
     duplicates: int = 0
     late: int = 0
@@ -74,12 +74,11 @@ class DecoderStats:
     def packets_rejected(self) -> int:
         return sum(self.rejected.values())
 
-    @property
-    def packet_loss(self) -> float:
-        """Share of this session's packets (data and config) that never arrived."""
-        if not self.packets_expected:
-            return 0.0
-        return max(0.0, 1.0 - self.packets / self.packets_expected)
+
+def _reason(err: Exception) -> str:
+    """A rejection reason for the statistics: the message with its numbers folded, so the
+    set of reasons stays small however varied the bad packets are."""
+    return re.sub(r"\d+", "N", str(err).split(" (")[0])[:48]
 
 
 class StreamDecoder:
@@ -124,8 +123,6 @@ class StreamDecoder:
         self._status = np.zeros((r, k), dtype=np.int8)
         self._anchor: float | None = None
         self._ref_frame: int | None = None
-        self._last_seq: int | None = None
-        self._first_seq: int | None = None
         # the first frame to output: given when the stream's start is known (a recording, the
         # simulator), else the start of the block of the first packet seen (a late join)
         self.next_out: int | None = start_frame
@@ -162,11 +159,15 @@ class StreamDecoder:
     def push(self, data: bytes, arrival: float) -> bool:
         """Take one packet; returns whether it was accepted. Never raises on bad input."""
         try:
-            pkt = parse_packet(data)
+            pkt = Packet.parse(data)
         except FragmentError as e:
-            self.stats.rejected[str(e).split(" (")[0][:40]] += 1
+            self.stats.rejected[_reason(e)] += 1
             return False
-        if pkt.kind != TYPE_DATA:
+        return self.push_packet(pkt, arrival)
+
+    def push_packet(self, pkt: Packet, arrival: float) -> bool:
+        """:meth:`push` for a packet already parsed (the receive session parses each once)."""
+        if pkt.kind != PacketType.DATA:
             return False
         if self.session_id is None:
             self.session_id = pkt.session
@@ -177,25 +178,16 @@ class StreamDecoder:
             self.stats.rejected["other config generation"] += 1
             return False
         try:
-            frags = split_fragments(pkt, self.config.fragment_size)
-        except FragmentError:
-            self.stats.rejected["fragment size"] += 1
+            frags = Fragments.parse(pkt.payload, pkt.header.count, self.config.fragment_layout)
+        except FragmentError as e:
+            self.stats.rejected[_reason(e)] += 1
             return False
-        raw = np.frombuffer(b"".join(frags), dtype=np.uint8).reshape(len(frags), -1)
-        key_ids = raw[:, 0].astype(np.int64)
-        if (key_ids >= self.k).any():
-            self.stats.rejected["key id out of range"] += 1
-            return False
-        t16 = raw[:, 1].astype(np.int64) | (raw[:, 2].astype(np.int64) << 8)
-        if (t16 != t16[0]).any():
-            self.stats.rejected["mixed key times"] += 1
-            return False
-        ref = self._ref_frame if self._ref_frame is not None else int(t16[0])
-        t = extend_frame(ref, int(t16[0]))
+        key_ids = frags.key_ids
+        ref = self._ref_frame if self._ref_frame is not None else frags.key_time
+        t = extend_frame(ref, frags.key_time)
         if t < 0:
             self.stats.rejected["negative frame index"] += 1
             return False
-        self.count_sequence(pkt.seq)
         # clock anchor: the least-delayed packet defines the offset to the sender's schedule
         send_t = float(self.config.schedule.send_tick(t)) / self.config.fps
         off = arrival - send_t
@@ -220,9 +212,12 @@ class StreamDecoder:
         if t >= self.next_out + self.ring - self.back - 1:
             self.stats.too_far += 1
             return True
+        vals = unpack_values(self.config, key_ids, frags.values)
+        if not np.isfinite(vals).all():
+            # float32 keys can carry NaN or Inf: never let them reach the curves or the IK
+            self.stats.rejected["non-finite key values"] += 1
+            return False
         slot = self._slot(t)
-        vb = self.config.value_bytes
-        vals = unpack_values(self.config, key_ids, raw[:, KEY_HEAD : KEY_HEAD + vb])
         new = ~self._have[slot, key_ids]
         self.stats.duplicates += int((~new).sum())
         self.stats.fragments += len(key_ids)
@@ -231,28 +226,16 @@ class StreamDecoder:
         self._vals[slot, key_ids[new]] = vals[new]
         self._have[slot, key_ids[new]] = True
         self._status[slot, key_ids[new]] = JointStatus.RECEIVED
-        rb = self.config.redundancy_bytes
         for i, d in enumerate(self.config.offsets):
-            if pkt.absent >> i & 1:
+            if pkt.header.absent >> i & 1:
                 continue
             tgt = t + d
             if tgt >= self.next_out + self.ring - self.back - 1:
                 continue
             s2 = self._slot(tgt)
-            lo = KEY_HEAD + vb + i * rb
-            self._red[s2, i, key_ids] = raw[:, lo : lo + rb]
+            self._red[s2, i, key_ids] = frags.redundancy[i]
             self._red_have[s2, i, key_ids] = True
         return True
-
-    def count_sequence(self, seq16: int) -> None:
-        """Count an arrived packet of this session (data, or config via the receiver) for the
-        RFC 3550 loss estimate: expected = extended sequence range, lost = expected - got."""
-        seq = extend_seq(self._last_seq, seq16)
-        if self._first_seq is None or seq < self._first_seq:
-            self._first_seq = seq
-        self._last_seq = max(seq, self._last_seq if self._last_seq is not None else seq)
-        self.stats.packets_expected = self._last_seq - self._first_seq + 1
-        self.stats.packets += 1
 
     def _slot(self, t: int) -> int:
         s = t % self.ring

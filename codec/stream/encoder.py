@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError
-from ..fragment import TYPE_CONFIG, TYPE_DATA, build_packet, config_segments
+from ..wire import ConfigSegment, Fragments, Packet, PacketHeader, PacketType
 from .config import StreamConfig
 
 FloatArray = NDArray[np.float64]
@@ -74,21 +74,16 @@ class StreamEncoder:
         self._red = np.zeros(
             (self._ring, len(config.offsets), k, config.redundancy_bytes), dtype=np.uint8
         )
-        self._key_ids = np.arange(k, dtype=np.uint8)
+        self._key_ids = np.arange(k, dtype=np.int64)
 
     # -- config carousel -----------------------------------------------------------------------
     def config_packets(self) -> list[bytes]:
         """The config, segmented into CONFIG packets, for the carousel."""
         c = self.config
-        payload_room = c.max_packet_size - 13
-        out = []
-        for i, seg in enumerate(config_segments(c.to_bytes(), c.config_hash, payload_room)):
-            out.append(
-                build_packet(
-                    TYPE_CONFIG, self.session_id, self._next_seq(), self.generation, i, seg
-                )
-            )
-        return out
+        return [
+            self._packet(PacketType.CONFIG, seg.index, seg.pack())
+            for seg in ConfigSegment.split(c.to_bytes(), c.config_hash, c.max_packet_size)
+        ]
 
     # -- data -----------------------------------------------------------------------------------
     def push(self, keys: FloatArray) -> list[bytes]:
@@ -135,39 +130,24 @@ class StreamEncoder:
         if f is None or f >= self.n_pushed:
             return []
         slot = f % self._ring
-        parts = [
-            self._key_ids[:, None],
-            np.full((c.n_keys, 2), 0, dtype=np.uint8),
-            self._values[slot],
-        ]
-        t16 = f & 0xFFFF
-        parts[1][:, 0] = t16 & 0xFF
-        parts[1][:, 1] = t16 >> 8
-        absent = 0
-        for i, d in enumerate(c.offsets):
-            red = self._red[slot, i]
-            if f + d >= self.n_pushed:
-                # frame t + D_L was never captured (the stream ended): zeros, flagged absent
-                red = np.zeros_like(red)
-                absent |= 1 << i
-            parts.append(red)
-        frags = np.concatenate(parts, axis=1)
+        red = self._red[slot]
+        # frame t + D_L was never captured (the stream ended): zeros, flagged absent
+        ended = [i for i, d in enumerate(c.offsets) if f + d >= self.n_pushed]
+        if ended:
+            red = red.copy()
+            red[ended] = 0
+        absent = sum(1 << i for i in ended)
         out = []
         per = c.keys_per_packet
-        for start in range(0, c.n_keys, per):
-            chunk = frags[start : start + per]
-            out.append(
-                build_packet(
-                    TYPE_DATA,
-                    self.session_id,
-                    self._next_seq(),
-                    self.generation,
-                    len(chunk),
-                    chunk.tobytes(),
-                    absent,
-                )
-            )
+        for lo in range(0, c.n_keys, per):
+            hi = min(lo + per, c.n_keys)
+            frags = Fragments(self._key_ids[lo:hi], f, self._values[slot, lo:hi], red[:, lo:hi])
+            out.append(self._packet(PacketType.DATA, hi - lo, frags.pack(), absent))
         return out
+
+    def _packet(self, kind: PacketType, count: int, payload: bytes, absent: int = 0) -> bytes:
+        head = PacketHeader(kind, self.session_id, self._next_seq(), self.generation, count, absent)
+        return Packet(head, payload).pack()
 
     def _next_seq(self) -> int:
         s = self.seq

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from codec.errors import ConfigError, FragmentError
-from codec.fragment import OVERHEAD, TYPE_DATA, build_packet, parse_packet
 from codec.skeleton import positions, resample
 from codec.stream import PRESETS, JointStatus, StreamConfig, StreamDecoder, StreamEncoder, preset
+from codec.wire import PACKET_OVERHEAD
 from node.sources import load_motion
 from sim.channel import NoLoss, TraceReplay, parse_loss
 from sim.experiment import simulate_stream
@@ -69,7 +69,7 @@ def test_can_fd_packets_fit_64_bytes() -> None:
     for t in range(200):
         pk += enc.push(cfg.layout.keys_from_motion(FLIP.slice(t, t + 1))[0])
     assert pk and max(map(len, pk)) <= 64
-    assert cfg.keys_per_packet == (64 - OVERHEAD) // cfg.fragment_size
+    assert cfg.keys_per_packet == (64 - PACKET_OVERHEAD) // cfg.fragment_size
 
 
 def _outage_pattern(
@@ -196,17 +196,3 @@ def test_packets_from_another_session_are_ignored() -> None:
         for p in b.push(keys[(t + 100) % FLIP.n_frames]):
             assert not dec.push(p, t / 30)
     assert dec.stats.rejected["other session"] > 0
-
-
-def test_packet_header_parsing_checks_every_length_and_byte() -> None:
-    pkt = build_packet(TYPE_DATA, 0x12345678, 7, 3, 2, b"x" * 20)
-    assert parse_packet(pkt).session == 0x12345678
-    for n in range(len(pkt)):
-        with pytest.raises(FragmentError):
-            parse_packet(pkt[:n])
-    for i in range(len(pkt)):
-        for bit in range(8):
-            b = bytearray(pkt)
-            b[i] ^= 1 << bit
-            with pytest.raises(FragmentError):
-                parse_packet(bytes(b))

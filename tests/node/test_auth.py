@@ -7,10 +7,10 @@ import random
 import numpy as np
 import pytest
 
-from codec.auth import TAG_SIZE, AuthError, Signer, Verifier, load_key
+from codec.auth import AuthError, Signer, Verifier, load_key
 from codec.errors import ConfigError
-from codec.stream import StreamEncoder, preset
-from node.receiver import Receiver
+from codec.stream import OutputFrame, StreamEncoder, StreamReceiver, preset
+from codec.wire import TAG_SIZE, Packet, PacketHeader, PacketType
 from node.sources import load_motion
 from sim.channel import parse_loss
 from transports import open_transport
@@ -31,7 +31,7 @@ class _UdpPath:
         self.rx = open_transport(f"udp://127.0.0.1:{port}", "recv")
         self.tx = open_transport(f"udp://127.0.0.1:{port}?mtu=1400", "send")
 
-    def deliver(self, rx: Receiver, data: bytes, now: float) -> None:
+    def deliver(self, rx: StreamReceiver, data: bytes, now: float) -> None:
         self.tx.send(data)
         got = self.rx.recv(1.0)
         assert got == data  # loopback UDP: every datagram arrives, in order
@@ -42,13 +42,17 @@ class _UdpPath:
         self.tx.close()
 
 
-def _stream(attack: bool, n_each: int = 10_000, udp: bool = False) -> tuple[Receiver, np.ndarray]:
+def _stream(
+    attack: bool, n_each: int = 10_000, udp: bool = False
+) -> tuple[StreamReceiver, Verifier, np.ndarray]:
     motion = load_motion("builtin:flip", fps=30)
     cfg = preset("interactive", motion.skeleton, max_packet_size=1200 - TAG_SIZE)
     keys = cfg.layout.keys_from_motion(motion)
     enc = StreamEncoder(cfg, session_id=0xABCD)
     signer = Signer(KEY)
-    rx = Receiver(margin_s=0.0, key=KEY)
+    verifier = Verifier(KEY)
+    rx = StreamReceiver(margin_s=0.0, verifier=verifier)
+    frames: list[OutputFrame] = []
     loss = parse_loss("ge:0.3,5", 4)  # the same loss pattern in both runs
     rng = random.Random(5)
     delivered: list[bytes] = []
@@ -83,46 +87,48 @@ def _stream(attack: bool, n_each: int = 10_000, udp: bool = False) -> tuple[Rece
                 else:
                     handle(rng.randbytes(rng.randrange(1, 300)), now)
                 injected[kind] += 1
-        rx.poll(now)
+        frames += rx.poll(now)
     if path is not None:
         path.close()
     assert not attack or min(injected.values()) == n_each
-    frames = [f for take in rx.takes for f in take.frames]
-    return rx, np.array([f.positions for f in frames])
+    return rx, verifier, np.array([f.positions for f in frames])
 
 
 @pytest.mark.parametrize("udp", [False, True], ids=["in-process", "udp-datagrams"])
 def test_forged_replayed_and_garbage_packets_change_nothing(udp: bool) -> None:
-    clean_rx, clean = _stream(attack=False, udp=udp)
-    rx, attacked = _stream(attack=True, udp=udp)
+    clean_rx, _, clean = _stream(attack=False, udp=udp)
+    rx, verifier, attacked = _stream(attack=True, udp=udp)
     assert len(clean) > 200
     assert np.array_equal(attacked, clean)  # output identical to the clean run
     st = rx.stats()
-    assert st["packets_rejected"] - clean_rx.stats()["packets_rejected"] == 30_000
-    assert rx.verifier is not None and rx.verifier.replayed == 10_000
-    assert st["sessions"] == 1
+    assert st.packets_rejected - clean_rx.stats().packets_rejected == 30_000
+    assert verifier.replayed == st.packets_replayed == 10_000
+    # garbage carries no valid tag either: it counts as forged
+    assert verifier.forged == st.packets_forged == 20_000
+    assert st.sessions == 1
 
 
 def test_a_keyed_receiver_accepts_nothing_unsigned() -> None:
     motion = load_motion("builtin:walk", fps=30)
     cfg = preset("interactive", motion.skeleton)
     enc = StreamEncoder(cfg, session_id=1)
-    rx = Receiver(margin_s=0.0, key=KEY)
+    rx = StreamReceiver(margin_s=0.0, verifier=Verifier(KEY))
     keys = cfg.layout.keys_from_motion(motion)
     n = 0
     for t in range(90):
         for p in (enc.config_packets() if t % 15 == 0 else []) + enc.push(keys[t]):
             rx.handle(p, t / 30)
             n += 1
-        rx.poll(t / 30)
-    assert rx.frames_total == 0 and rx.stats()["packets_rejected"] == n
+        assert rx.poll(t / 30) == []
+    assert n > 50 and rx.frames == 0 and rx.stats().packets_rejected == n
+    assert rx.take is None
 
 
 def test_replay_window() -> None:
     s, v = Signer(KEY), Verifier(KEY)
-    from codec.fragment import TYPE_DATA, build_packet
-
-    pk = [s.sign(build_packet(TYPE_DATA, 9, i, 0, 1, b"x")) for i in range(200)]
+    pk = [
+        s.sign(Packet(PacketHeader(PacketType.DATA, 9, i, 0, 1), b"x").pack()) for i in range(200)
+    ]
     for i in (5, 3, 4, 100, 90, 150):
         v.verify(pk[i])
     for i in (5, 100, 150, 20):  # seen twice, or more than 64 behind the newest (150)

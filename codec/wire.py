@@ -1,0 +1,371 @@
+"""Every on-the-wire structure, each a small frozen value with ``parse`` and ``pack``.
+
+This is the only module that touches packet bytes. Every ``parse`` checks every length
+before it reads a field and raises :class:`~codec.errors.FragmentError` (or
+:class:`~codec.errors.AuthError` for tags) with a stable message; a structure that fails a
+check is rejected whole, never half-used (aiortc's ``RtpPacket`` is the model).
+
+Packet (all integers little-endian)::
+
+    0     1  version (bits 4-7, 1) | absent-redundancy mask (bits 2-3) | type (bits 0-1:
+             1 DATA, 2 CONFIG). Mask bit i set: the fragments carry no redundancy for
+             offset i (frame t + D_L was never captured: the stream ended first)
+    1     4  session id (random per sender start)
+    5     2  sequence number (the receiver extends it to 64 bits, RFC 3550 A.1)
+    7     1  config generation
+    8     1  DATA: number of fragments | CONFIG: segment index
+    9     n  payload
+    9+n   4  CRC-32 of bytes 0 .. 8+n
+  [ 13+n  8  with a pre-shared key: HMAC-SHA256(key, bytes 0 .. 12+n), truncated ]
+
+DATA payload: ``count`` fragments of the config's fixed :class:`FragmentLayout`::
+
+    0  1  key id (index into the config's key layout)
+    1  2  key time (frame index mod 65536; the receiver extends it)
+    3  v  the key's three values (float32 or packed Gray-coded fixed point)
+    .. r  per redundancy offset: the syndrome of the same key at frame t + D_L
+          (ceil(m / 8) bytes) or, for the duplicate strategy, a copy of its values
+
+CONFIG payload (:class:`ConfigSegment`): config hash (4), segment count (1), then the
+segment's bytes; the segments joined are a :class:`ConfigBlob`::
+
+    0  4  magic b"MCFG"
+    4  1  blob version (1)
+    5  4  n, length of the body
+    9  n  zlib-compressed JSON of the stream config
+  9+n  4  CRC-32 of bytes 0 .. 8+n
+"""
+
+from __future__ import annotations
+
+import enum
+import struct
+import zlib
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import AuthError, FragmentError
+
+VERSION = 1
+
+
+class PacketType(enum.IntEnum):
+    DATA = 1
+    CONFIG = 2
+
+
+HEADER = struct.Struct("<BIHBB")  # version|mask|type, session, seq, generation, count
+CRC = struct.Struct("<I")
+PACKET_OVERHEAD = HEADER.size + CRC.size  # 13: what every packet costs beside its payload
+MAX_COUNT = 0xFF  # the count / segment index byte
+MAX_REDUNDANCY_OFFSETS = 2  # the absent mask has two bits
+TAG_SIZE = 8  # truncated HMAC-SHA256: 64 bits, as MAVLink v2's signature (48) and SRTP's (80)
+
+KEY_HEAD = struct.Struct("<BH")  # key id, key time mod 2^16
+MAX_KEYS = 0x100  # key ids are one byte
+
+SEGMENT_HEAD = struct.Struct("<IB")  # config hash, segment count
+BLOB_MAGIC = b"MCFG"
+BLOB_VERSION = 1
+BLOB_HEAD = struct.Struct("<4sBI")  # magic, version, body length
+BLOB_OVERHEAD = BLOB_HEAD.size + CRC.size  # 13
+# A config's JSON is a few kB for a 31-joint skeleton and ~40 kB for a 250-joint one; 1 MiB
+# bounds what one blob may inflate to (a zip bomb of 255 segments would otherwise cost GBs).
+MAX_CONFIG_JSON = 1 << 20
+
+
+def _crc(data: bytes) -> bytes:
+    return CRC.pack(zlib.crc32(data))
+
+
+# -- packets ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PacketHeader:
+    """The 9 bytes in front of every packet's payload."""
+
+    kind: PacketType
+    session: int
+    seq: int  # 16 bits on the wire
+    generation: int = 0
+    count: int = 0  # DATA: fragments; CONFIG: segment index
+    absent: int = 0  # DATA: offsets whose redundancy the fragments do not carry
+
+    @classmethod
+    def parse(cls, data: bytes) -> PacketHeader:
+        """The header at the start of ``data`` (a packet with or without its CRC)."""
+        if len(data) < HEADER.size:
+            raise FragmentError(f"packet length {len(data)} is less than {HEADER.size} bytes")
+        vt, session, seq, gen, count = HEADER.unpack_from(data)
+        if vt >> 4 != VERSION:
+            raise FragmentError(f"packet version {vt >> 4} is not supported (expected {VERSION})")
+        try:
+            kind = PacketType(vt & 0x03)
+        except ValueError:
+            raise FragmentError(f"unknown packet type {vt & 0x03}") from None
+        absent = (vt >> 2) & 0x03
+        if kind == PacketType.CONFIG and absent:
+            raise FragmentError("config packet with redundancy flags")
+        return cls(kind, session, seq, gen, count, absent)
+
+    def pack(self) -> bytes:
+        return HEADER.pack(
+            (VERSION << 4) | ((self.absent & 0x03) << 2) | int(self.kind),
+            self.session & 0xFFFFFFFF,
+            self.seq & 0xFFFF,
+            self.generation & 0xFF,
+            self.count & MAX_COUNT,
+        )
+
+
+@dataclass(frozen=True)
+class Packet:
+    """A whole packet: header, payload and (implicitly) its CRC."""
+
+    header: PacketHeader
+    payload: bytes
+
+    @classmethod
+    def parse(cls, data: bytes) -> Packet:
+        """Check length, CRC, version and type; the payload is the bytes between header and
+        CRC."""
+        if len(data) < PACKET_OVERHEAD:
+            raise FragmentError(f"packet length {len(data)} is less than {PACKET_OVERHEAD} bytes")
+        body = data[: -CRC.size]
+        if _crc(body) != data[-CRC.size :]:
+            raise FragmentError("packet CRC mismatch")
+        return cls(PacketHeader.parse(body), bytes(body[HEADER.size :]))
+
+    def pack(self) -> bytes:
+        body = self.header.pack() + self.payload
+        return body + _crc(body)
+
+    __bytes__ = pack
+
+    # the header's fields, read through: receivers ask these of every packet
+    @property
+    def kind(self) -> PacketType:
+        return self.header.kind
+
+    @property
+    def session(self) -> int:
+        return self.header.session
+
+    @property
+    def seq(self) -> int:
+        return self.header.seq
+
+    @property
+    def generation(self) -> int:
+        return self.header.generation
+
+
+# -- fragments ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FragmentLayout:
+    """The fixed size of one key's fragment, given by the stream config.
+
+    ``n_keys`` bounds the key ids; ``value_bytes`` holds a key's three values;
+    ``redundancy_bytes`` is one offset's slot (a syndrome or a copy).
+    """
+
+    n_keys: int
+    value_bytes: int
+    n_offsets: int = 0
+    redundancy_bytes: int = 0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.n_keys <= MAX_KEYS:
+            raise FragmentError(f"a stream carries 1 to {MAX_KEYS} keys, got {self.n_keys}")
+        if not 0 <= self.n_offsets <= MAX_REDUNDANCY_OFFSETS:
+            raise FragmentError(
+                f"fragments carry 0 to {MAX_REDUNDANCY_OFFSETS} redundancy slots, "
+                f"got {self.n_offsets}"
+            )
+        if self.value_bytes < 1 or self.redundancy_bytes < 0:
+            raise FragmentError("fragment field sizes must be positive")
+
+    @property
+    def values_at(self) -> int:
+        return KEY_HEAD.size
+
+    def redundancy_at(self, i: int) -> int:
+        """Where offset ``i``'s slot starts inside a fragment."""
+        return KEY_HEAD.size + self.value_bytes + i * self.redundancy_bytes
+
+    @cached_property
+    def size(self) -> int:
+        return self.redundancy_at(self.n_offsets)
+
+    def per_packet(self, max_packet_size: int) -> int:
+        """How many fragments fit in a packet of ``max_packet_size`` bytes."""
+        return min(MAX_COUNT, (max_packet_size - PACKET_OVERHEAD) // self.size)
+
+
+@dataclass(frozen=True, eq=False)
+class Fragments:
+    """The fragments of one DATA packet, as arrays (one numpy view per packet rather than an
+    object per key: the receive path parses every packet of every frame).
+
+    All fragments of a packet belong to one frame, so they share ``key_time``.
+    """
+
+    key_ids: NDArray[np.int64]  # (n,)
+    key_time: int  # frame index mod 2^16
+    values: NDArray[np.uint8]  # (n, value_bytes)
+    redundancy: NDArray[np.uint8]  # (n_offsets, n, redundancy_bytes)
+
+    @classmethod
+    def parse(cls, payload: bytes, count: int, layout: FragmentLayout) -> Fragments:
+        """``count`` fragments of ``layout`` from a DATA packet's payload."""
+        if count == 0:
+            raise FragmentError("data packet holds no fragments")
+        want = count * layout.size
+        if len(payload) != want:
+            raise FragmentError(
+                f"data packet payload is {len(payload)} bytes, expected {want} "
+                f"({count} fragments of {layout.size})"
+            )
+        raw = np.frombuffer(payload, dtype=np.uint8).reshape(count, layout.size)
+        key_ids = raw[:, 0].astype(np.int64)
+        if int(key_ids.max()) >= layout.n_keys:
+            raise FragmentError(f"key id out of range (the stream has {layout.n_keys} keys)")
+        t16 = raw[:, 1].astype(np.int64) | (raw[:, 2].astype(np.int64) << 8)
+        if (t16 != t16[0]).any():
+            raise FragmentError("mixed key times in one data packet")
+        vb, rb = layout.value_bytes, layout.redundancy_bytes
+        red = np.empty((layout.n_offsets, count, rb), dtype=np.uint8)
+        for i in range(layout.n_offsets):
+            lo = layout.redundancy_at(i)
+            red[i] = raw[:, lo : lo + rb]
+        return cls(key_ids, int(t16[0]), raw[:, KEY_HEAD.size : KEY_HEAD.size + vb], red)
+
+    def pack(self) -> bytes:
+        n = len(self.key_ids)
+        head = np.empty((n, KEY_HEAD.size), dtype=np.uint8)
+        head[:, 0] = self.key_ids
+        head[:, 1] = self.key_time & 0xFF
+        head[:, 2] = (self.key_time >> 8) & 0xFF
+        parts = [head, self.values, *self.redundancy]
+        return np.concatenate(parts, axis=1).tobytes()
+
+    __bytes__ = pack
+
+
+# -- config ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ConfigSegment:
+    """One CONFIG packet's payload: a slice of a :class:`ConfigBlob`."""
+
+    config_hash: int
+    index: int  # carried in the packet header's count byte
+    count: int
+    data: bytes
+
+    @classmethod
+    def parse(cls, packet: Packet) -> ConfigSegment:
+        p = packet.payload
+        if len(p) < SEGMENT_HEAD.size + 1:
+            raise FragmentError("config segment is truncated")
+        h, n = SEGMENT_HEAD.unpack_from(p)
+        index = packet.header.count
+        if n == 0 or index >= n:
+            raise FragmentError(f"config segment {index} of {n} is out of range")
+        return cls(h, index, n, p[SEGMENT_HEAD.size :])
+
+    def pack(self) -> bytes:
+        """The CONFIG payload (the index goes in the packet header)."""
+        return SEGMENT_HEAD.pack(self.config_hash, self.count) + self.data
+
+    __bytes__ = pack
+
+    @staticmethod
+    def split(blob: bytes, config_hash: int, max_packet_size: int) -> list[ConfigSegment]:
+        """Cut a serialised config into segments that fit packets of ``max_packet_size``."""
+        room = max_packet_size - PACKET_OVERHEAD - SEGMENT_HEAD.size
+        if room < 1:
+            raise FragmentError(f"packets of {max_packet_size} bytes cannot carry a config")
+        chunks = [blob[i : i + room] for i in range(0, len(blob), room)]
+        if len(chunks) > MAX_COUNT:
+            raise FragmentError(f"config needs {len(chunks)} segments; at most {MAX_COUNT} fit")
+        return [ConfigSegment(config_hash, i, len(chunks), c) for i, c in enumerate(chunks)]
+
+
+@dataclass(frozen=True)
+class ConfigBlob:
+    """A serialised stream config: versioned, compressed JSON with a CRC."""
+
+    json: bytes  # the uncompressed JSON text
+
+    @classmethod
+    def parse(cls, data: bytes) -> ConfigBlob:
+        if len(data) < BLOB_OVERHEAD:
+            raise FragmentError(f"config blob of {len(data)} bytes is truncated")
+        magic, version, n = BLOB_HEAD.unpack_from(data)
+        if magic != BLOB_MAGIC:
+            raise FragmentError("config blob has a bad magic number")
+        if _crc(data[: -CRC.size]) != data[-CRC.size :]:
+            raise FragmentError("config blob CRC mismatch")
+        if version != BLOB_VERSION:
+            raise FragmentError(f"config blob version {version} is not supported")
+        if BLOB_OVERHEAD + n != len(data):
+            raise FragmentError("config blob length field disagrees with its size")
+        inflate = zlib.decompressobj()
+        try:
+            text = inflate.decompress(data[BLOB_HEAD.size : BLOB_HEAD.size + n], MAX_CONFIG_JSON)
+        except zlib.error as err:
+            raise FragmentError(f"config blob does not decompress: {err}") from err
+        if inflate.unconsumed_tail or not inflate.eof:
+            raise FragmentError(
+                f"config blob inflates past {MAX_CONFIG_JSON} bytes or is incomplete"
+            )
+        return cls(text)
+
+    def pack(self) -> bytes:
+        body = zlib.compress(self.json, 9)
+        blob = BLOB_HEAD.pack(BLOB_MAGIC, BLOB_VERSION, len(body)) + body
+        return blob + _crc(blob)
+
+    __bytes__ = pack
+
+
+# -- authentication -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SignedPacket:
+    """A packet followed by its truncated HMAC tag (computing and checking the tag is
+    :mod:`codec.auth`'s job; this only splits the bytes)."""
+
+    body: bytes  # the plain packet, header ... CRC
+    tag: bytes
+
+    @classmethod
+    def parse(cls, data: bytes) -> SignedPacket:
+        if len(data) < HEADER.size + TAG_SIZE:
+            raise AuthError("packet too short to carry a tag")
+        return cls(bytes(data[:-TAG_SIZE]), bytes(data[-TAG_SIZE:]))
+
+    def pack(self) -> bytes:
+        return self.body + self.tag
+
+    __bytes__ = pack
+
+
+# -- sequence arithmetic --------------------------------------------------------------------
+def extend_seq(last: int | None, seq16: int) -> int:
+    """Extend a 16-bit sequence number to 64 bits relative to the last extended value
+    (RFC 3550 A.1)."""
+    if last is None:
+        return seq16
+    cand = (last & ~0xFFFF) | seq16
+    if cand - last > 0x8000:
+        cand -= 0x10000
+    elif last - cand > 0x8000:
+        cand += 0x10000
+    return cand
+
+
+def extend_frame(ref: int, t16: int) -> int:
+    """Extend a 16-bit key time to the frame index nearest to ``ref``."""
+    return extend_seq(ref, t16)
