@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -15,6 +16,8 @@ from node.sources import find_asf, load_motion
 from tests.conftest import CLIP_FRAMES, DATA, needs_data
 
 bvh_pkg = pytest.importorskip("bvh", reason="the independent reader 'bvh' (test extra) is missing")
+if TYPE_CHECKING:
+    from bvh import Bvh  # the type only; importorskip above is the import
 
 
 @needs_data
@@ -57,7 +60,7 @@ def _axis_matrix(axis: str, a: np.ndarray) -> np.ndarray:
     return np.moveaxis(np.array(rows), [0, 1], [-2, -1])
 
 
-def _independent_fk(doc: bvh_pkg.Bvh) -> dict[str, np.ndarray]:
+def _independent_fk(doc: Bvh) -> dict[str, np.ndarray]:
     """Joint positions from the independent reader's parse, with our own small FK loop."""
     names = doc.get_joints_names()
     out: dict[str, np.ndarray] = {}

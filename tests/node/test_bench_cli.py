@@ -50,8 +50,10 @@ def test_bench_decode_times_frames_that_lost_every_key() -> None:
     from node import bench_decode
 
     res = bench_decode.run_decode_bench(seconds=25.0, every=20)
-    presets = {c["preset"] for c in res["cases"]}  # type: ignore[union-attr]
+    cases = res["cases"]
+    assert isinstance(cases, list)
+    presets = {c["preset"] for c in cases}
     assert {"paper", "duplicate", "default"} <= presets
-    for c in res["cases"]:  # type: ignore[union-attr]
+    for c in cases:
         assert c["frames_timed"] > 0 and c["all_keys_lost"]
         assert c["frame_ms_p50"] <= c["frame_ms_p99"] <= c["frame_ms_max"]
