@@ -9,12 +9,12 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from types import ModuleType
 from typing import NoReturn
 
 from codec.errors import CodecError
+from transports.errors import TransportError
 
-from . import motion_tools
+from . import bench, demo, motion_tools, receiver, relay, sender, simulate
 
 EXIT_USAGE = 2
 
@@ -37,23 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     motion_tools.add_info(sub)
     motion_tools.add_convert(sub)
-    for mod in _optional_commands():
-        mod.add_command(sub)
+    for command in (bench, simulate, sender, receiver, relay, demo):
+        command.add_command(sub)
     return parser
-
-
-def _optional_commands() -> list[ModuleType]:
-    """Commands of later layers; each module exposes ``add_command(subparsers)``."""
-    import importlib
-
-    mods = []
-    for name in ("bench", "simulate", "sender", "receiver", "relay", "demo"):
-        try:
-            mods.append(importlib.import_module(f"node.{name}"))
-        except ModuleNotFoundError as e:
-            if e.name != f"node.{name}":
-                raise
-    return mods
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -64,20 +50,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (CodecError, OSError) as e:
+    except (CodecError, TransportError, OSError) as e:
         print(f"mocap-node {args.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except _extra_errors() as e:
-        print(f"mocap-node {args.command}: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
-
-
-def _extra_errors() -> tuple[type[BaseException], ...]:
-    try:
-        from transports.errors import TransportError
-    except ImportError:  # pragma: no cover - transports is part of the distribution
-        return ()
-    return (TransportError,)
 
 
 if __name__ == "__main__":

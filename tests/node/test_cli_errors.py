@@ -24,6 +24,11 @@ CASES = [
     ),
     (["send", "builtin:walk", "--link", "udp://127.0.0.1:9", "--fps", "-1"], "positive"),
     (["recv", "--link", "ftp://x"], "unknown scheme 'ftp'"),
+    (
+        ["send", "builtin:walk", "--link", "udp://127.0.0.1:9?mtu=1400&reorder_ms=5"],
+        "unknown option 'reorder_ms'; accepted: mtu, ttl",
+    ),
+    (["recv", "--link", "serial:///dev/null?parity=E"], "unknown option 'parity'"),
     (["recv", "--link", "udp://127.0.0.1:9", "--frames", "0"], "must be positive"),
     (
         [

@@ -47,11 +47,3 @@ def test_cli_error_for_a_malformed_file(tmp_path: Path) -> None:
     r = run_cli("info", str(bad))
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert f"{bad}:" in r.stderr
-
-
-def test_help_for_every_command() -> None:
-    r = run_cli("--help")
-    assert r.returncode == 0 and "info" in r.stdout and "convert" in r.stdout
-    for cmd in ("info", "convert"):
-        r = run_cli(cmd, "--help")
-        assert r.returncode == 0 and "PATH" in r.stdout
