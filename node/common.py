@@ -13,6 +13,7 @@ from codec.errors import ConfigError
 from codec.skeleton import Motion
 from codec.stream import PRESETS, StreamConfig, preset
 from codec.stream.config import FIXED16
+from codec.wire import PACKET_OVERHEAD, ConfigSegment
 from transports import Transport
 
 from .sources import load_motion
@@ -70,7 +71,8 @@ def config_for(name: str, motion: Motion, max_packet_size: int | None = None) ->
 
 def link_budget(config: StreamConfig, transport: Transport, carousel_s: float) -> list[str]:
     """Lines describing the rate a config needs against what the link carries."""
-    cfg_bytes = len(config.to_bytes()) + 13 * 4
+    segments = ConfigSegment.split(config.to_bytes(), config.config_hash, config.max_packet_size)
+    cfg_bytes = sum(PACKET_OVERHEAD + len(seg.pack()) for seg in segments)
     need = config.bytes_per_frame * config.fps + cfg_bytes / max(carousel_s, 0.1)
     lines = [
         f"stream: {config.bytes_per_frame} B/frame x {config.fps:g} fps = "
