@@ -36,7 +36,11 @@ from .encoder import unpack_values
 from .keys import JointStatus
 
 FloatArray = NDArray[np.float64]
-WINDOW_BACK = 96  # frames of history the curves look at
+# Frames of history the curves look at: 3.2 s at 30 fps, longer than any outage the cubic
+# Bezier estimate is still worth more than a hold across.
+WINDOW_BACK = 96
+# A syndrome decode that leaves free bits is kept only within this many sigmas of the
+# interpolated estimate (a right decode lands outside it with probability ~2e-9 per value).
 PLAUSIBLE_SIGMAS = 6.0
 
 
