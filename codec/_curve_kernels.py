@@ -14,6 +14,20 @@ from ._jit import jit
 
 
 @jit
+def _bad_keys(cols, n_keys, floor):
+    """0 if every ``cols[i]`` is in ``[0, n_keys)`` and every ``floor[i]`` finite and >= 0;
+    1 if a column is out of range, 2 if a floor is bad (one pass, no temporaries: the
+    wrapper's check on the hot path)."""
+    for i in range(cols.shape[0]):
+        if not 0 <= cols[i] < n_keys:
+            return 1
+    for i in range(floor.shape[0]):
+        if not 0.0 <= floor[i] < math.inf:
+            return 2
+    return 0
+
+
+@jit
 def _unwrap(ref, v, period):
     return v - period * np.round((v - ref) / period)
 

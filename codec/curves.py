@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ._curve_kernels import _bad_keys, _interp
 from .errors import InputError
 
 FloatArray = NDArray[np.float64]
@@ -71,8 +72,6 @@ def estimate_lost(
         when an argument has the wrong dtype or shape, ``center`` or ``cols`` is out of
         range, or ``floor`` is not finite and non-negative.
     """
-    from ._curve_kernels import _interp  # numba is imported on the first estimate
-
     have_a, values_a, cols_a, wrap_a, floor_a = _check_estimate_inputs(
         have, values, center, cols, wrap, floor
     )
@@ -145,12 +144,19 @@ def _check_estimate_inputs(
             f"floor must be an ({n},) float array to match cols, "
             f"got dtype {floor_a.dtype} shape {floor_a.shape}"
         )
-    if not (np.isfinite(floor_a).all() and (floor_a >= 0).all()):
+    cols_a = np.ascontiguousarray(cols_a, dtype=np.int64)
+    floor_a = np.ascontiguousarray(floor_a, dtype=np.float64)
+    bad = _bad_keys(cols_a, k, floor_a)
+    if bad == 1:
+        raise InputError(
+            f"cols must be key indices in [0, {k}), got {cols_a.min()}..{cols_a.max()}"
+        )
+    if bad == 2:
         raise InputError("floor must be finite and >= 0")
     return (
         np.ascontiguousarray(have_a),
         np.ascontiguousarray(values_a, dtype=np.float64),
-        np.ascontiguousarray(cols_a, dtype=np.int64),
+        cols_a,
         np.ascontiguousarray(wrap_a),
-        np.ascontiguousarray(floor_a, dtype=np.float64),
+        floor_a,
     )
