@@ -103,8 +103,8 @@ class PacketHeader:
             raise FragmentError(f"packet version {vt >> 4} is not supported (expected {VERSION})")
         try:
             kind = PacketType(vt & 0x03)
-        except ValueError:
-            raise FragmentError(f"unknown packet type {vt & 0x03}") from None
+        except ValueError as err:
+            raise FragmentError(f"unknown packet type {vt & 0x03}") from err
         absent = (vt >> 2) & 0x03
         if kind == PacketType.CONFIG and absent:
             raise FragmentError("config packet with redundancy flags")

@@ -34,8 +34,8 @@ def positive(kind: type = float) -> Callable[[str], float]:
     def check(v: str) -> float:
         try:
             x = kind(v)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from err
         if x <= 0:
             raise argparse.ArgumentTypeError(f"must be positive, got {v}")
         return float(x) if kind is float else x
@@ -46,8 +46,8 @@ def positive(kind: type = float) -> Callable[[str], float]:
 def probability(v: str) -> float:
     try:
         x = float(v)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a probability, got {v!r}") from None
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected a probability, got {v!r}") from err
     if not 0.0 <= x <= 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1], got {v}")
     return x

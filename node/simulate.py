@@ -19,8 +19,8 @@ from .sources import load_motion
 def _floats(v: str) -> list[float]:
     try:
         return [float(x) for x in v.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {v!r}") from None
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {v!r}") from err
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
                 settings.append((lo, b))
             except ChannelSpecError as e:
                 if len(args.loss) == 1 and len(args.burst) == 1:
-                    raise ConfigError(f"--loss {lo:g} --burst {b:g}: {e}") from None
+                    raise ConfigError(f"--loss {lo:g} --burst {b:g}: {e}") from e
                 print(f"skipping loss {lo:g} with burst {b:g}: {e}", file=sys.stderr)
     t0 = time.perf_counter()
     motions = {

@@ -21,8 +21,8 @@ def _plt() -> Any:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-    except ImportError:
-        raise ConfigError("figures need matplotlib: pip install 'mocap-node[plots]'") from None
+    except ImportError as err:
+        raise ConfigError("figures need matplotlib: pip install 'mocap-node[plots]'") from err
     return plt
 
 

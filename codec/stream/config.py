@@ -16,6 +16,15 @@ from ..quantize import Quantizer
 from ..skeleton import Skeleton
 from ..wire import MAX_KEYS, MAX_REDUNDANCY_OFFSETS, PACKET_OVERHEAD, ConfigBlob, FragmentLayout
 from .keys import KeyLayout
+from .schema import (
+    MAX_COLUMN_WEIGHT,
+    MAX_FPS,
+    MAX_PACKET_SIZE,
+    MAX_SEED,
+    MAX_WINDOW,
+    MIN_FPS,
+    check_config_dict,
+)
 
 STRATEGIES = ("simple", "interleaved", "ildpc", "duplicate")
 
@@ -64,10 +73,22 @@ class StreamConfig:
             )
         if self.interleaver not in KINDS:
             raise ConfigError(f"unknown interleaver {self.interleaver!r}")
-        if not self.fps > 0:
-            raise ConfigError(f"fps must be positive, got {self.fps}")
-        if self.window < 1:
-            raise ConfigError(f"interleaving window must be >= 1, got {self.window}")
+        if not MIN_FPS <= self.fps <= MAX_FPS:
+            raise ConfigError(f"fps must be in [{MIN_FPS:g}, {MAX_FPS:g}], got {self.fps}")
+        if not 1 <= self.window <= MAX_WINDOW:
+            raise ConfigError(
+                f"interleaving window must be in [1, {MAX_WINDOW}] frames, got {self.window}"
+            )
+        if not 1 <= self.column_weight <= MAX_COLUMN_WEIGHT:
+            raise ConfigError(
+                f"column_weight must be in [1, {MAX_COLUMN_WEIGHT}], got {self.column_weight}"
+            )
+        if not 0 <= self.code_seed <= MAX_SEED:
+            raise ConfigError(f"code_seed must be in [0, {MAX_SEED}], got {self.code_seed}")
+        if self.max_packet_size > MAX_PACKET_SIZE:
+            raise ConfigError(
+                f"max_packet_size {self.max_packet_size} exceeds a UDP datagram ({MAX_PACKET_SIZE})"
+            )
         redundant = self.strategy in ("ildpc", "duplicate")
         if redundant and not self.offsets:
             raise ConfigError(f"strategy {self.strategy} needs at least one offset D_L")
@@ -209,6 +230,8 @@ class StreamConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> StreamConfig:
+        """Build from the wire form, which is checked completely first."""
+        check_config_dict(d)
         kw = dict(d)
         kw["skeleton"] = Skeleton.from_dict(kw["skeleton"])
         kw["quantizer"] = Quantizer(**kw["quantizer"])

@@ -148,8 +148,8 @@ class _ConfigAssembler:
             del self._parts[key]
             try:
                 return seg.config_hash, b"".join(parts[i] for i in range(seg.count))
-            except KeyError:  # segments of one hash that disagree on the count
-                raise FragmentError("config segments disagree on their count") from None
+            except KeyError as err:  # segments of one hash that disagree on the count
+                raise FragmentError("config segments disagree on their count") from err
         while len(self._parts) > MAX_PARTIAL_CONFIGS:
             self._parts.popitem(last=False)
         return None
