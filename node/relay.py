@@ -10,7 +10,7 @@ import time
 from sim.channel import ChannelSpecError, Impairments, LinkModel, parse_loss
 from transports import UrlError, open_transport
 
-from .common import positive, probability
+from .common import add_ready_file_arg, positive, probability, write_ready_file
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:
@@ -36,6 +36,7 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duplicate", type=probability, default=0.0, help="share sent twice")
     p.add_argument("--corrupt", type=probability, default=0.0, help="share with a byte changed")
     p.add_argument("--duration", type=positive(), metavar="S", help="stop after S seconds")
+    add_ready_file_arg(p)
     p.set_defaults(func=run)
 
 
@@ -52,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
         raise UrlError(str(e)) from None
     src = open_transport(args.listen, "recv")
     dst = open_transport(args.forward, "send")
+    # both ends are open: packets arriving from now on are queued by the listening link
+    write_ready_file(args.ready_file, args.listen)
     queue: list[tuple[float, int, bytes]] = []
     n = 0
     start = time.monotonic()
