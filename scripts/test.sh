@@ -38,17 +38,22 @@ cd "$stage"
 pytest=(
   python -m pytest -c "$repo/pyproject.toml" --rootdir "$stage" -o "cache_dir=$repo/.pytest_cache"
 )
+set +e
 "${pytest[@]}" "${args[@]}"
+rc=$?
 
 # The kernels' pure-Python path (what numba compiles) must give the same answers: the tests
 # marked `kernels` (among those selected) again with the JIT off. -m replaces addopts'
-# "not slow", hence both here.
-set +e
+# "not slow", hence both here. It runs even when the main run failed, so one log shows both.
 NUMBA_DISABLE_JIT=1 "${pytest[@]}" -q -m "kernels and not slow" "${args[@]}"
-rc=$?
+rc_nojit=$?
 set -e
-if [ "$rc" -eq 5 ] && [ "${#args[@]}" -gt 0 ]; then
+if [ "$rc_nojit" -eq 5 ] && [ "${#args[@]}" -gt 0 ]; then
   echo "test.sh: no kernel tests among the selected ones; no JIT-off re-run" >&2
-  rc=0
+  rc_nojit=0
 fi
-exit "$rc"
+# The main run's status first: its 5 ("no tests collected") is what .ci/run checks for.
+if [ "$rc" -ne 0 ]; then
+  exit "$rc"
+fi
+exit "$rc_nojit"
