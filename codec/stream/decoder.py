@@ -42,6 +42,12 @@ WINDOW_BACK = 96
 # A syndrome decode that leaves free bits is kept only within this many sigmas of the
 # interpolated estimate (a right decode lands outside it with probability ~2e-9 per value).
 PLAUSIBLE_SIGMAS = 6.0
+# How far the playout clock may move earlier, in all, from where the session's first packet
+# put it: that packet's extra network delay over the least-delayed one (Wi-Fi jitter is tens
+# to a few hundred ms). A packet earlier than that claims a frame the sender cannot have
+# sent yet (a spoofed key time) and is refused before it touches any state; so spoofed key
+# times can shift the playout by this much once, never drag it along.
+MAX_EARLY_S = 0.5
 
 
 @dataclass
@@ -126,6 +132,7 @@ class StreamDecoder:
         self._red_have = np.zeros((r, n_off, k), dtype=bool)
         self._status = np.zeros((r, k), dtype=np.int8)
         self._anchor: float | None = None
+        self._anchor0: float | None = None  # the first packet's anchor: bounds how far it moves
         self._ref_frame: int | None = None
         # the first frame to output: given when the stream's start is known (a recording, the
         # simulator), else the start of the block of the first packet seen (a late join)
@@ -192,30 +199,32 @@ class StreamDecoder:
         if t < 0:
             self.stats.rejected["negative frame index"] += 1
             return False
+        # range checks first: a key time outside the playout window, or one the sender cannot
+        # have reached yet by the clock, touches no state (not the anchor, not the ring)
+        c = self.config
+        send_t = float(c.schedule.send_tick(t)) / c.fps
+        if self._anchor0 is not None and send_t - (arrival - self._anchor0) > MAX_EARLY_S:
+            self.stats.rejected["key time ahead of the clock"] += 1
+            return False
+        if self.next_out is not None and self._outside_window(t):
+            return True
         # clock anchor: the least-delayed packet defines the offset to the sender's schedule
-        send_t = float(self.config.schedule.send_tick(t)) / self.config.fps
         off = arrival - send_t
         if self._anchor is None or off < self._anchor:
             self._anchor = off
+        if self._anchor0 is None:
+            self._anchor0 = off
         if self._ref_frame is None or t > self._ref_frame:
             self._ref_frame = t
         if self.next_out is None:
             # a late join: start at the block of the first packet, but never at a frame whose
             # deadline has already passed (those are skipped, not played late)
-            d = self.config.schedule.window
             first_due = int(
-                np.ceil(
-                    (arrival - self._anchor - self.margin_s) * self.config.fps
-                    - self.config.latency_frames
-                )
+                np.ceil((arrival - self._anchor - self.margin_s) * c.fps - c.latency_frames)
             )
-            self.next_out = max(0, t - t % d, first_due)
-        if t < self.next_out - self.back:
-            self.stats.late += 1
-            return True
-        if t >= self.next_out + self.ring - self.back - 1:
-            self.stats.too_far += 1
-            return True
+            self.next_out = max(0, t - t % c.schedule.window, first_due)
+            if self._outside_window(t):
+                return True
         vals = unpack_values(self.config, key_ids, frags.values)
         if not np.isfinite(vals).all():
             # float32 keys can carry NaN or Inf: never let them reach the curves or the IK
@@ -240,6 +249,18 @@ class StreamDecoder:
             self._red[s2, i, key_ids] = frags.redundancy[i]
             self._red_have[s2, i, key_ids] = True
         return True
+
+    def _outside_window(self, t: int) -> bool:
+        """Count and report a key time outside the ring around the playout point (too late
+        to matter, or too far ahead to keep)."""
+        assert self.next_out is not None
+        if t < self.next_out - self.back:
+            self.stats.late += 1
+            return True
+        if t >= self.next_out + self.ring - self.back - 1:
+            self.stats.too_far += 1
+            return True
+        return False
 
     def _slot(self, t: int) -> int:
         s = t % self.ring
@@ -357,7 +378,9 @@ class StreamDecoder:
                 rows = cand[self._red_have[slot, i, cand] & ~self._have[slot, cand]]
                 if len(rows):
                     vals = unpack_values(c, rows, self._red[slot, i, rows])
-                    self._accept(slot, rows, vals)
+                    ok = np.isfinite(vals).all(axis=1)  # a float32 copy can carry NaN or Inf
+                    self.stats.decode_failures += int((~ok).sum())
+                    self._accept(slot, rows[ok], vals[ok])
             return
         have, vals, center = self._window(t)
         est, sigma, _ = estimate_lost(have, vals, center, cand, self._wrap[cand], self._floor[cand])

@@ -1,0 +1,100 @@
+"""Spoofed DATA packets for the live session (session ids are cleartext on an unkeyed link):
+they must not move the playout clock, crash the decoder or reach the output."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from codec.stream import OutputFrame, StreamConfig, StreamEncoder, StreamReceiver, preset
+from codec.stream.decoder import MAX_EARLY_S
+from codec.stream.encoder import pack_values
+from codec.wire import Fragments, Packet, PacketHeader, PacketType
+from sim.channel import parse_loss
+from sim.synth import builtin_motion
+
+MOTION = builtin_motion("walk", 30.0, 12.0)
+
+
+def _spoof(cfg: StreamConfig, session: int, frame: int, values: np.ndarray) -> bytes:
+    """A DATA packet any host on the link could forge: right CRC, live session id."""
+    n = min(cfg.keys_per_packet, cfg.n_keys)
+    frags = Fragments(
+        np.arange(n, dtype=np.int64),
+        frame,
+        pack_values(cfg, np.broadcast_to(values, (cfg.n_keys, 3)))[0][:n],
+        np.zeros((len(cfg.offsets), n, cfg.redundancy_bytes), dtype=np.uint8),
+    )
+    return Packet(PacketHeader(PacketType.DATA, session, 0, 0, n), frags.pack()).pack()
+
+
+def _run(
+    name: str, spoof: Callable[[int, StreamConfig], list[int]], values: np.ndarray
+) -> tuple[list[OutputFrame], int, StreamReceiver]:
+    """Stream at 30 % loss; at every 7th frame period, spoof packets of the frames
+    ``spoof(t, config)`` names."""
+    cfg = preset(name, MOTION.skeleton)
+    keys = cfg.layout.keys_from_motion(MOTION)
+    enc = StreamEncoder(cfg, session_id=0x5EED)
+    rx = StreamReceiver(margin_s=0.05)
+    loss = parse_loss("ge:0.3,5", 3)
+    out: list[OutputFrame] = []
+    most_at_once = 0
+    for t in range(MOTION.n_frames):
+        now = t / cfg.fps
+        for p in (enc.config_packets() if t % 15 == 0 else []) + enc.push(keys[t]):
+            if not loss.lost():
+                rx.handle(p, now)
+        if t > cfg.latency_frames + 10 and t % 7 == 0:
+            for f in spoof(t, cfg):
+                rx.handle(_spoof(cfg, 0x5EED, f, values), now)
+        got = rx.poll(now)
+        most_at_once = max(most_at_once, len(got))
+        out += got
+    return out, most_at_once, rx
+
+
+ZERO = np.zeros(3)
+
+
+def _no_spoof(t: int, cfg: StreamConfig) -> list[int]:
+    return []
+
+
+@pytest.mark.parametrize("ahead", [32_000, 3_000, 200, 60])
+def test_a_key_time_far_ahead_does_not_move_the_playout_clock(ahead: int) -> None:
+    clean, most_clean, _ = _run("interactive", _no_spoof, ZERO)
+    out, most, rx = _run("interactive", lambda t, c: [t + ahead], ZERO)
+    assert most == most_clean == 1  # never a burst of frames played at once
+    assert [f.index for f in out] == [f.index for f in clean]
+    assert rx.stats().deadline_misses == 0
+    assert rx.decoder_stats is not None
+    assert rx.decoder_stats.rejected["key time ahead of the clock"] > 0
+
+
+def test_spoofs_just_ahead_cannot_drag_the_clock_along() -> None:
+    """Packets each a little earlier than the last could walk a naive least-delay anchor
+    backwards without bound; the anchor moves at most MAX_EARLY_S from its first value."""
+    clean, _, _ = _run("interactive", _no_spoof, ZERO)
+    step = [0]
+
+    def creeping(t: int, cfg: StreamConfig) -> list[int]:
+        step[0] += 3  # 0.1 s further ahead each time
+        return [t + step[0]]
+
+    out, most, _ = _run("interactive", creeping, ZERO)
+    assert most <= 1 + MAX_EARLY_S * 30  # one bounded catch-up at most
+    assert len(out) >= len(clean) - 1 - MAX_EARLY_S * 30
+
+
+@pytest.mark.parametrize("name", ["paper", "duplicate", "simple"])
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_non_finite_values_never_reach_the_output(name: str, value: float) -> None:
+    # frames whose packets are on the wire now: the spoofs pass the clock check
+    out, _, rx = _run(name, lambda t, c: [t - c.latency_frames], np.full(3, value))
+    assert len(out) > 100
+    assert all(np.isfinite(f.positions).all() and np.isfinite(f.rotations).all() for f in out)
+    assert rx.decoder_stats is not None
+    assert rx.decoder_stats.rejected["non-finite key values"] > 0
