@@ -4,6 +4,7 @@ resampling, and the wrappers' input checks."""
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -27,8 +28,15 @@ from tests.conftest import CLIP_FRAMES, DATA, needs_data
 pytestmark = pytest.mark.kernels
 
 
+# Without JIT the kernels run as Python, about 200 times slower: the round trips then take
+# every clip's first frames only (enough to run every line of the kernels; the jitted run
+# takes whole clips).
+_FRAMES = 240 if os.environ.get("NUMBA_DISABLE_JIT") == "1" else None
+
+
 def _fk_ik_fk_error_mm(spec: str) -> float:
     m = load_motion(spec)
+    m = m.slice(0, _FRAMES or m.n_frames)
     p = positions(m)
     back = positions(inverse_kinematics(m.skeleton, p, m.fps))
     return float(np.abs(back - p).max() * 1000)
@@ -68,11 +76,12 @@ def test_resample_fractional_ratio_interpolates() -> None:
     m = load_motion("builtin:walk")
     r = resample(m, 50)
     assert r.n_frames == int((m.n_frames - 1) / 2.4) + 1
+    pr, pm = positions(r.slice(0, 6)), positions(m.slice(0, 13))
     # frame 5 at 50 fps is t = 0.1 s = frame 12 at 120 fps exactly
-    np.testing.assert_allclose(positions(r)[5], positions(m)[12], atol=1e-9)
+    np.testing.assert_allclose(pr[5], pm[12], atol=1e-9)
     # a frame between two samples lies where blending its neighbours puts it (to within 1 mm)
-    mid = positions(r)[1]  # t = 0.02 s = frame 2.4
-    blend = 0.6 * positions(m)[2] + 0.4 * positions(m)[3]
+    mid = pr[1]  # t = 0.02 s = frame 2.4
+    blend = 0.6 * pm[2] + 0.4 * pm[3]
     assert np.abs(mid - blend).max() < 1e-3
 
 
