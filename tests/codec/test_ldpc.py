@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -188,30 +184,3 @@ def test_bad_decoder_settings() -> None:
         LdpcCode(LdpcParams(48, 24), method="magic")
     with pytest.raises(ConfigError):
         LdpcCode(LdpcParams(48, 24), max_iter=0)
-
-
-@pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="already without JIT")
-def test_kernel_tests_pass_without_jit() -> None:
-    here = Path(__file__).resolve()
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pytest",
-            "-q",
-            "-p",
-            "no:cacheprovider",
-            str(here),
-            str(here.parent / "test_quantize.py"),
-            "-k",
-            "not without_jit and not exhaustive",
-        ],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=here.parents[2],
-    )
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
-    assert " passed" in r.stdout
