@@ -240,8 +240,8 @@ class IkPlan:
 
     For each rotating joint, the descendants that pin its orientation: the nearest joints
     below it through channel-less (fixed) joints, with their offsets in its frame. A plan
-    belongs to the skeleton it was made from (its offsets are in the targets' offsets):
-    build it with :func:`ik_plan`.
+    belongs to the skeleton it was made from, whose bone offsets its target offsets are, and
+    :func:`inverse_kinematics` refuses it for another one: build it with :func:`ik_plan`.
     """
 
     skeleton: Skeleton
