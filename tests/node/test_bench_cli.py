@@ -27,9 +27,14 @@ def test_bench_ldpc_json_has_the_documented_fields(capsys: pytest.CaptureFixture
         ):
             assert key in c
         assert 0.0 <= c["fer"] <= 1.0
-        assert c["frame_ms_p50"] <= c["frame_ms_p99"]
-        # the worst case really ran BP to its cap on every block before the fallback
-        assert c["worst_iterations_min"] >= 1
+        # the per-block figure is the per-frame median over that frame's blocks (as many as
+        # the worst case decoded)
+        blocks = sum(c["worst_status"].values())
+        assert blocks > 0 and c["us_per_block_p50"] * blocks == pytest.approx(
+            c["frame_ms_p50"] * 1e3
+        )
+        # the worst case ran BP on every block, and BP solved none of them (all went on to OSD)
+        assert c["worst_iterations_min"] >= 1 and c["worst_status"]["BP"] == 0
 
 
 def test_bench_rejects_too_few_blocks(capsys: pytest.CaptureFixture[str]) -> None:
@@ -56,4 +61,8 @@ def test_bench_decode_times_frames_that_lost_every_key() -> None:
     assert {"paper", "duplicate", "default"} <= presets
     for c in cases:
         assert c["frames_timed"] > 0 and c["all_keys_lost"]
-        assert c["frame_ms_p50"] <= c["frame_ms_p99"] <= c["frame_ms_max"]
+    # the timed frames took the recovery path, not only interpolation: presets that carry
+    # redundancy got keys of frames that lost all of their own back; one without has none
+    share = {c["preset"]: c["recovered_share"] for c in cases}
+    assert min(share["paper"], share["duplicate"], share["default"]) > 0, share
+    assert share["simple"] == 0, share
