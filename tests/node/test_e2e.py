@@ -1,17 +1,18 @@
-"""Sender, relay and receiver as separate processes over real links."""
+"""Sender, relay and receiver as separate processes over real links.
+
+Every wait is on what a node announces (``--ready-file``, its live status line) or on what it
+sends; none is a guessed sleep."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import select
-import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
 import tty
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -22,47 +23,46 @@ from codec.stream import preset
 from node.sources import load_motion
 from sim.channel import parse_loss
 from sim.experiment import simulate_stream
-
-CLI = [sys.executable, "-m", "node.cli"]
-
-
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.node._procs import Node, Nodes, free_udp_port, receive_datagrams
 
 
-def _start(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
+@pytest.fixture
+def nodes(tmp_path: Path) -> Iterator[Nodes]:
+    started = Nodes(tmp_path)
+    yield started
+    started.close()  # kills whatever a failed test left running
 
 
-def _finish(p: subprocess.Popen[str], timeout: float = 90) -> str:
-    try:
-        _, err = p.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        _, err = p.communicate()
-        raise AssertionError(f"process did not finish: {err[-2000:]}") from None
-    assert p.returncode == 0, err[-2000:]
-    return err
-
-
-def _recorder(link: str, frames: int, tmp_path: Path) -> subprocess.Popen[str]:
-    """A receiver that stops after ``frames`` frames, writing r.npz and s.json."""
-    return _start(
+def _recorder(nodes: Nodes, link: str, frames: int, *extra: str) -> Node:
+    """A receiver that stops after ``frames`` frames, writing r.npz and s.json; returned once
+    its link is open."""
+    rx = nodes.start(
         "recv",
         "--link",
         link,
         "--frames",
         str(frames),
         "--positions",
-        str(tmp_path / "r.npz"),
+        str(nodes.tmp_path / "r.npz"),
         "--stats-json",
-        str(tmp_path / "s.json"),
+        str(nodes.tmp_path / "s.json"),
         "--quiet",
+        *extra,
+        ready=True,
     )
+    rx.wait_ready()
+    return rx
+
+
+def _sender(nodes: Nodes, clip: str, link: str, name: str, *extra: str) -> Node:
+    return nodes.start("send", clip, "--link", link, "--preset", name, "--quiet", *extra)
+
+
+def _count(text: str, pattern: str) -> int:
+    """The number in ``pattern`` (one ``{}``) in a node's closing line."""
+    m = re.search(pattern.replace("{}", r"(\d+)"), text)
+    assert m, (pattern, text[-2000:])
+    return int(m.group(1))
 
 
 def _mpjpe_against_clip(npz_path: Path, clip: str) -> float:
@@ -85,11 +85,11 @@ def _sim_mpjpe(clip: str, name: str, spec: str, seed: int, frames: int) -> float
     )
 
 
-def test_udp_through_the_relay_matches_the_simulator(tmp_path: Path) -> None:
-    a, b = _port(), _port()
+def test_udp_through_the_relay_matches_the_simulator(nodes: Nodes, tmp_path: Path) -> None:
+    a, b = free_udp_port(), free_udp_port()
     frames = 240
-    rx = _recorder(f"udp://127.0.0.1:{b}", frames, tmp_path)
-    relay = _start(
+    rx = _recorder(nodes, f"udp://127.0.0.1:{b}", frames)
+    relay = nodes.start(
         "relay",
         "--listen",
         f"udp://127.0.0.1:{a}",
@@ -100,24 +100,17 @@ def test_udp_through_the_relay_matches_the_simulator(tmp_path: Path) -> None:
         "--seed",
         "2",
         "--duration",
-        "40",
+        "90",
+        ready=True,
     )
-    time.sleep(1.5)
-    tx = _start(
-        "send",
-        "builtin:flip",
-        "--link",
-        f"udp://127.0.0.1:{a}",
-        "--preset",
-        "interactive",
-        "--duration",
-        "12",
-        "--quiet",
-    )
-    _finish(rx)
-    _finish(tx)
-    relay.send_signal(signal.SIGINT)
-    _finish(relay)
+    relay.wait_ready()
+    # both links are open before the first packet: the relay's seeded loss model sees the
+    # sender's whole packet sequence, exactly as the simulator does
+    tx = _sender(nodes, "builtin:flip", f"udp://127.0.0.1:{a}", "interactive", "--duration", "12")
+    rx.finish()
+    sent = _count(tx.interrupt(), "frames, {} packets")
+    relayed = relay.interrupt()
+    assert _count(relayed, "relay: {} in") == sent  # nothing lost before the relay listened
     st = json.loads((tmp_path / "s.json").read_text())
     assert st["frames"] == frames
     d = np.load(tmp_path / "r.npz")
@@ -163,25 +156,16 @@ class PtyBridge:
             os.close(fd)
 
 
-def test_serial_radio_over_a_pty_pair_at_115200_baud(tmp_path: Path) -> None:
+def test_serial_radio_over_a_pty_pair_at_115200_baud(nodes: Nodes, tmp_path: Path) -> None:
     br = PtyBridge()
     try:
         frames = 150
-        rx = _recorder(f"serial://{br.names[1]}?baud=115200", frames, tmp_path)
-        time.sleep(1.5)
-        tx = _start(
-            "send",
-            "builtin:walk",
-            "--link",
-            f"serial://{br.names[0]}?baud=115200",
-            "--preset",
-            "radio",
-            "--duration",
-            "10",
-            "--quiet",
+        rx = _recorder(nodes, f"serial://{br.names[1]}?baud=115200", frames)
+        tx = _sender(
+            nodes, "builtin:walk", f"serial://{br.names[0]}?baud=115200", "radio", "--loop"
         )
-        _finish(rx)
-        err = _finish(tx)
+        rx.finish()
+        err = tx.interrupt()
         assert "WARNING" not in err, err  # the radio preset fits 115200 baud
     finally:
         br.close()
@@ -190,124 +174,94 @@ def test_serial_radio_over_a_pty_pair_at_115200_baud(tmp_path: Path) -> None:
     assert _mpjpe_against_clip(tmp_path / "r.npz", "builtin:walk") < 1.0  # lossless link
 
 
-def test_can_fd_over_python_can_udp_multicast(tmp_path: Path) -> None:
+def test_can_fd_over_python_can_udp_multicast(nodes: Nodes, tmp_path: Path) -> None:
     pytest.importorskip("msgpack", reason="python-can[multicast] is not installed")
     url = "can://udp_multicast/239.74.163.2?hop_limit=0&id=42"
     frames = 120
-    rx = _recorder(url, frames, tmp_path)
-    time.sleep(1.5)
-    tx = _start(
-        "send",
-        "builtin:jump",
-        "--link",
-        url,
-        "--preset",
-        "interactive",
-        "--duration",
-        "9",
-        "--quiet",
-    )
-    _finish(rx)
-    _finish(tx)
+    rx = _recorder(nodes, url, frames)
+    tx = _sender(nodes, "builtin:jump", url, "interactive", "--loop")
+    rx.finish()
+    tx.interrupt()
     st = json.loads((tmp_path / "s.json").read_text())
     assert st["frames"] == frames
     assert _mpjpe_against_clip(tmp_path / "r.npz", "builtin:jump") < 1.0
 
 
-def test_late_join_and_sender_restart(tmp_path: Path) -> None:
-    port = _port()
+def test_late_join_and_sender_restart(nodes: Nodes, tmp_path: Path) -> None:
+    port = free_udp_port()
     url = f"udp://127.0.0.1:{port}"
-    tx = _start(
-        "send", "builtin:flip", "--link", url, "--preset", "interactive", "--loop", "--quiet"
-    )
-    time.sleep(4.0)
-    rx = _start(
+    tx = _sender(nodes, "builtin:flip", url, "interactive", "--loop")
+    # late join: the receiver starts only once the sender is well into its stream (about 3 s,
+    # six config repeats); until then the test holds the port and counts what arrives
+    receive_datagrams(port, 100)
+    rx = nodes.start(
         "recv",
         "--link",
         url,
-        "--duration",
-        "9",
         "--stats-json",
         str(tmp_path / "s.json"),
         "--positions",
         str(tmp_path / "r.npz"),
-        "--quiet",
+        ready=True,
+        tty=True,  # so it draws its status line: frames and takes so far
     )
-    time.sleep(5.0)
-    tx.send_signal(signal.SIGINT)  # sender stops; a new one (new session id) takes over
-    _finish(tx)
+    rx.wait_ready()
+    before = rx.wait_status(takes=1, frames=30)["frames"]  # the late joiner plays the stream
+    tx.interrupt()  # the sender stops; a new one (new session id) takes over
     restart_at = time.monotonic()
-    tx2 = _start(
-        "send", "builtin:flip", "--link", url, "--preset", "interactive", "--loop", "--quiet"
-    )
-    _finish(rx)
-    tx2.send_signal(signal.SIGINT)
-    _finish(tx2)
+    tx2 = _sender(nodes, "builtin:flip", url, "interactive", "--loop")
+    opened = rx.wait_status(takes=2)["frames"]
+    rx.wait_status(takes=2, frames=opened + 30)  # the new take plays too
+    rx.interrupt()
+    tx2.interrupt()
     st = json.loads((tmp_path / "s.json").read_text())
-    # late join: the first frame within 1 s of the receiver listening
-    assert st["first_frame_s"] is not None and st["first_frame_s"] <= 1.0, st
+    m = load_motion("builtin:flip", fps=30)
+    cfg = preset("interactive", m.skeleton)
+    # a frame plays the preset's latency (0.97 s) plus the playout margin (0.1 s) after it was
+    # sent, give or take 0.3 s of process scheduling; its config comes sooner (the carousel
+    # repeats every 0.5 s), so it never holds the first frame up
+    due = cfg.latency_s + 0.1 + 0.3
+    # late join: playing within that of the receiver listening (a late joiner starts at the
+    # block of its first packet, so sooner, never later)
+    assert st["first_frame_s"] is not None and st["first_frame_s"] <= due, st
     takes = st["takes"]
     assert len(takes) == 2 and takes[0]["session"] != takes[1]["session"]
-    # the new take opens within 1 s of the new sender's first packet (the carousel repeats
-    # every 0.5 s), and plays from then on after the preset's latency (0.97 s) plus margin
+    # the new take opens on the new sender's first packets (a sender starts with its config,
+    # so sooner than the carousel's next repeat, 0.5 s on), and plays from then on
     t2 = takes[1]
     assert t2["first_packet_at"] >= restart_at
-    assert t2["config_at"] - t2["first_packet_at"] <= 1.0
-    assert t2["first_frame_at"] - t2["config_at"] <= 0.97 + 0.1 + 0.3
+    assert t2["config_at"] - t2["first_packet_at"] < 0.5
+    assert t2["first_frame_at"] - t2["config_at"] <= due
     d = np.load(tmp_path / "r.npz")
-    assert set(np.unique(d["take"])) == {0, 1}
-    # nothing of the old take inside the new one: frame counters restart with the new session
-    new = d["frame_index"][d["take"] == 1]
-    assert new.min() < 60
+    take = d["take"]
+    assert set(np.unique(take)) == {0, 1} and np.all(np.diff(take) >= 0)
+    # each take's frames in order, none skipped; the new take's counter restarts at 0 (the
+    # receiver listened before the new sender's first packet): nothing of the old take in it
+    old, new = d["frame_index"][take == 0], d["frame_index"][take == 1]
+    assert np.all(np.diff(old) == 1) and len(old) >= before
+    assert np.array_equal(new, np.arange(len(new)))
+    # and both decode the clip exactly (a lossless link): the new take throughout, the old one
+    # while its sender ran, after its first interleaving block (whose keys partly went out
+    # before the receiver listened)
+    ref = positions(m)[d["frame_index"] % m.n_frames]
+    err_mm = np.linalg.norm(d["positions"] - ref, axis=-1).mean(axis=-1) * 1000
+    assert err_mm[take == 0][cfg.window : before].max() < 1.0
+    assert err_mm[take == 1].max() < 1.0
 
 
-def test_signed_stream_across_processes_and_an_unsigned_intruder(tmp_path: Path) -> None:
+def test_signed_stream_across_processes_and_an_unsigned_intruder(
+    nodes: Nodes, tmp_path: Path
+) -> None:
     key = tmp_path / "key"
     key.write_bytes(b"a pre-shared key of 32 bytes...!")
-    port = _port()
-    url = f"udp://127.0.0.1:{port}"
-    rx = _start(
-        "recv",
-        "--link",
-        url,
-        "--frames",
-        "90",
-        "--key",
-        str(key),
-        "--stats-json",
-        str(tmp_path / "s.json"),
-        "--positions",
-        str(tmp_path / "r.npz"),
-        "--quiet",
-    )
-    time.sleep(1.5)
-    intruder = _start(
-        "send",
-        "builtin:jump",
-        "--link",
-        url,
-        "--preset",
-        "interactive",
-        "--duration",
-        "8",
-        "--quiet",
-    )  # no key: every packet must be refused
-    tx = _start(
-        "send",
-        "builtin:flip",
-        "--link",
-        url,
-        "--preset",
-        "interactive",
-        "--key",
-        str(key),
-        "--duration",
-        "8",
-        "--quiet",
-    )
-    _finish(rx)
-    _finish(tx)
-    _finish(intruder)
+    url = f"udp://127.0.0.1:{free_udp_port()}"
+    rx = _recorder(nodes, url, 90, "--key", str(key))
+    # no key: every packet must be refused
+    intruder = _sender(nodes, "builtin:jump", url, "interactive", "--loop")
+    tx = _sender(nodes, "builtin:flip", url, "interactive", "--key", str(key), "--loop")
+    rx.finish()
+    tx.interrupt()
+    intruder.interrupt()
     st = json.loads((tmp_path / "s.json").read_text())
     assert st["frames"] == 90 and st["sessions"] == 1
     assert st["packets_forged"] > 0  # the intruder's packets
