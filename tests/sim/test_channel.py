@@ -116,6 +116,14 @@ def test_link_model_impairments_are_seeded() -> None:
 
     a, b = run(), run()
     assert a == b
-    assert all(t >= 0.01 for t, _ in a[:1])
+    # every copy arrives 10-15 ms (delay plus jitter) after its packet went out: packet i,
+    # whose bytes say i mod 256 (a corruption changes one of four), was sent at i * 10 ms
+    i, sent_at = 0, []
+    for _, data in a:
+        i += (max(set(data), key=data.count) - i) % 256  # a duplicate keeps i
+        sent_at.append(i * 0.01)
+    late = np.array([t for t, _ in a]) - np.array(sent_at)
+    assert late.min() >= 0.010 - 1e-9 and late.max() <= 0.015 + 1e-9, (late.min(), late.max())
+    assert len(set(sent_at)) < len(a) and any(len(set(d)) > 1 for _, d in a)  # dup, corrupt
     with pytest.raises(ChannelSpecError):
         Impairments(duplicate=2.0)
