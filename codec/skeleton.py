@@ -384,19 +384,30 @@ def _finite_real(a: object, what: str) -> FloatArray:
     return out
 
 
+#: most joint-frames (frames x joints) ``resample`` builds: 2e7 is 1.4 GB of float64 rotation
+#: matrices, an hour of a 60-joint skeleton at 90 fps; a rate that needs more is a typo
+MAX_RESAMPLED_JOINT_FRAMES = 20_000_000
+
+
 def resample(motion: Motion, fps: float) -> Motion:
     """The motion at another frame rate (slerp on rotations, linear on translations).
 
     When ``motion.fps / fps`` is a whole number the result is an exact decimation (every n-th
     frame), so 120 -> 30 fps keeps the original samples untouched.
     """
-    if not fps > 0:
-        raise ConfigError(f"target frame rate must be positive, got {fps}")
+    if not 0 < fps < float("inf"):
+        raise ConfigError(f"target frame rate must be positive and finite, got {fps}")
     if fps == motion.fps:
         return motion
     ratio = motion.fps / fps
+    n_joints = motion.skeleton.n_joints
+    if (motion.n_frames - 1) / ratio + 1 > MAX_RESAMPLED_JOINT_FRAMES / n_joints:
+        raise ConfigError(
+            f"resampling {motion.n_frames} frames from {motion.fps:g} to {fps:g} fps would make "
+            f"more than {MAX_RESAMPLED_JOINT_FRAMES:,} joint-frames; expected a lower rate"
+        )
     if abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1:
-        step = int(round(ratio))
+        step = min(int(round(ratio)), motion.n_frames)  # a huge ratio keeps the first frame
         idx = np.arange(0, motion.n_frames, step)
         eu = None if motion.euler is None else motion.euler[idx]
         return Motion(

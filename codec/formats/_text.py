@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from ..errors import MotionFormatError
@@ -30,11 +31,31 @@ def read_lines(path: str | Path) -> list[str]:
 
 
 def parse_floats(path: str | Path, line_no: int, tokens: list[str], what: str) -> list[float]:
-    """Floats from tokens, or an error naming the first token that is not a number."""
+    """Finite floats from tokens, or an error naming the first token that is not one.
+
+    ``nan`` and ``inf`` parse as floats in Python but are never a length, an angle or a time:
+    they are refused here, where the line is known, rather than written out or met later.
+    """
     out = []
     for t in tokens:
         try:
-            out.append(float(t))
+            v = float(t)
         except ValueError as e:
             raise MotionFormatError(path, line_no, f"expected a number in {what}, got {t!r}") from e
+        if not math.isfinite(v):
+            raise MotionFormatError(path, line_no, f"expected a finite number in {what}, got {t!r}")
+        out.append(v)
     return out
+
+
+def floats_after(
+    path: str | Path, line_no: int, parts: list[str], count: int, what: str | None = None
+) -> list[float]:
+    """Exactly ``count`` finite floats after the keyword ``parts[0]`` of a line."""
+    key = parts[0]
+    if len(parts) - 1 != count:
+        plural = "s" if count > 1 else ""
+        raise MotionFormatError(
+            path, line_no, f"expected {count} value{plural} after {key!r}, got {len(parts) - 1}"
+        )
+    return parse_floats(path, line_no, parts[1:], what or key)

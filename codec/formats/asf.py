@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import MotionFormatError
 from ..rotations import euler_to_matrix
 from ..skeleton import Motion, Skeleton
-from ._text import parse_floats, read_lines
+from ._text import floats_after, parse_floats, read_lines
 
 INCH = 0.0254
 _DOF_ALL = ("tx", "ty", "tz", "rx", "ry", "rz", "l")
@@ -37,6 +37,18 @@ class AsfSkeleton:
     metres_per_unit: float
     angles_in_degrees: bool
     path: str
+
+
+def _axis_order(path: str | Path, line_no: int, token: str) -> str:
+    """An ASF axis order: X, Y and Z each once (``XYZ``, ``ZYX``...), or an error."""
+    order = token.upper()
+    if sorted(order) != ["X", "Y", "Z"]:
+        raise MotionFormatError(
+            path,
+            line_no,
+            f"expected an axis order of X, Y and Z each once (e.g. XYZ), got {token!r}",
+        )
+    return order
 
 
 def _asf_matrix(angles_deg: list[float], order: str) -> np.ndarray:
@@ -75,8 +87,8 @@ def read_asf(path: str | Path) -> AsfSkeleton:
         parts = s.split()
         key = parts[0].lower()
         if section == "units":
-            if key == "length" and len(parts) >= 2:
-                length_unit = parse_floats(path, n, parts[1:2], "units length")[0]
+            if key == "length":
+                length_unit = floats_after(path, n, parts, 1, "units length")[0]
                 if length_unit <= 0:
                     raise MotionFormatError(path, n, "expected a positive length unit")
             elif key == "angle" and len(parts) >= 2:
@@ -88,11 +100,13 @@ def read_asf(path: str | Path) -> AsfSkeleton:
                 if bad:
                     raise MotionFormatError(path, n, f"unknown root channel {bad[0]!r}")
             elif key == "axis":
-                root_axis = parts[1].upper() if len(parts) > 1 else "XYZ"
+                if len(parts) != 2:
+                    raise MotionFormatError(path, n, "expected 'axis ORDER', e.g. 'axis XYZ'")
+                root_axis = _axis_order(path, n, parts[1])
             elif key == "position":
-                root_pos = parse_floats(path, n, parts[1:4], "root position")
+                root_pos = floats_after(path, n, parts, 3, "root position")
             elif key == "orientation":
-                root_orient = parse_floats(path, n, parts[1:4], "root orientation")
+                root_orient = floats_after(path, n, parts, 3, "root orientation")
         elif section == "bonedata":
             if key == "begin":
                 cur = {"line": n}
@@ -108,23 +122,26 @@ def read_asf(path: str | Path) -> AsfSkeleton:
                             path, cur_line, f"bone {cur['name']!r}: missing {need!r}"
                         )
                 name = str(cur["name"])
+                if name in bones or name == "root":
+                    raise MotionFormatError(path, cur_line, f"bone {name!r} is defined twice")
                 bones[name] = cur
                 bone_order.append(name)
                 cur = None
             elif cur is None:
                 raise MotionFormatError(path, n, f"expected 'begin', got {parts[0]!r}")
             elif key == "name":
-                cur["name"] = parts[1] if len(parts) > 1 else ""
+                if len(parts) != 2:
+                    raise MotionFormatError(path, n, "expected 'name NAME'")
+                cur["name"] = parts[1]
             elif key == "direction":
-                if len(parts) != 4:
-                    raise MotionFormatError(path, n, "expected 3 values after 'direction'")
-                cur["direction"] = parse_floats(path, n, parts[1:4], "direction")
+                cur["direction"] = floats_after(path, n, parts, 3)
             elif key == "length":
-                cur["length"] = parse_floats(path, n, parts[1:2], "length")[0]
+                cur["length"] = floats_after(path, n, parts, 1)[0]
             elif key == "axis":
                 if len(parts) != 5:
                     raise MotionFormatError(path, n, "expected 'axis A B C ORDER'")
-                cur["axis"] = (parse_floats(path, n, parts[1:4], "axis"), parts[4].upper())
+                angles = parse_floats(path, n, parts[1:4], "axis")
+                cur["axis"] = (angles, _axis_order(path, n, parts[4]))
             elif key == "dof":
                 d = tuple(p.lower() for p in parts[1:])
                 bad = [p for p in d if p not in _DOF_ALL]
@@ -234,9 +251,7 @@ def read_amc(path: str | Path, asf: AsfSkeleton, fps: float = 120.0) -> Motion:
                 f"expected {len(want)} values for bone {bone!r} ({' '.join(want)}), "
                 f"got {len(parts) - 1}",
             )
-        vals = parse_floats(path, n, parts[1:], f"bone {bone!r}")
-        if not all(np.isfinite(vals)):
-            raise MotionFormatError(path, n, "expected finite numbers, got inf or nan")
+        vals = parse_floats(path, n, parts[1:], f"bone {bone!r}")  # finite, or an error
         cur[bone] = vals
     if not frames:
         raise MotionFormatError(path, None, "no frames (expected a frame number line)")

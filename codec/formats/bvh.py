@@ -13,11 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import MotionFormatError
+from ..errors import ConfigError, MotionFormatError
 from ..skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton, motion_from_euler
 from ._text import parse_floats, read_lines
 
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+#: the shortest frame time read: 100 kHz, far above any capture system (optical ones reach a
+#: few kHz); shorter ones are typos or crafted files whose resampling would make no sense
+MIN_FRAME_TIME_S = 1e-5
+#: the longest frame time read: one frame an hour, beyond any time-lapse capture
+MAX_FRAME_TIME_S = 3600.0
 _VALID_CHANNELS = set(POSITION_CHANNELS) | set(ROTATION_CHANNELS)
 
 
@@ -79,7 +84,8 @@ def read_bvh(path: str | Path, units: str = "auto") -> Motion:
     if t.upper() != "ROOT":
         raise MotionFormatError(path, ln, f"expected 'ROOT', got {t!r}")
 
-    def joint(parent: int, is_end: bool, name: str) -> None:
+    def open_joint(parent: int, is_end: bool, name: str) -> int:
+        """Read a joint's '{', OFFSET and CHANNELS; its children follow in the caller's loop."""
         take("{")
         idx = len(names)
         names.append(name)
@@ -106,29 +112,37 @@ def read_bvh(path: str | Path, units: str = "auto") -> Motion:
                     raise MotionFormatError(path, lnc, f"unknown channel {c!r}")
                 ch.append(c)
             chans = tuple(ch)
+            n_rot = sum(c in ROTATION_CHANNELS for c in chans)
+            if n_rot not in (0, 3):
+                raise MotionFormatError(
+                    path, ln, f"joint {name!r}: expected 0 or 3 rotation channels, got {n_rot}"
+                )
         channels.append(chans)
         end_site.append(is_end)
-        while True:
-            ln, t = peek()
-            if t == "}":
-                take()
-                return
-            if is_end:
-                raise MotionFormatError(path, ln, f"expected '}}' closing End Site, got {t!r}")
-            take()
-            if t.upper() == "JOINT":
-                _, nm = take()
-                joint(idx, False, nm)
-            elif t.upper() == "END":
-                take("Site")
-                joint(idx, True, f"{names[idx]}_End")
-            else:
-                raise MotionFormatError(
-                    path, ln, f"expected 'JOINT', 'End Site' or '}}', got {t!r}"
-                )
+        return idx
 
+    # An explicit stack of open joints, not recursion: nesting depth is bounded only by the
+    # file's size, never by Python's recursion limit.
     _, root_name = take()
-    joint(-1, False, root_name)
+    stack = [(open_joint(-1, False, root_name), False)]
+    while stack:
+        idx, is_end = stack[-1]
+        ln, t = peek()
+        if t == "}":
+            take()
+            stack.pop()
+            continue
+        if is_end:
+            raise MotionFormatError(path, ln, f"expected '}}' closing End Site, got {t!r}")
+        take()
+        if t.upper() == "JOINT":
+            _, nm = take()
+            stack.append((open_joint(idx, False, nm), False))
+        elif t.upper() == "END":
+            take("Site")
+            stack.append((open_joint(idx, True, f"{names[idx]}_End"), True))
+        else:
+            raise MotionFormatError(path, ln, f"expected 'JOINT', 'End Site' or '}}', got {t!r}")
     if pos != len(toks):
         ln, t = toks[pos]
         raise MotionFormatError(path, ln, f"expected 'MOTION' after the root joint, got {t!r}")
@@ -156,8 +170,13 @@ def read_bvh(path: str | Path, units: str = "auto") -> Motion:
         raise MotionFormatError(path, i, f"expected at least one frame, got {n_frames}")
     ft_s = header(i + 1, "Frame Time:")
     ft = parse_floats(path, i + 1, [ft_s], "Frame Time")[0]
-    if not ft > 0:
-        raise MotionFormatError(path, i + 1, f"expected a positive frame time, got {ft_s!r}")
+    if not MIN_FRAME_TIME_S <= ft <= MAX_FRAME_TIME_S:
+        raise MotionFormatError(
+            path,
+            i + 1,
+            f"expected a frame time between {MIN_FRAME_TIME_S:g} and {MAX_FRAME_TIME_S:g} s, "
+            f"got {ft_s!r}",
+        )
     n_chan = sum(len(c) for c in channels)
     first = i + 2
     body = [(k, s) for k, s in enumerate(lines[first - 1 :], start=first) if s.strip()]
@@ -202,11 +221,9 @@ def read_bvh(path: str | Path, units: str = "auto") -> Motion:
                 euler[:, j, rot_k] = data[:, col]
                 rot_k += 1
             col += 1
-        if rot_k not in (0, 3):
-            raise MotionFormatError(path, None, f"joint {names[j]!r}: expected 3 rotation channels")
     fps = 1.0 / ft
-    if abs(fps - round(fps)) < 0.01 * fps * 1e-2 + 0.01:
-        fps = float(round(fps))  # "0.033333" means 30 fps, not 30.0003
+    if fps >= 1.0 and abs(fps - round(fps)) < 0.01 * fps * 1e-2 + 0.01:
+        fps = float(round(fps))  # "0.033333" means 30 fps, not 30.0003 (never rounded to 0)
     return motion_from_euler(sk, fps, euler, trans, source=str(path))
 
 
@@ -216,6 +233,12 @@ def write_bvh(motion: Motion, path: str | Path) -> None:
     Joints without rotation channels (Acclaim bones without degrees of freedom) are written
     with three zero rotation channels, since many BVH readers reject ``CHANNELS 0``.
     """
+    ft = 1.0 / motion.fps
+    if not MIN_FRAME_TIME_S <= ft <= MAX_FRAME_TIME_S:  # never write what read_bvh refuses
+        raise ConfigError(
+            f"{path}: a BVH frame time must be between {MIN_FRAME_TIME_S:g} and "
+            f"{MAX_FRAME_TIME_S:g} s, got {ft:g} s ({motion.fps:g} fps)"
+        )
     sk = motion.skeleton
     euler = motion.euler_angles()
     kids: list[list[int]] = [[] for _ in range(sk.n_joints)]
@@ -230,12 +253,12 @@ def write_bvh(motion: Motion, path: str | Path) -> None:
         return " ".join(f"{x:.6f}" for x in v)
 
     def emit(j: int, depth: int) -> None:
+        """The lines of joint ``j`` up to its children; its '}' is written by the caller."""
         ind = "  " * depth
         if sk.end_site[j]:
             out.append(f"{ind}End Site")
             out.append(f"{ind}{{")
             out.append(f"{ind}  OFFSET {fmt(sk.offsets[j])}")
-            out.append(f"{ind}}}")
             return
         kw = "ROOT" if sk.parents[j] < 0 else "JOINT"
         out.append(f"{ind}{kw} {sk.names[j]}")
@@ -257,14 +280,21 @@ def write_bvh(motion: Motion, path: str | Path) -> None:
             else:
                 columns.append(rots[:, rk])
                 rk += 1
-        for child in kids[j]:
-            emit(child, depth + 1)
-        out.append(f"{ind}}}")
 
-    emit(0, 0)
+    # depth first with an explicit stack (no recursion limit on deep skeletons): a joint's
+    # lines, then each child's, then its closing brace
+    todo: list[tuple[int, int, bool]] = [(0, 0, False)]
+    while todo:
+        j, depth, closing = todo.pop()
+        if closing:
+            out.append(f"{'  ' * depth}}}")
+            continue
+        emit(j, depth)
+        todo.append((j, depth, True))
+        todo.extend((c, depth + 1, False) for c in reversed(kids[j]))
     out.append("MOTION")
     out.append(f"Frames: {f}")
-    out.append(f"Frame Time: {1.0 / motion.fps:.8f}")
+    out.append(f"Frame Time: {ft:.8f}" if ft >= 1e-3 else f"Frame Time: {ft:.8g}")
     table = np.stack(columns, axis=1) if columns else np.zeros((f, 0))
     body = "\n".join(" ".join(f"{x:.6f}" for x in row) for row in table)
     Path(path).write_text("\n".join(out) + "\n" + body + "\n", encoding="utf-8")

@@ -273,3 +273,58 @@ def test_truncated_asf_and_missing_skeleton(tmp_path: Path) -> None:
     amc = _write(tmp_path, "1\nroot 0 0 0 0 0 0\n", "99_01.amc")
     with pytest.raises(MotionFormatError, match="no skeleton found"):
         load_motion(str(amc))
+
+
+def _chain_bvh(depth: int) -> str:
+    head = [
+        "HIERARCHY",
+        "ROOT hips",
+        "{",
+        "OFFSET 0 0 0",
+        "CHANNELS 3 Zrotation Xrotation Yrotation",
+    ]
+    for d in range(depth - 1):
+        head += [f"JOINT j{d}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Xrotation Yrotation"]
+    head += ["End Site", "{", "OFFSET 0 1 0", "}", *["}"] * depth]
+    values = " ".join(["1"] * (3 * depth))
+    return "\n".join([*head, "MOTION", "Frames: 1", "Frame Time: 0.01", values]) + "\n"
+
+
+def test_a_bvh_nested_far_beyond_the_recursion_limit_reads_and_writes(tmp_path: Path) -> None:
+    """Reader and writer walk the tree with explicit stacks: 5,000 levels, no RecursionError."""
+    m = read_bvh(_write(tmp_path, _chain_bvh(5000)))
+    assert m.skeleton.n_joints == 5001 and m.skeleton.parents[-1] == 4999
+    write_bvh(m, tmp_path / "o.bvh")
+    back = read_bvh(tmp_path / "o.bvh")
+    assert back.skeleton.names == m.skeleton.names
+    assert back.skeleton.parents == m.skeleton.parents
+    np.testing.assert_allclose(back.euler_angles(), m.euler_angles(), atol=1e-6)
+
+
+def test_the_writer_refuses_a_frame_rate_the_reader_would_refuse(tmp_path: Path) -> None:
+    m = read_bvh(_write(tmp_path, GOOD_BVH))
+    for fps in (1e-300, 1e6):
+        slow = type(m)(m.skeleton, fps, m.rotations, m.translations, m.euler, m.source)
+        with pytest.raises(ValueError, match="BVH frame time must be between"):
+            write_bvh(slow, tmp_path / "slow.bvh")
+    assert not (tmp_path / "slow.bvh").exists()
+
+
+@pytest.mark.parametrize(
+    "frame_time, fps", [("0.0333333", 30.0), ("100", 0.01), ("3600", 1 / 3600), ("1e-5", 1e5)]
+)
+def test_frame_times_at_the_ends_of_the_range_keep_their_rate(
+    frame_time: str, fps: float, tmp_path: Path
+) -> None:
+    """The snap to whole rates ("0.033333" is 30 fps) never rounds a slow rate to 0."""
+    m = read_bvh(_write(tmp_path, GOOD_BVH.replace("0.0333333", frame_time)))
+    assert m.fps == pytest.approx(fps, rel=1e-6)
+
+
+def test_an_asf_bone_defined_twice_names_its_line(tmp_path: Path) -> None:
+    bones = TINY_ASF[TINY_ASF.index("  begin") : TINY_ASF.index(":hierarchy")]
+    text = TINY_ASF.replace(":hierarchy", bones + ":hierarchy", 1)
+    p = _write(tmp_path, text, "03.asf")
+    with pytest.raises(MotionFormatError, match="bone 'lfemur' is defined twice") as e:
+        read_asf(p)
+    assert e.value.line == 19
