@@ -56,7 +56,8 @@ def stream_once(
             now = t / cfg.fps
             pk = enc.config_packets() if t % every == 0 else []
             step(pk + enc.push(keys[t]), now)
-        step(enc.flush(), motion.n_frames / cfg.fps)
+        for i, tick in enumerate(enc.flush_ticks()):
+            step(tick, (motion.n_frames + i) / cfg.fps)
         frames.extend(rx.finish(motion.n_frames))
     finally:
         tx.close()

@@ -5,16 +5,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from codec.auth import Verifier, load_key
 from codec.stream import ReceiverStats, StreamReceiver
-from transports import open_transport
+from transports import Transport, open_transport
+from transports.errors import TransportError
 
 from .common import StatusLine, add_ready_file_arg, positive, write_ready_file
-from .sinks import FileRecorder
+from .sinks import FileRecorder, check_writable
 
 # Longest the loop blocks on the link when no frame is due: the status line and the
 # --duration check run at least this often.
@@ -69,8 +72,37 @@ def status_text(st: ReceiverStats) -> str:
     )
 
 
+class _Stop:
+    """SIGTERM and SIGHUP end the loop like Ctrl-C does, so every exit path writes what it
+    has (the handlers only set a flag: the loop checks it at least every IDLE_WAIT_S)."""
+
+    SIGNALS = tuple(
+        getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)
+    )
+
+    def __init__(self) -> None:
+        self.by: str | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _Stop:
+        for s in self.SIGNALS:
+            self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: object) -> None:
+        self.by = signal.Signals(signum).name
+
+    def __exit__(self, *exc: object) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)
+
+
 def run(args: argparse.Namespace) -> int:
     key = load_key(args.key) if args.key else None
+    # outputs are checked (their temporary files created) before the link opens
+    recorder = FileRecorder(args.output, args.positions, limit=args.frames)
+    if args.stats_json:
+        check_writable(args.stats_json)
     link = open_transport(args.link, "recv")
     write_ready_file(args.ready_file, args.link)
     rx = StreamReceiver(
@@ -78,36 +110,40 @@ def run(args: argparse.Namespace) -> int:
         deadline_ms=args.deadline_ms,
         verifier=Verifier(key) if key is not None else None,
     )
-    recorder = FileRecorder(limit=args.frames)
     status = StatusLine(enabled=False if args.quiet else None)
     start = time.monotonic()
     first_frame_at: float | None = None
-    try:
-        while not recorder.full:
-            now = time.monotonic()
-            if args.duration is not None and now - start >= args.duration:
-                break
-            nd = rx.next_deadline()
-            wait = IDLE_WAIT_S if nd is None else min(IDLE_WAIT_S, max(0.0, nd - now))
-            pkt = link.recv(wait)
-            if pkt is not None:
-                rx.handle(pkt, time.monotonic())
-                # drain what is queued without blocking
-                while (pkt := link.recv(0)) is not None:
-                    rx.handle(pkt, time.monotonic())
-            frames = rx.poll(time.monotonic())
-            if frames:
-                recorder.add(frames, rx.takes)
-                if first_frame_at is None:
-                    first_frame_at = time.monotonic()
-            if status.due():
-                status.show(status_text(rx.stats()))
-    except KeyboardInterrupt:
-        pass
-    finally:
-        link.close()
-    status.done()
-    written = recorder.write(args.output, args.positions)
+    ended_by = "end"
+    with _Stop() as stop:
+        try:
+            while not recorder.full and stop.by is None:
+                now = time.monotonic()
+                if args.duration is not None and now - start >= args.duration:
+                    ended_by = "duration"
+                    break
+                # playout first: whatever is due is played before another packet is read
+                frames = rx.poll(now)
+                if frames and rx.take is not None:
+                    recorder.add(frames, rx.take)
+                    if first_frame_at is None:
+                        first_frame_at = time.monotonic()
+                nd = rx.next_deadline()
+                wait = IDLE_WAIT_S if nd is None else min(IDLE_WAIT_S, max(0.0, nd - now))
+                _read_until(link, rx, time.monotonic() + wait)
+                if status.due():
+                    status.show(status_text(rx.stats()))
+        except KeyboardInterrupt:
+            stop.by = "SIGINT"
+        except TransportError as e:
+            # the link died and could not be reopened: the take ends here, cleanly
+            ended_by = f"link failed: {e}"
+            print(f"mocap-node recv: {ended_by}", file=sys.stderr)
+        finally:
+            link.close()
+            status.done()
+            written = recorder.close()
+    if stop.by is not None:
+        ended_by = stop.by
     st = rx.stats()
     out = st.to_dict()
     # what the recording holds (--frames may stop it before the session's last frame)
@@ -115,6 +151,7 @@ def run(args: argparse.Namespace) -> int:
     out["malformed_reasons"] = dict(link.stats.malformed)
     out["started_at"] = start  # time.monotonic() values: comparable across processes
     out["first_frame_s"] = None if first_frame_at is None else first_frame_at - start
+    out["ended_by"] = ended_by
     if args.stats_json:
         Path(args.stats_json).write_text(json.dumps(out, indent=2))
     print(
@@ -124,3 +161,16 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return 0
+
+
+def _read_until(link: Transport, rx: StreamReceiver, until: float) -> None:
+    """Hand packets to the receive session until ``until`` (the next frame's deadline, or
+    the idle wait), then return so the frame is played on time: under a flood the work per
+    turn is bounded and what is not read is left to the socket's buffer (and dropped by the
+    kernel when that is full), never paid for with a missed deadline."""
+    pkt = link.recv(max(0.0, until - time.monotonic()))
+    while pkt is not None:
+        rx.handle(pkt, time.monotonic())
+        if time.monotonic() >= until:
+            return
+        pkt = link.recv(0)

@@ -113,16 +113,22 @@ def run(args: argparse.Namespace) -> int:
                     delay = start + t * period - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
-            # the rest of the last interleaving block, paced like the rest
-            for pkt in enc.flush() + enc.config_packets():
-                if signer:
-                    pkt = signer.sign(pkt)
-                try:
-                    link.send(pkt)
-                except TransportTimeout:
-                    timeouts += 1
+            # the rest of the last interleaving block, one frame period a tick like the rest
+            # (a receiver refuses packets far ahead of its playout clock)
+            tick_no = t
+            for tick in [*enc.flush_ticks(), enc.config_packets()]:
+                for pkt in tick:
+                    if signer:
+                        pkt = signer.sign(pkt)
+                    try:
+                        link.send(pkt)
+                    except TransportTimeout:
+                        timeouts += 1
+                tick_no += 1
                 if not args.fast:
-                    time.sleep(period / max(1, config.packets_per_frame))
+                    delay = start + tick_no * period - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
         except KeyboardInterrupt:
             pass
         status.done()

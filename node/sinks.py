@@ -1,74 +1,201 @@
-"""Where the render node's frames go: BVH and joint-position files, one BVH per take."""
+"""Where the render node's frames go: BVH and joint-position files, written as frames come.
+
+Both writers keep nothing in memory but a chunk of frames: BVH motion rows and npz columns
+go to temporary files beside the outputs from the first frame on, and ``close`` assembles
+the final files (renamed into place, so a reader never sees half a file). The temporary
+files are created when the recorder is, so an unwritable output is an error at start, not
+a lost recording at exit.
+
+BVH: ``OUT.bvh`` for the first take with frames, ``OUT-take2.bvh`` ... for the next ones.
+npz: joint positions with ``frame_index``, ``take`` and ``session`` per row (the layout
+``mocap-node convert`` writes, plus those columns); a take on another skeleton than the
+first starts ``OUT-take<N>.npz``.
+"""
 
 from __future__ import annotations
 
+import os
+import zipfile
 from pathlib import Path
+from typing import IO
 
 import numpy as np
+from numpy.typing import DTypeLike
 
-from codec.formats import write_bvh
-from codec.skeleton import Motion
+from codec.formats.bvh_writer import BvhWriter
+from codec.skeleton import Motion, Skeleton
 from codec.stream import OutputFrame, Take
+
+# Frames buffered before they are written out: 2 s at 120 fps, ~0.3 MB for 100 joints.
+CHUNK_FRAMES = 256
+
+
+def numbered(path: Path, n: int) -> Path:
+    """``OUT.ext`` for the first file of a recording, ``OUT-take<n>.ext`` after it."""
+    return path if n == 1 else path.with_name(f"{path.stem}-take{n}{path.suffix}")
+
+
+def check_writable(path: str | Path) -> None:
+    """Raise OSError (one line: which path, why) unless ``path`` can be created."""
+    p = Path(path)
+    probe = p.with_name(f".{p.name}.probe")
+    try:
+        probe.touch()
+        probe.unlink()
+    except OSError as e:
+        raise OSError(f"cannot write {p}: {e.strerror}") from e
+
+
+class _Column:
+    """One array of the npz, appended row by row to a temporary file."""
+
+    def __init__(self, path: Path, dtype: DTypeLike, row_shape: tuple[int, ...]) -> None:
+        self.path = path
+        self.dtype = np.dtype(dtype)
+        self.row_shape = row_shape
+        self.rows = 0
+        self._f: IO[bytes] = open(path, "wb")  # closed by into() or drop()
+
+    def append(self, rows: np.ndarray) -> None:
+        a = np.ascontiguousarray(rows, dtype=self.dtype).reshape(-1, *self.row_shape)
+        self._f.write(a.tobytes())
+        self.rows += len(a)
+
+    def into(self, zf: zipfile.ZipFile, name: str) -> None:
+        self._f.close()
+        header: dict[str, object] = {
+            "descr": np.lib.format.dtype_to_descr(self.dtype),
+            "fortran_order": False,
+            "shape": (self.rows, *self.row_shape),
+        }
+        with zf.open(f"{name}.npy", "w", force_zip64=True) as out, open(self.path, "rb") as src:
+            np.lib.format.write_array_header_2_0(out, header)
+            while chunk := src.read(1 << 20):
+                out.write(chunk)
+
+    def drop(self) -> None:
+        self._f.close()
+        self.path.unlink(missing_ok=True)
+
+
+class NpzWriter:
+    """Joint positions of one skeleton, streamed into an npz."""
+
+    def __init__(self, path: Path, skeleton: Skeleton, fps: float) -> None:
+        self.path, self.skeleton, self.fps = path, skeleton, fps
+        tmp = path.with_name(f".{path.name}")
+        self._cols = {
+            "positions": _Column(
+                tmp.with_suffix(".positions.tmp"), np.float64, (skeleton.n_joints, 3)
+            ),
+            "frame_index": _Column(tmp.with_suffix(".frame_index.tmp"), np.int64, ()),
+            "take": _Column(tmp.with_suffix(".take.tmp"), np.int32, ()),
+            "session": _Column(tmp.with_suffix(".session.tmp"), np.uint32, ()),
+        }
+
+    def write(self, frames: list[OutputFrame], take_no: int, session: int) -> None:
+        n = len(frames)
+        self._cols["positions"].append(np.array([f.positions for f in frames]))
+        self._cols["frame_index"].append(np.array([f.index for f in frames]))
+        self._cols["take"].append(np.full(n, take_no))
+        self._cols["session"].append(np.full(n, session))
+
+    def close(self) -> None:
+        sk = self.skeleton
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
+            for name, col in self._cols.items():
+                col.into(zf, name)
+            for name, value in (
+                ("names", np.array(sk.names)),
+                ("parents", np.array(sk.parents, dtype=np.int32)),
+                ("fps", np.float64(self.fps)),
+            ):
+                with zf.open(f"{name}.npy", "w") as out:
+                    np.lib.format.write_array(out, np.asanyarray(value))
+        os.replace(tmp, self.path)
+        for col in self._cols.values():
+            col.drop()
 
 
 class FileRecorder:
-    """Keeps the frames of every take (up to ``limit`` frames in all) and writes them out.
+    """Writes every take's frames (up to ``limit`` frames in all) as they come."""
 
-    BVH: ``OUT.bvh`` for the first take with frames, ``OUT-take2.bvh`` ... for the next.
-    npz: every take's joint positions in one file, with ``frame_index``, ``take`` and
-    ``session`` per row (the layout ``mocap-node convert`` writes, plus those columns).
-    """
-
-    def __init__(self, limit: int | None = None) -> None:
+    def __init__(
+        self, bvh: str | None = None, npz: str | None = None, limit: int | None = None
+    ) -> None:
+        for p in (bvh, npz):
+            if p:
+                check_writable(p)
+        self.bvh, self.npz = (Path(bvh) if bvh else None), (Path(npz) if npz else None)
         self.limit = limit
-        self._frames: dict[int, list[OutputFrame]] = {}
-        self._takes: dict[int, Take] = {}
         self.n_frames = 0
+        self.written: list[str] = []
+        self._take: Take | None = None
+        self._takes_seen = 0
+        self._pending: list[OutputFrame] = []
+        self._bvh_writer: BvhWriter | None = None
+        self._npz_writer: NpzWriter | None = None
+        self._npz_files = 0
 
     @property
     def full(self) -> bool:
         return self.limit is not None and self.n_frames >= self.limit
 
-    def add(self, frames: list[OutputFrame], takes: tuple[Take, ...]) -> None:
-        for f in frames:
-            if self.full:
-                return
-            self._takes.setdefault(f.take, takes[f.take])
-            self._frames.setdefault(f.take, []).append(f)
-            self.n_frames += 1
+    def add(self, frames: list[OutputFrame], take: Take) -> None:
+        """Record ``frames``, all of ``take``."""
+        if self.limit is not None:
+            frames = frames[: self.limit - self.n_frames]
+        if not frames:
+            return
+        if self._take is None or take.index != self._take.index:
+            self._open_take(take)
+        self._pending += frames
+        self.n_frames += len(frames)
+        if len(self._pending) >= CHUNK_FRAMES:
+            self._flush()
 
-    def recorded(self) -> list[tuple[Take, list[OutputFrame]]]:
-        return [(self._takes[i], self._frames[i]) for i in sorted(self._frames)]
+    def _open_take(self, take: Take) -> None:
+        self._flush()
+        if self._bvh_writer is not None:
+            self._bvh_writer.close()
+            self.written.append(str(self._bvh_writer.path))
+            self._bvh_writer = None
+        self._take = take
+        self._takes_seen += 1
+        sk, fps = take.config.skeleton, take.config.fps
+        if self.bvh:
+            self._bvh_writer = BvhWriter(numbered(self.bvh, self._takes_seen), sk, fps)
+        if self.npz and (self._npz_writer is None or not self._npz_writer.skeleton.same_as(sk)):
+            self._close_npz()
+            self._npz_files += 1
+            self._npz_writer = NpzWriter(numbered(self.npz, self._npz_files), sk, fps)
 
-    def write(self, bvh: str | None, npz: str | None) -> list[str]:
-        """Write what was recorded; returns the paths written."""
-        kept = self.recorded()
-        written = []
-        if bvh:
-            p = Path(bvh)
-            for i, (take, frames) in enumerate(kept):
-                path = p if i == 0 else p.with_name(f"{p.stem}-take{i + 1}{p.suffix}")
-                write_bvh(take_motion(take, frames), path)
-                written.append(str(path))
-        if npz and kept:
-            first = kept[0][0]
-            sk = first.config.skeleton
-            np.savez(
-                npz,
-                positions=np.concatenate([[f.positions for f in fr] for _, fr in kept]),
-                names=np.array(sk.names),
-                parents=np.array(sk.parents, dtype=np.int32),
-                fps=np.float64(first.config.fps),
-                frame_index=np.concatenate([[f.index for f in fr] for _, fr in kept]).astype(
-                    np.int64
-                ),
-                take=np.concatenate([[i] * len(fr) for i, (_, fr) in enumerate(kept)]).astype(
-                    np.int32
-                ),
-                session=np.concatenate([[t.session] * len(fr) for t, fr in kept]).astype(np.uint32),
-            )
-            written.append(npz)
-        return written
+    def _flush(self) -> None:
+        if not self._pending or self._take is None:
+            return
+        frames, self._pending = self._pending, []
+        if self._bvh_writer is not None:
+            self._bvh_writer.write(take_motion(self._take, frames))
+        if self._npz_writer is not None:
+            self._npz_writer.write(frames, self._takes_seen - 1, self._take.session)
+
+    def _close_npz(self) -> None:
+        if self._npz_writer is not None:
+            self._npz_writer.close()
+            self.written.append(str(self._npz_writer.path))
+            self._npz_writer = None
+
+    def close(self) -> list[str]:
+        """Finish every file; returns the paths written (none for a recording without
+        frames)."""
+        self._flush()
+        if self._bvh_writer is not None:
+            self._bvh_writer.close()
+            self.written.append(str(self._bvh_writer.path))
+            self._bvh_writer = None
+        self._close_npz()
+        return self.written
 
 
 def take_motion(take: Take, frames: list[OutputFrame]) -> Motion:

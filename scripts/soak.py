@@ -62,9 +62,10 @@ def main() -> int:
                 f"RSS {rss_mb():.1f} MB",
                 flush=True,
             )
-    for p in enc.flush():
-        if not loss.lost():
-            dec.push(p, n / cfg.fps)
+    for i, tick in enumerate(enc.flush_ticks()):
+        for p in tick:
+            if not loss.lost():
+                dec.push(p, (n + i) / cfg.fps)
     for f in dec.flush(n):
         bad += int(not np.isfinite(f.positions).all())
         out += 1

@@ -101,8 +101,11 @@ def simulate_stream(
             send(enc.config_packets(), t, now)
         send(enc.push(keys[t]), t, now)
         out += rx.poll(now)
-    end = motion.n_frames / fps
-    send(enc.flush(), motion.n_frames, end)
+    # the rest of the last block, paced like the rest (as the sender node does)
+    for i, tick in enumerate(enc.flush_ticks()):
+        now = (motion.n_frames + i) / fps
+        send(tick, motion.n_frames, now)
+        out += rx.poll(now)
     out += rx.finish(motion.n_frames - starts[-1])
     # a take's frame counter starts at its sender start: the i-th start used session_id + i
     start_of = {(session_id + i) & 0xFFFFFFFF: s for i, s in enumerate(starts)}

@@ -114,13 +114,18 @@ class StreamEncoder:
         return out
 
     def flush(self) -> list[bytes]:
-        """Packets still owed after the last frame (the rest of the last block)."""
-        out: list[bytes] = []
+        """Packets still owed after the last frame (the rest of the last block), at once."""
+        return [p for tick in self.flush_ticks() for p in tick]
+
+    def flush_ticks(self) -> list[list[bytes]]:
+        """Packets still owed after the last frame, one list per frame period: a sender
+        paces them like the rest (a receiver refuses packets far ahead of its clock)."""
+        out: list[list[bytes]] = []
         c = self.config
         tail = np.arange(max(0, self.n_pushed - 2 * c.window - c.lead), self.n_pushed)
         end = int(c.schedule.send_tick(tail).max()) if len(tail) else self._tick
         while self._tick <= end:
-            out += self._packets_for_tick(self._tick)
+            out.append(self._packets_for_tick(self._tick))
             self._tick += 1
         return out
 

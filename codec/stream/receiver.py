@@ -46,6 +46,16 @@ MAX_HELD_BYTES = 8 << 20
 # Configs being assembled at once (session x config hash); a complete one needs at most 255
 # segments, so this bounds assembly to ~16 x 255 x 1.2 kB = 5 MiB.
 MAX_PARTIAL_CONFIGS = 16
+# Bytes of config segments being assembled, over all partial configs: a complete blob is at
+# most ~MAX_CONFIG_JSON (it only shrinks in compression), and a few may be in flight at once.
+MAX_ASSEMBLY_BYTES = 4 << 20
+# A live session is never displaced: a config of another session (a sender restart, or a
+# forged one on an unkeyed link) opens a take only once the current session has sent nothing
+# for this long; longer than the carousel period and the link's jitter, shorter than a real
+# sender restart. Until then the newcomer's data is held (bounded above).
+SESSION_IDLE_S = 1.0
+# Takes whose summaries are kept for the statistics (the most recent); `sessions` counts all.
+MAX_TAKES_LISTED = 256
 # Decode times kept for the percentiles: the most recent 2^16 frames (36 min at 30 fps);
 # the statistics stay O(1) in memory however long the session runs.
 MAX_TIMES_KEPT = 1 << 16
@@ -97,6 +107,7 @@ class ReceiverStats:
     packets_forged: int = 0
     packets_replayed: int = 0
     packets_held_dropped: int = 0
+    configs_deferred: int = 0  # configs of a newcomer while the live session went on
     sessions: int = 0
     packet_loss: float = 0.0  # of the current session, RFC 3550 A.3
     keys_received_share: float = 0.0
@@ -137,22 +148,27 @@ class _ConfigAssembler:
 
     def __init__(self) -> None:
         self._parts: OrderedDict[tuple[int, int], dict[int, bytes]] = OrderedDict()
+        self._bytes = 0
 
     def add(self, packet: Packet) -> tuple[int, bytes] | None:
         """``(config hash, blob)`` when the packet completes a config."""
         seg = ConfigSegment.parse(packet)
         key = (packet.session, seg.config_hash)
         parts = self._parts.setdefault(key, {})
+        self._bytes += len(seg.data) - len(parts.get(seg.index, b""))
         parts[seg.index] = seg.data
         if len(parts) == seg.count:
-            del self._parts[key]
+            self._forget(key)
             try:
                 return seg.config_hash, b"".join(parts[i] for i in range(seg.count))
             except KeyError as err:  # segments of one hash that disagree on the count
                 raise FragmentError("config segments disagree on their count") from err
-        while len(self._parts) > MAX_PARTIAL_CONFIGS:
-            self._parts.popitem(last=False)
+        while len(self._parts) > MAX_PARTIAL_CONFIGS or self._bytes > MAX_ASSEMBLY_BYTES:
+            self._forget(next(iter(self._parts)))
         return None
+
+    def _forget(self, key: tuple[int, int]) -> None:
+        self._bytes -= sum(map(len, self._parts.pop(key).values()))
 
 
 class StreamReceiver:
@@ -183,8 +199,10 @@ class StreamReceiver:
         self._verifier = verifier
         self._assembler = _ConfigAssembler()
         self._decoder: StreamDecoder | None = None
-        self._takes: list[Take] = []
-        self._take_stats: list[TakeStats] = []
+        self._takes: OrderedDict[int, Take] = OrderedDict()  # the most recent, by index
+        self._take_stats: OrderedDict[int, TakeStats] = OrderedDict()
+        self._n_takes = 0
+        self._last_alive = 0.0  # when the current session last sent anything
         self._seq: _SequenceCounter | None = None
         self._first_seen: OrderedDict[int, float] = OrderedDict()
         self._held: OrderedDict[int, list[tuple[Packet, float]]] = OrderedDict()
@@ -197,12 +215,13 @@ class StreamReceiver:
     # -- read-only views ----------------------------------------------------------------------
     @property
     def takes(self) -> tuple[Take, ...]:
-        return tuple(self._takes)
+        """The most recent takes (at most MAX_TAKES_LISTED), oldest first."""
+        return tuple(self._takes.values())
 
     @property
     def take(self) -> Take | None:
         """The current take (the one ``poll`` plays), if any config has arrived."""
-        return self._takes[-1] if self._takes else None
+        return next(reversed(self._takes.values())) if self._takes else None
 
     @property
     def frames(self) -> int:
@@ -234,6 +253,7 @@ class StreamReceiver:
                 self._first_seen.popitem(last=False)
         if self._seq is not None and pkt.session == self._seq.session:
             self._seq.count(pkt.seq)
+            self._last_alive = now
         if pkt.kind == PacketType.CONFIG:
             self._handle_config(pkt, now)
         elif self._decoder is None or pkt.session != self._decoder.session_id:
@@ -261,8 +281,12 @@ class StreamReceiver:
             st.packets_rejected += 1
             return
         cur = self.take
-        if cur is None or cur.session != pkt.session or cur.config.config_hash != config_hash:
-            self._new_take(pkt, cfg, now)
+        if cur is not None and cur.session == pkt.session and cur.config.config_hash == config_hash:
+            return  # the carousel repeating the current config
+        if cur is not None and now - self._last_alive < SESSION_IDLE_S:
+            st.configs_deferred += 1  # the live session goes on; the newcomer's data is held
+            return
+        self._new_take(pkt, cfg, now)
 
     def _hold(self, pkt: Packet, now: float) -> None:
         held = self._held.get(pkt.session)
@@ -285,11 +309,16 @@ class StreamReceiver:
 
     def _new_take(self, pkt: Packet, cfg: StreamConfig, now: float) -> None:
         first = self._first_seen.get(pkt.session, now)
-        take = Take(len(self._takes), pkt.session, cfg, started=now, first_packet=first)
-        self._takes.append(take)
-        self._take_stats.append(
-            TakeStats(f"{pkt.session:08x}", config_at=now, first_packet_at=first)
+        take = Take(self._n_takes, pkt.session, cfg, started=now, first_packet=first)
+        self._n_takes += 1
+        self._takes[take.index] = take
+        self._take_stats[take.index] = TakeStats(
+            f"{pkt.session:08x}", config_at=now, first_packet_at=first
         )
+        while len(self._takes) > MAX_TAKES_LISTED:
+            self._takes.popitem(last=False)
+            self._take_stats.popitem(last=False)
+        self._last_alive = now
         self._decoder = StreamDecoder(
             cfg,
             session_id=pkt.session,
@@ -371,7 +400,7 @@ class StreamReceiver:
         """A snapshot of the statistics (cheap: O(1) in the session's length, but for the
         percentiles over the kept decode times)."""
         st = self._stats
-        out = replace(st, takes=[replace(t) for t in self._take_stats])
+        out = replace(st, takes=[replace(t) for t in self._take_stats.values()])
         n = min(self._n_times, MAX_TIMES_KEPT)
         if n:
             ms = self._times[:n]
@@ -384,7 +413,7 @@ class StreamReceiver:
         if self._verifier is not None:
             out.packets_forged = self._verifier.forged
             out.packets_replayed = self._verifier.replayed
-        out.sessions = len(self._takes)
+        out.sessions = self._n_takes
         out.packet_loss = self._seq.loss if self._seq is not None else 0.0
         total, received, recovered = (int(x) for x in self._key_counts)
         if total:

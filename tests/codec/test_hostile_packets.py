@@ -11,7 +11,8 @@ import pytest
 from codec.stream import OutputFrame, StreamConfig, StreamEncoder, StreamReceiver, preset
 from codec.stream.decoder import MAX_EARLY_S
 from codec.stream.encoder import pack_values
-from codec.wire import Fragments, Packet, PacketHeader, PacketType
+from codec.stream.receiver import MAX_ASSEMBLY_BYTES, SESSION_IDLE_S
+from codec.wire import ConfigSegment, Fragments, Packet, PacketHeader, PacketType
 from sim.channel import parse_loss
 from sim.synth import builtin_motion
 
@@ -98,3 +99,44 @@ def test_non_finite_values_never_reach_the_output(name: str, value: float) -> No
     assert all(np.isfinite(f.positions).all() and np.isfinite(f.rotations).all() for f in out)
     assert rx.decoder_stats is not None
     assert rx.decoder_stats.rejected["non-finite key values"] > 0
+
+
+def test_a_valid_config_of_another_session_does_not_displace_the_live_one() -> None:
+    """On an unkeyed link anybody can send a well-formed config for a new session; the live
+    session keeps its take, and the newcomer gets one only after the live one goes silent."""
+    cfg = preset("interactive", MOTION.skeleton)
+    keys = cfg.layout.keys_from_motion(MOTION)
+    live = StreamEncoder(cfg, session_id=1)
+    intruder = StreamEncoder(preset("default", MOTION.skeleton), session_id=2)
+    rx = StreamReceiver(margin_s=0.0)
+    played: list[OutputFrame] = []
+    stop = 200  # the live sender stops here
+    for t in range(MOTION.n_frames):
+        now = t / cfg.fps
+        if t < stop:
+            for p in (live.config_packets() if t % 15 == 0 else []) + live.push(keys[t]):
+                rx.handle(p, now)
+        if t % 5 == 0:
+            for p in intruder.config_packets():
+                rx.handle(p, now)
+        played += rx.poll(now)
+    st = rx.stats()
+    assert [tk.session for tk in st.takes] == ["00000001", "00000002"]
+    assert st.configs_deferred > 0
+    switched = rx.takes[1].started
+    assert stop / cfg.fps + SESSION_IDLE_S <= switched < stop / cfg.fps + SESSION_IDLE_S + 0.2
+    first = [f for f in played if f.take == 0]
+    assert len(first) >= stop - cfg.latency_frames
+
+
+def test_config_assembly_is_bounded_in_bytes() -> None:
+    """Partial configs of many sessions, each segment a large datagram: the assembler keeps
+    at most MAX_ASSEMBLY_BYTES, then forgets the oldest."""
+    rx = StreamReceiver()
+    seg = b"\0" * 60_000
+    for s in range(200):
+        payload = ConfigSegment(s, 0, 2, seg).pack()  # segment 0 of 2: never complete
+        rx.handle(Packet(PacketHeader(PacketType.CONFIG, s, 0, 0, 0), payload).pack(), 0.0)
+    held = sum(len(d) for parts in rx._assembler._parts.values() for d in parts.values())
+    assert 0 < held <= MAX_ASSEMBLY_BYTES
+    assert rx.stats().packets_malformed == 0

@@ -131,6 +131,23 @@ def test_determinism_same_inputs_same_packets_same_output() -> None:
     assert np.array_equal(a.positions, b.positions) and np.array_equal(a.key_status, b.key_status)
 
 
+def test_packets_far_ahead_of_the_clock_are_refused() -> None:
+    """flush() hands out the last block at once; a receiver that got it at once would see
+    packets seconds ahead of its playout clock, and refuses them: pace by flush_ticks()."""
+    cfg = preset("default", FLIP.skeleton)
+    keys = cfg.layout.keys_from_motion(FLIP)
+    enc = StreamEncoder(cfg, session_id=3)
+    dec = StreamDecoder(cfg, margin_s=0.0, start_frame=0)
+    for t, k in enumerate(keys):
+        for p in enc.push(k):
+            assert dec.push(p, t / cfg.fps)
+    ticks = enc.flush_ticks()
+    assert len(ticks) > cfg.window and sum(map(len, ticks)) > 0
+    late = [p for tick in ticks[-cfg.window :] for p in tick]
+    assert late and not any(dec.push(p, FLIP.n_frames / cfg.fps) for p in late)
+    assert dec.stats.rejected["key time ahead of the clock"] == len(late)
+
+
 @pytest.mark.parametrize("name", ["simple", "paper", "default", "interactive"])
 def test_playout_delay_is_what_the_config_implies(name: str) -> None:
     cfg = preset(name, FLIP.skeleton)
@@ -176,8 +193,9 @@ def test_duplicates_reordering_late_packets_and_garbage() -> None:
                 dec.push(p, now)  # late and reordered
             held.clear()
         out += dec.pop(now)
-    for p in enc.flush():
-        dec.push(p, FLIP.n_frames / cfg.fps)
+    for i, tick in enumerate(enc.flush_ticks()):  # paced, one frame period a tick
+        for p in tick:
+            dec.push(p, (FLIP.n_frames + i) / cfg.fps)
     out += dec.flush(FLIP.n_frames)
     assert [o.index for o in out] == list(range(FLIP.n_frames))
     pos = np.array([o.positions for o in out])

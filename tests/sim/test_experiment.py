@@ -8,6 +8,7 @@ import pytest
 
 from codec.skeleton import positions
 from codec.stream import JointStatus, preset
+from codec.stream.receiver import SESSION_IDLE_S
 from node.sources import load_motion
 from sim.channel import NoLoss, parse_loss
 from sim.experiment import evaluate, simulate_stream
@@ -63,13 +64,17 @@ def test_sender_restart_opens_a_second_take_on_the_motion_it_sends() -> None:
     ]
     first, second = run.take == 0, run.take == 1
     assert first.any() and second.any()
-    # the first take plays until the restart's config opens the second (the frames still in
-    # flight at the restart are lost with the old sender); the second runs to the end
-    assert run.frame_index[first].max() < restart
+    # the first take plays on (holding its last pose) until its session has been silent
+    # for SESSION_IDLE_S and the newcomer's config opens the second take
+    after = first & (run.frame_index >= restart)
+    assert (run.key_status[after] != JointStatus.RECEIVED).all()
+    assert run.frame_index[after].max(initial=restart) < restart + SESSION_IDLE_S * 30 + 15
     assert run.frame_index[second].min() >= restart
     assert run.frame_index[second].max() == WALK.n_frames - 1
     # both takes show the right motion: frame numbers were mapped to the motion's
-    err = np.abs(run.positions - REF[run.frame_index]).max()
+    whole = (run.key_status == JointStatus.RECEIVED).all(axis=1)
+    assert whole[first].sum() > 100 and whole[second].sum() > 100
+    err = np.abs(run.positions[whole] - REF[run.frame_index[whole]]).max()
     assert err < 2 * cfg.quantizer.step
 
 
