@@ -15,12 +15,19 @@ Spec strings (the CLI's ``--loss``, the virtual link's ``loss=``):
 
 from __future__ import annotations
 
+import os
 import random
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
+#: largest loss trace read, in bytes: 4 MiB holds 2 million packet decisions (with separators),
+#: over half an hour at 1,000 packets/s before the pattern cycles; a trace is read whole into
+#: memory, so a bound keeps a wrong path (a log file, a disk image) from filling it
+MAX_TRACE_BYTES = 4 << 20
 
 
 class ChannelSpecError(ValueError):
@@ -156,11 +163,36 @@ class TraceReplay(LossModel):
 
     @classmethod
     def from_file(cls, path: str | Path) -> TraceReplay:
+        """Read a trace file: a regular file of at most ``MAX_TRACE_BYTES`` bytes.
+
+        A device (``/dev/zero``) or a FIFO is refused before any read, and the file is opened
+        non-blocking, so neither can hang the caller or fill its memory.
+        """
         p = Path(path)
         try:
-            text = p.read_text()
+            fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
         except OSError as e:
             raise ChannelSpecError(f"{p}: cannot read loss trace ({e.strerror})") from e
+        try:
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode):
+                raise ChannelSpecError(
+                    f"{p}: not a regular file; expected a loss trace file of 0s and 1s"
+                )
+            if st.st_size > MAX_TRACE_BYTES:
+                raise ChannelSpecError(
+                    f"{p}: loss trace larger than {MAX_TRACE_BYTES:,} bytes "
+                    f"({st.st_size:,}); expected a shorter pattern (it cycles)"
+                )
+            with os.fdopen(fd, "rb", closefd=False) as f:
+                data = f.read(MAX_TRACE_BYTES + 1)  # bounded even if the file grows meanwhile
+        except OSError as e:
+            raise ChannelSpecError(f"{p}: cannot read loss trace ({e.strerror})") from e
+        finally:
+            os.close(fd)
+        if len(data) > MAX_TRACE_BYTES:
+            raise ChannelSpecError(f"{p}: loss trace larger than {MAX_TRACE_BYTES:,} bytes")
+        text = data.decode("utf-8", errors="replace")
         bits: list[bool] = []
         for n, line in enumerate(text.splitlines(), start=1):
             for ch in line.split("#", 1)[0]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -104,3 +105,56 @@ def test_wrong_format_file(tmp_path: Path) -> None:
     )
     assert r.returncode != 0 and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and str(bad) in r.stderr
+
+
+def _relay_with_loss(spec: str, tmp_path: Path) -> subprocess.CompletedProcess[str]:
+    """``relay --loss SPEC`` with its address space capped, so reading without bound fails
+    fast (MemoryError) instead of eating the machine; a hang shows as TimeoutExpired."""
+
+    def cap_memory() -> None:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "node.cli",
+            "relay",
+            "--listen",
+            "udp://127.0.0.1:9",
+            "--forward",
+            "udp://127.0.0.1:9",
+            "--loss",
+            spec,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        cwd=tmp_path,
+        preexec_fn=cap_memory,
+    )
+
+
+@pytest.mark.parametrize("kind", ["/dev/zero", "fifo", "oversized"])
+def test_a_loss_trace_that_is_not_a_bounded_regular_file_is_one_clear_line(
+    kind: str, tmp_path: Path
+) -> None:
+    """``trace:/dev/zero`` read without bound (a hang, then MemoryError); a FIFO blocked in
+    open(); a trace above MAX_TRACE_BYTES was read whole. Each is now refused at once."""
+    from sim.channel import MAX_TRACE_BYTES
+
+    if kind == "/dev/zero":
+        path, needle = "/dev/zero", "not a regular file"
+    elif kind == "fifo":
+        path, needle = str(tmp_path / "pipe"), "not a regular file"
+        os.mkfifo(path)
+    else:
+        path, needle = str(tmp_path / "big.txt"), f"larger than {MAX_TRACE_BYTES:,} bytes"
+        with open(path, "wb") as f:
+            f.truncate(MAX_TRACE_BYTES + 1)  # sparse: costs no disk
+    r = _relay_with_loss(f"trace:{path}", tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and path in lines[0] and needle in lines[0], r.stderr

@@ -1,11 +1,13 @@
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sim.channel import (
+    MAX_TRACE_BYTES,
     Bernoulli,
     ChannelSpecError,
     GilbertElliott,
@@ -127,3 +129,21 @@ def test_link_model_impairments_are_seeded() -> None:
     assert len(set(sent_at)) < len(a) and any(len(set(d)) > 1 for _, d in a)  # dup, corrupt
     with pytest.raises(ChannelSpecError):
         Impairments(duplicate=2.0)
+
+
+def test_trace_files_are_bounded_regular_files(tmp_path: Path) -> None:
+    """A device or FIFO is refused before any read (``/dev/zero`` was read without bound, a
+    FIFO blocked in open); a trace of exactly MAX_TRACE_BYTES still loads."""
+    with pytest.raises(ChannelSpecError, match="/dev/zero: not a regular file"):
+        parse_loss("trace:/dev/zero")
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    with pytest.raises(ChannelSpecError, match="not a regular file"):
+        parse_loss(f"trace:{fifo}")
+    full = tmp_path / "full.txt"
+    full.write_bytes(b"01" * (MAX_TRACE_BYTES // 2))
+    assert parse_loss(f"trace:{full}").expected_loss == 0.5
+    with full.open("ab") as f:
+        f.write(b"1")
+    with pytest.raises(ChannelSpecError, match="larger than"):
+        parse_loss(f"trace:{full}")
