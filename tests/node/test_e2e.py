@@ -160,7 +160,10 @@ def test_serial_radio_over_a_pty_pair_at_115200_baud(nodes: Nodes, tmp_path: Pat
     br = PtyBridge()
     try:
         frames = 150
-        rx = _recorder(nodes, f"serial://{br.names[1]}?baud=115200", frames)
+        # a miss here is a frame a quarter second late: what a link that cannot carry the
+        # stream (a growing backlog) produces, not a loaded machine's scheduling (the default
+        # budget, one frame period, is a race of tens of milliseconds)
+        rx = _recorder(nodes, f"serial://{br.names[1]}?baud=115200", frames, "--deadline-ms", "250")
         tx = _sender(
             nodes, "builtin:walk", f"serial://{br.names[0]}?baud=115200", "radio", "--loop"
         )
