@@ -52,6 +52,12 @@ class TransportStats:
     packets_received: int = 0
     bytes_received: int = 0
     malformed: Counter[str] = field(default_factory=Counter)
+    #: times the link failed and a transport that reconnects began reopening it
+    disconnects: int = 0
+    #: reopen attempts made, failed or not
+    reconnect_attempts: int = 0
+    #: reopen attempts that succeeded
+    reconnects: int = 0
 
     @property
     def packets_malformed(self) -> int:
@@ -65,6 +71,9 @@ class TransportStats:
             "bytes_received": self.bytes_received,
             "packets_malformed": self.packets_malformed,
             "malformed_reasons": dict(self.malformed),
+            "disconnects": self.disconnects,
+            "reconnect_attempts": self.reconnect_attempts,
+            "reconnects": self.reconnects,
         }
 
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import os
 import random
+import socket
 import threading
+import time
 import tty
 from collections.abc import Iterator
 from pathlib import Path
@@ -12,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from transports import (
+    Transport,
     TransportInitError,
     TransportRecvError,
     TransportSendError,
@@ -185,3 +188,179 @@ def test_a_missing_device_is_an_init_error(tmp_path: Path) -> None:
     with pytest.raises(TransportInitError, match="cannot open serial port") as e:
         open_transport(f"serial://{tmp_path}/ttyNONE", "send")
     assert e.value.__cause__ is not None
+
+
+# -- socket:// reads, reconnects and give-ups (real PTYs and real TCP on loopback) ------------
+
+
+class _TcpLine:
+    """A TCP server on loopback playing the far end of a ``socket://`` link: each ``serve``
+    accepts one connection, waits for the reader's hello byte (pyserial discards what arrives
+    while it opens), writes ``data`` and, when asked, hangs up."""
+
+    def __init__(self) -> None:
+        self.srv = socket.create_server(("127.0.0.1", 0))
+        self.port = self.srv.getsockname()[1]
+        self.conns: list[socket.socket] = []
+
+    def serve(self, data: bytes, hang_up: bool) -> threading.Thread:
+        def run() -> None:
+            c, _ = self.srv.accept()
+            self.conns.append(c)
+            c.settimeout(10)
+            c.recv(1)
+            c.sendall(data)
+            if hang_up:
+                c.close()
+
+        th = threading.Thread(target=run, daemon=True)
+        th.start()
+        return th
+
+    def close(self) -> None:
+        for c in self.conns:
+            c.close()
+        self.srv.close()
+
+
+@pytest.fixture
+def tcp_line() -> Iterator[_TcpLine]:
+    line = _TcpLine()
+    yield line
+    line.close()
+
+
+def _recv_timed(rx: Transport, timeout: float) -> bytes | None:
+    """``rx.recv(timeout)``, checking that it returns within its timeout (+ scheduling slack)."""
+    t0 = time.monotonic()
+    p = rx.recv(timeout)
+    assert time.monotonic() - t0 < timeout + 0.15, "recv overran its timeout"
+    return p
+
+
+@pytest.mark.parametrize("junk_kind", ["random", "no-zeros"])
+def test_a_megabyte_of_junk_on_socket_url_is_read_in_one_pass(
+    junk_kind: str, tcp_line: _TcpLine
+) -> None:
+    """pyserial's socket:// was read one byte per call and the frame buffer copied each time:
+    1 MB of junk before a packet took 10.8 s (random bytes) and 52 s (no zero bytes)."""
+    junk = random.Random(0).randbytes(1 << 20)
+    if junk_kind == "no-zeros":
+        junk = junk.replace(b"\x00", b"\x01")
+    tcp_line.serve(junk + frame(b"the packet after the junk"), hang_up=False)
+    with open_transport(f"socket://127.0.0.1:{tcp_line.port}", "recv") as rx:
+        assert isinstance(rx, SerialTransport)
+        rx.write_raw(b"\x00")
+        t0 = time.monotonic()
+        got = None
+        while got is None and time.monotonic() - t0 < 60:
+            got = rx.recv(1.0)
+        elapsed = time.monotonic() - t0
+        assert got == b"the packet after the junk"
+        assert elapsed < 2.0, f"1 MB of junk took {elapsed:.1f} s"
+        assert rx.stats.packets_malformed >= 1
+
+
+def test_a_tcp_disconnect_on_socket_url_is_reconnected_with_backoff(tcp_line: _TcpLine) -> None:
+    """The far end hangs up after one packet and comes back: recv keeps returning within its
+    timeout while the transport reopens in the background, then the next packet arrives."""
+    tcp_line.serve(frame(b"before the hang-up"), hang_up=True)
+    with open_transport(f"socket://127.0.0.1:{tcp_line.port}", "recv") as rx:
+        assert isinstance(rx, SerialTransport) and rx.reconnect  # on by default for recv
+        rx.write_raw(b"\x00")
+        assert _recv_timed(rx, 5.0) == b"before the hang-up"
+        assert _recv_timed(rx, 0.2) is None  # the hang-up is noticed, not raised
+        assert rx.stats.disconnects == 1
+        second = tcp_line.serve(frame(b"after the reconnect"), hang_up=False)
+        got = None
+        t0 = time.monotonic()
+        while got is None and time.monotonic() - t0 < 10:
+            if rx.stats.reconnects == 1 and rx.port is not None:
+                rx.write_raw(b"\x00")  # the hello for the new connection
+            got = _recv_timed(rx, 0.1)
+        second.join(5)
+        assert got == b"after the reconnect"
+        assert rx.stats.reconnects == 1 and rx.stats.reconnect_attempts >= 1
+        assert rx.stats.as_dict()["reconnects"] == 1
+
+
+def test_without_reconnect_a_tcp_disconnect_is_a_recv_error(tcp_line: _TcpLine) -> None:
+    tcp_line.serve(frame(b"only packet"), hang_up=True)
+    with open_transport(f"socket://127.0.0.1:{tcp_line.port}?reconnect=0", "recv") as rx:
+        rx.write_raw(b"\x00")
+        assert rx.recv(5.0) == b"only packet"
+        with pytest.raises(TransportRecvError, match="serial read failed"):
+            for _ in range(50):
+                rx.recv(0.1)
+
+
+def _pty_behind_symlink(link: Path) -> tuple[int, int]:
+    """A raw PTY whose slave ``link`` points at, as udev's /dev/serial/by-id names point at
+    whichever ttyUSB a radio got: returns the master and slave fds."""
+    master, slave, name = _pty()
+    tmp = link.with_suffix(".new")
+    tmp.symlink_to(name)
+    tmp.replace(link)
+    return master, slave
+
+
+def test_a_pty_closed_under_a_reader_is_reopened_when_the_device_comes_back(
+    tmp_path: Path,
+) -> None:
+    """Closing the PTY's other end makes the reader's reads fail (EIO): an unplugged USB radio.
+    The transport reopens the same path with backoff; a new device behind it is picked up."""
+    link = tmp_path / "radio"
+    master, slave = _pty_behind_symlink(link)
+    rx = open_transport(f"serial://{link}?baud=8000000", "recv")
+    assert isinstance(rx, SerialTransport)
+    try:
+        os.write(master, frame(b"while plugged in"))
+        assert _recv_timed(rx, 5.0) == b"while plugged in"
+        os.close(master)  # unplugged: the device node goes away
+        os.close(slave)
+        for _ in range(5):  # the render loop keeps its rhythm while the link is down
+            assert _recv_timed(rx, 0.1) is None
+        assert rx.stats.disconnects == 1 and rx.stats.reconnects == 0
+        assert rx.stats.reconnect_attempts >= 1
+        master, slave = _pty_behind_symlink(link)  # plugged in again
+        t0 = time.monotonic()
+        while rx.stats.reconnects == 0 and time.monotonic() - t0 < 10:
+            assert _recv_timed(rx, 0.1) is None
+        assert rx.stats.reconnects == 1
+        os.write(master, frame(b"after replugging"))
+        assert _recv_timed(rx, 5.0) == b"after replugging"
+    finally:
+        rx.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_serial_link_that_stays_down_gives_up_with_a_recv_error(tmp_path: Path) -> None:
+    link = tmp_path / "radio"
+    master, slave = _pty_behind_symlink(link)
+    rx = open_transport(f"serial://{link}?give_up_s=0.6", "recv")
+    try:
+        os.close(master)
+        os.close(slave)
+        t0 = time.monotonic()
+        with pytest.raises(TransportRecvError, match=r"gave up reconnecting after 0\.6 s"):
+            while time.monotonic() - t0 < 10:
+                _recv_timed(rx, 0.1)
+        assert 0.6 <= time.monotonic() - t0 < 3.0
+        assert rx.stats.reconnects == 0 and rx.stats.reconnect_attempts >= 2
+        with pytest.raises(TransportRecvError, match="gave up"):  # and stays given up
+            rx.recv(0)
+    finally:
+        rx.close()
+
+
+def test_a_pty_master_whose_slave_closed_is_a_recv_error() -> None:
+    """FdPort swallowed EIO and returned nothing, so recv spun until its timeout forever."""
+    master, slave, _ = _pty()
+    rx = SerialTransport(None, port=FdPort(master))
+    try:
+        os.close(slave)
+        with pytest.raises(TransportRecvError, match="read failed"):
+            rx.recv(0.5)
+    finally:
+        rx.close()
