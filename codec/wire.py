@@ -16,7 +16,15 @@ Packet (all integers little-endian)::
     8     1  DATA: number of fragments | CONFIG: segment index
     9     n  payload
     9+n   4  CRC-32 of bytes 0 .. 8+n
-  [ 13+n  8  with a pre-shared key: HMAC-SHA256(key, bytes 0 .. 12+n), truncated ]
+
+With a pre-shared key (``--key``) the packet above is followed by a signed trailer
+(:class:`SignedPacket`); without one nothing follows the CRC::
+
+    13+n  6  counter: the sender's packet count, 48 bits, one per signed packet (the full
+             number: the receiver's replay window never extends the 16-bit sequence)
+    19+n  6  timestamp: the sender's wall clock when it signed, ms since the Unix epoch,
+             48 bits (until the year 10889)
+    25+n  8  HMAC-SHA256(key, bytes 0 .. 24+n) truncated: packet, counter and timestamp
 
 DATA payload: ``count`` fragments of the config's fixed :class:`FragmentLayout`::
 
@@ -63,6 +71,13 @@ PACKET_OVERHEAD = HEADER.size + CRC.size  # 13: what every packet costs beside i
 MAX_COUNT = 0xFF  # the count / segment index byte
 MAX_REDUNDANCY_OFFSETS = 2  # the absent mask has two bits
 TAG_SIZE = 8  # truncated HMAC-SHA256: 64 bits, as MAVLink v2's signature (48) and SRTP's (80)
+# The signed trailer's counter and timestamp: 48 bits each, MAVLink v2's timestamp width;
+# a counter at 10^5 packets/s lasts 89 years, a ms timestamp 8,800 years.
+COUNTER_SIZE = 6
+STAMP_SIZE = 6
+MAX_COUNTER = (1 << (8 * COUNTER_SIZE)) - 1
+MAX_STAMP_MS = (1 << (8 * STAMP_SIZE)) - 1
+SIGNED_OVERHEAD = COUNTER_SIZE + STAMP_SIZE + TAG_SIZE  # 20: what a key adds to a packet
 
 KEY_HEAD = struct.Struct("<BH")  # key id, key time mod 2^16
 MAX_KEYS = 0x100  # key ids are one byte
@@ -334,17 +349,45 @@ class ConfigBlob:
 # -- authentication -------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SignedPacket:
-    """A packet followed by its truncated HMAC tag (computing and checking the tag is
-    :mod:`codec.auth`'s job; this only splits the bytes)."""
+    """A packet with its signed trailer: counter, timestamp and truncated HMAC tag
+    (computing and checking the tag and the counter is :mod:`codec.auth`'s job; this only
+    splits and joins the bytes)."""
 
-    body: bytes  # the plain packet, header ... CRC
+    packet: bytes  # the plain packet, header ... CRC
+    counter: int  # 48 bits
+    sent_ms: int  # 48 bits
     tag: bytes
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.counter <= MAX_COUNTER:
+            raise AuthError(f"signed packet counter {self.counter} is out of 48-bit range")
+        if not 0 <= self.sent_ms <= MAX_STAMP_MS:
+            raise AuthError(f"signed packet timestamp {self.sent_ms} is out of 48-bit range")
+        if len(self.tag) != TAG_SIZE:
+            raise AuthError(f"a tag is {TAG_SIZE} bytes, got {len(self.tag)}")
 
     @classmethod
     def parse(cls, data: bytes) -> SignedPacket:
-        if len(data) < HEADER.size + TAG_SIZE:
-            raise AuthError("packet too short to carry a tag")
-        return cls(bytes(data[:-TAG_SIZE]), bytes(data[-TAG_SIZE:]))
+        need = PACKET_OVERHEAD + SIGNED_OVERHEAD
+        if len(data) < need:
+            raise AuthError(
+                f"packet too short to carry a tag: {len(data)} bytes, a signed packet has "
+                f"at least {need}"
+            )
+        at = len(data) - SIGNED_OVERHEAD
+        counter = int.from_bytes(data[at : at + COUNTER_SIZE], "little")
+        at += COUNTER_SIZE
+        sent_ms = int.from_bytes(data[at : at + STAMP_SIZE], "little")
+        return cls(bytes(data[:-SIGNED_OVERHEAD]), counter, sent_ms, bytes(data[-TAG_SIZE:]))
+
+    @property
+    def body(self) -> bytes:
+        """What the tag covers: the packet, the counter and the timestamp."""
+        return (
+            self.packet
+            + self.counter.to_bytes(COUNTER_SIZE, "little")
+            + self.sent_ms.to_bytes(STAMP_SIZE, "little")
+        )
 
     def pack(self) -> bytes:
         return self.body + self.tag

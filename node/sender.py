@@ -6,7 +6,7 @@ import argparse
 import sys
 import time
 
-from codec.auth import TAG_SIZE, Signer, load_key
+from codec.auth import SIGNED_OVERHEAD, Signer, load_key
 from codec.stream import PRESETS, StreamEncoder
 from transports import TransportTimeout, open_transport
 
@@ -60,10 +60,10 @@ def add_command(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     motion = load_stream_motion(args)
-    signer = Signer(load_key(args.key)) if args.key else None
+    signer = Signer(load_key(args.key), clock=time.time) if args.key else None
     link = open_transport(args.link, "send")
     try:
-        room = link.max_packet_size - (TAG_SIZE if signer else 0)
+        room = link.max_packet_size - (SIGNED_OVERHEAD if signer else 0)
         config = config_for(args.preset, motion, room)
         if args.carousel is None:
             slow = link.rate_hint is not None and link.rate_hint < 20_000
