@@ -12,7 +12,10 @@ lets a receiver ignore other senders' ids.
 python-can's ``CanError`` is translated at the boundary: a failed send raises
 :class:`~transports.errors.TransportSendError` (``TransportTimeout`` when the bus does not take
 the frame in ``SEND_TIMEOUT`` seconds), a failed receive
-:class:`~transports.errors.TransportRecvError`.
+:class:`~transports.errors.TransportRecvError`. A frame the interface cannot decode (on
+``udp_multicast``, any datagram on the group that is not msgpack: python-can raises
+``CanOperationError`` for it inside ``recv``) is dropped and counted as malformed
+(``undecodable``), like a frame with a foreign id; receiving carries on.
 """
 
 from __future__ import annotations
@@ -51,6 +54,18 @@ def fd_size(n: int) -> int:
         if s >= n:
             return s
     raise ValueError(f"{n} bytes do not fit one CAN FD frame")
+
+
+def _is_undecodable(err: Exception) -> bool:
+    """A receive error caused by the bytes of one frame, not by the bus or the OS.
+
+    python-can's ``udp_multicast`` bus decodes each datagram with msgpack inside ``recv`` and
+    wraps any failure in ``CanOperationError("could not unpack received message")``, with the
+    decoder's exception (never an ``OSError``) as the cause: one stray datagram on the group.
+    A socket or interface failure has an ``OSError`` cause, or none.
+    """
+    cause = err.__cause__
+    return cause is not None and not isinstance(cause, OSError)
 
 
 class CanTransport(Transport):
@@ -110,6 +125,10 @@ class CanTransport(Transport):
     def _recv(self, timeout: float | None) -> bytes | None:
         try:
             msg = self.bus.recv(timeout)
+        except pycan.CanOperationError as e:
+            if _is_undecodable(e):
+                raise MalformedFrame("undecodable") from e
+            raise TransportRecvError(f"{self.url}: CAN receive failed ({e})") from e
         except (pycan.CanError, OSError) as e:
             raise TransportRecvError(f"{self.url}: CAN receive failed ({e})") from e
         if msg is None:

@@ -1,13 +1,19 @@
 from __future__ import annotations
 
+import inspect
 import os
+import socket
 from pathlib import Path
 
 import can
 import pytest
+from can.interfaces.udp_multicast import UdpMulticastBus
 
 from transports import TransportInitError, TransportRecvError, TransportSendError, open_transport
 from transports.can import FD_SIZES, CanTransport, fd_size
+
+#: the port python-can's udp_multicast bus uses when none is given (its ``port`` default)
+UDP_MULTICAST_PORT = inspect.signature(UdpMulticastBus).parameters["port"].default
 
 
 def test_fd_sizes() -> None:
@@ -76,3 +82,33 @@ def test_a_send_the_bus_refuses_is_a_send_error() -> None:
         assert isinstance(e.value.__cause__, can.CanError)
         with pytest.raises(TransportRecvError, match="CAN receive failed"):
             tx.recv(0)
+
+
+def test_a_non_msgpack_datagram_on_udp_multicast_is_counted_and_skipped() -> None:
+    """python-can's udp_multicast bus raises CanOperationError("could not unpack received
+    message") for any datagram that is not msgpack; that ended recv. It is now one malformed
+    frame, and the packet after it arrives."""
+    pytest.importorskip("msgpack", reason="python-can[multicast] extra is not installed")
+    group = "239.74.163.3"
+    url = f"can://udp_multicast/{group}?hop_limit=0&id=78"
+    try:
+        rx = open_transport(url, "recv")
+    except OSError as e:
+        pytest.skip(f"IPv4 multicast is not available here: {e}")
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)  # never leaves this host
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+    try:
+        with rx, open_transport(url, "send") as tx:
+            for garbage in (b"\xc1 not msgpack", b"\x93\x01\x02\x03", bytes(200)):
+                raw.sendto(garbage, (group, UDP_MULTICAST_PORT))
+            tx.send(b"after the garbage")
+            got = None
+            for _ in range(20):
+                got = rx.recv(0.5)
+                if got is not None:
+                    break
+            assert got == b"after the garbage"
+            assert rx.stats.malformed["undecodable"] == 3
+    finally:
+        raw.close()

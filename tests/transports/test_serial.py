@@ -287,6 +287,7 @@ def test_a_tcp_disconnect_on_socket_url_is_reconnected_with_backoff(tcp_line: _T
 def test_without_reconnect_a_tcp_disconnect_is_a_recv_error(tcp_line: _TcpLine) -> None:
     tcp_line.serve(frame(b"only packet"), hang_up=True)
     with open_transport(f"socket://127.0.0.1:{tcp_line.port}?reconnect=0", "recv") as rx:
+        assert isinstance(rx, SerialTransport) and not rx.reconnect
         rx.write_raw(b"\x00")
         assert rx.recv(5.0) == b"only packet"
         with pytest.raises(TransportRecvError, match="serial read failed"):
