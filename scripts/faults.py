@@ -46,6 +46,18 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def wait_ready(nodes: dict[Path, subprocess.Popen[bytes]], timeout: float = 30.0) -> None:
+    """Until every node has written its ready file (its link is open), at most ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while not all(f.exists() for f in nodes):
+        for f, proc in nodes.items():
+            if proc.poll() is not None:
+                sys.exit(f"{f.stem} exited ({proc.returncode}) before it was ready")
+        if time.monotonic() > deadline:
+            sys.exit(f"not ready within {timeout:g} s: {[f.stem for f in nodes if not f.exists()]}")
+        time.sleep(0.02)
+
+
 def main() -> int:
     preset = sys.argv[1] if len(sys.argv) > 1 else "interactive"
     tmp = Path(tempfile.mkdtemp())
@@ -66,6 +78,8 @@ def main() -> int:
             "--positions",
             str(tmp / "r.npz"),
             "--quiet",
+            "--ready-file",
+            str(tmp / "recv.ready"),
         ]
     )
     relay = subprocess.Popen(
@@ -80,9 +94,12 @@ def main() -> int:
             f"trace:{tmp / 'trace.txt'}",
             "--duration",
             "34",
+            "--ready-file",
+            str(tmp / "relay.ready"),
         ]
     )
-    time.sleep(2.0)
+    # the sender starts once both links are open, so the loss trace lines up with its packets
+    wait_ready({tmp / "recv.ready": rx, tmp / "relay.ready": relay})
     tx = subprocess.Popen(
         [
             *CLI,
@@ -147,7 +164,10 @@ def main() -> int:
         )
     )
     rs = [r for r in rss if r == r]
-    print(f"receiver RSS: start {rs[2]:.1f} MB, max {max(rs):.1f} MB, end {rs[-1]:.1f} MB")
+    # the baseline 4 s into the stream (samples every 0.5 s): the receiver has opened its take
+    # and loaded its kernels, and the outage has not begun
+    base = rs[8]
+    print(f"receiver RSS: start {base:.1f} MB, max {max(rs):.1f} MB, end {rs[-1]:.1f} MB")
     runs = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(int), [0]])))
     print(
         f"frames off by more than 1 mm: {int(bad.sum())} of {len(err)}, in runs "
@@ -160,7 +180,7 @@ def main() -> int:
     idx = d["frame_index"]
     outside = bad & ~((idx >= 180 / 1.07 - 30) & (idx <= 530 / 1.07 + 60)) & (idx < last_sent)
     print(f"frames off outside the outage and before the stream's end: {int(outside.sum())}")
-    ok = st["deadline_misses"] == 0 and max(rs) - rs[2] < 50 and not outside.any()
+    ok = st["deadline_misses"] == 0 and max(rs) - base < 50 and not outside.any()
     print("OK" if ok else "FAILED")
     os.system(f"rm -rf {tmp}")
     return 0 if ok else 1
