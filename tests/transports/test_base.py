@@ -44,9 +44,18 @@ def test_bad_urls_say_what_is_wrong(url: str, needle: str) -> None:
             "udp://127.0.0.1:5000?mtu=1400&reorder_ms=5",
             "unknown option 'reorder_ms'; accepted: mtu, ttl",
         ),
-        ("serial:///dev/null?baud=9600&parity=E", "unknown option 'parity'; accepted: baud, mtu"),
-        ("loop://?timeout=1", "unknown option 'timeout'; accepted: baud, mtu"),
-        ("socket://127.0.0.1:9?logging=debug", "unknown option 'logging'; accepted: baud, mtu"),
+        (
+            "serial:///dev/null?baud=9600&parity=E",
+            "unknown option 'parity'; accepted: baud, give_up_s, mtu, reconnect",
+        ),
+        (
+            "loop://?timeout=1",
+            "unknown option 'timeout'; accepted: baud, give_up_s, mtu, reconnect",
+        ),
+        (
+            "socket://127.0.0.1:9?logging=debug",
+            "unknown option 'logging'; accepted: baud, give_up_s, mtu, reconnect",
+        ),
         ("can://virtual/opt?hop_limit=0", "unknown option 'hop_limit'; accepted: bitrate, id"),
         (
             "can://udp_multicast/239.74.163.2?ttl=0",

@@ -19,6 +19,7 @@ from transports import (
     TransportRecvError,
     TransportSendError,
     TransportTimeout,
+    UrlError,
     open_transport,
 )
 from transports.errors import MalformedFrame
@@ -365,3 +366,15 @@ def test_a_pty_master_whose_slave_closed_is_a_recv_error() -> None:
             rx.recv(0.5)
     finally:
         rx.close()
+
+
+@pytest.mark.parametrize(
+    "query, needle",
+    [
+        ("reconnect=2", "reconnect must be 0 or 1"),
+        ("give_up_s=0", "give_up_s must be a positive number"),
+    ],
+)
+def test_bad_reconnect_options_are_url_errors(query: str, needle: str) -> None:
+    with pytest.raises(UrlError, match=needle):
+        open_transport(f"loop://?{query}", "recv")
