@@ -73,7 +73,7 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         help="the main job: every strategy over a lossy link, a table and a Figure-2-like picture",
         description="Stream built-in motions (or --clip) from a sender through a "
         "lossy link to a receiver inside one process, for every strategy, at the "
-        "paper's 74 %% loss / burst 35 and at 30 %% / burst 5. Prints a table and "
+        "paper's 74 % loss / burst 35 and at 30 % / burst 5. Prints a table and "
         "writes a pose strip like the paper's Figure 2.",
     )
     p.add_argument(

@@ -13,6 +13,7 @@ from typing import Any
 
 from codec.auth import Verifier, load_key
 from codec.stream import ReceiverStats, StreamReceiver
+from sim.synth import builtin_skeleton
 from transports import Transport, open_transport
 from transports.errors import TransportError
 
@@ -22,6 +23,9 @@ from .sinks import FileRecorder, check_writable
 # Longest the loop blocks on the link when no frame is due: the status line and the
 # --duration check run at least this often.
 IDLE_WAIT_S = 0.05
+# Reading what is already queued may make a due frame this share of the deadline budget
+# later (a frame counts as a miss only past the whole budget); it bounds the work per turn.
+CATCH_UP_SHARE = 0.5
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:
@@ -103,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
     recorder = FileRecorder(args.output, args.positions, limit=args.frames)
     if args.stats_json:
         check_writable(args.stats_json)
+    StreamReceiver.warm_up(builtin_skeleton())
     link = open_transport(args.link, "recv")
     write_ready_file(args.ready_file, args.link)
     rx = StreamReceiver(
@@ -114,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.monotonic()
     first_frame_at: float | None = None
     ended_by = "end"
+    catch_up_s = CATCH_UP_SHARE * args.deadline_ms / 1000
     with _Stop() as stop:
         try:
             while not recorder.full and stop.by is None:
@@ -121,15 +127,14 @@ def run(args: argparse.Namespace) -> int:
                 if args.duration is not None and now - start >= args.duration:
                     ended_by = "duration"
                     break
-                # playout first: whatever is due is played before another packet is read
-                frames = rx.poll(now)
+                nd = rx.next_deadline()
+                wait = IDLE_WAIT_S if nd is None else min(IDLE_WAIT_S, max(0.0, nd - now))
+                _read_until(link, rx, now + wait, catch_up_s)
+                frames = rx.poll(time.monotonic())
                 if frames and rx.take is not None:
                     recorder.add(frames, rx.take)
                     if first_frame_at is None:
                         first_frame_at = time.monotonic()
-                nd = rx.next_deadline()
-                wait = IDLE_WAIT_S if nd is None else min(IDLE_WAIT_S, max(0.0, nd - now))
-                _read_until(link, rx, time.monotonic() + wait)
                 if status.due():
                     status.show(status_text(rx.stats()))
         except KeyboardInterrupt:
@@ -163,14 +168,17 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_until(link: Transport, rx: StreamReceiver, until: float) -> None:
+def _read_until(link: Transport, rx: StreamReceiver, until: float, catch_up_s: float) -> None:
     """Hand packets to the receive session until ``until`` (the next frame's deadline, or
-    the idle wait), then return so the frame is played on time: under a flood the work per
-    turn is bounded and what is not read is left to the socket's buffer (and dropped by the
-    kernel when that is full), never paid for with a missed deadline."""
+    the idle wait), then what is already queued for at most ``catch_up_s`` more, and return so
+    the frame is played: data that arrived in time is never left unread behind its frame,
+    and under a flood the work per turn is bounded (what is not read stays in the socket's
+    buffer, and the kernel drops it when that is full) instead of a deadline being missed."""
     pkt = link.recv(max(0.0, until - time.monotonic()))
+    stop = max(until, time.monotonic()) + catch_up_s
     while pkt is not None:
         rx.handle(pkt, time.monotonic())
-        if time.monotonic() >= until:
+        now = time.monotonic()
+        if now >= stop:
             return
-        pkt = link.recv(0)
+        pkt = link.recv(max(0.0, until - now))

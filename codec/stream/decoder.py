@@ -43,11 +43,20 @@ WINDOW_BACK = 96
 # interpolated estimate (a right decode lands outside it with probability ~2e-9 per value).
 PLAUSIBLE_SIGMAS = 6.0
 # How far the playout clock may move earlier, in all, from where the session's first packet
-# put it: that packet's extra network delay over the least-delayed one (Wi-Fi jitter is tens
-# to a few hundred ms). A packet earlier than that claims a frame the sender cannot have
-# sent yet (a spoofed key time) and is refused before it touches any state; so spoofed key
-# times can shift the playout by this much once, never drag it along.
-MAX_EARLY_S = 0.5
+# put it: that packet's extra delay over the least-delayed one (network jitter, or the
+# receiver stalled while it was queued: a loaded machine, a collection). A packet earlier
+# than that claims a frame the sender cannot have sent yet (a spoofed key time) and is
+# refused before it touches any state; spoofed key times can shift the playout by this
+# much once, never drag it along.
+MAX_EARLY_S = 2.0
+# ...unless every packet for this long is "early" and none fits the clock: then the clock,
+# not the stream, is wrong (the first packet was stalled longer still), and it is re-anchored.
+# A spoofer cannot trigger this while the genuine stream flows (each genuine packet ends
+# the run).
+REANCHOR_S = 1.0
+# Overdue frames played at once after a stall (a suspended laptop, a clock set again): the
+# last this many seconds of them; older ones are skipped, not played as a burst of minutes.
+MAX_CATCH_UP_S = 1.0
 
 
 @dataclass
@@ -68,6 +77,8 @@ class OutputFrame:
 @dataclass
 class DecoderStats:
     fragments: int = 0
+    reanchored: int = 0  # times the playout clock was found wrong and set again
+    frames_skipped: int = 0  # overdue by more than MAX_CATCH_UP_S: never played
     duplicates: int = 0
     late: int = 0
     too_far: int = 0
@@ -133,6 +144,7 @@ class StreamDecoder:
         self._status = np.zeros((r, k), dtype=np.int8)
         self._anchor: float | None = None
         self._anchor0: float | None = None  # the first packet's anchor: bounds how far it moves
+        self._early_since: float | None = None  # arrival of the first of a run of early packets
         self._ref_frame: int | None = None
         # the first frame to output: given when the stream's start is known (a recording, the
         # simulator), else the start of the block of the first packet seen (a late join)
@@ -204,8 +216,14 @@ class StreamDecoder:
         c = self.config
         send_t = float(c.schedule.send_tick(t)) / c.fps
         if self._anchor0 is not None and send_t - (arrival - self._anchor0) > MAX_EARLY_S:
-            self.stats.rejected["key time ahead of the clock"] += 1
-            return False
+            if self._early_since is None:
+                self._early_since = arrival
+            if arrival - self._early_since < REANCHOR_S:
+                self.stats.rejected["key time ahead of the clock"] += 1
+                return False
+            self._anchor = self._anchor0 = None  # the clock was wrong: start it again here
+            self.stats.reanchored += 1
+        self._early_since = None
         if self.next_out is not None and self._outside_window(t):
             return True
         # clock anchor: the least-delayed packet defines the offset to the sender's schedule
@@ -279,8 +297,17 @@ class StreamDecoder:
         return self._anchor + (t + self.config.latency_frames) / self.config.fps + self.margin_s
 
     def pop(self, now: float) -> list[OutputFrame]:
-        """Every frame whose deadline has passed, in order."""
-        out = []
+        """Every frame whose deadline has passed, in order; after a stall (or a clock set
+        again) only the last MAX_CATCH_UP_S of them, the rest counted as skipped."""
+        out: list[OutputFrame] = []
+        if self.next_out is None or self._anchor is None:
+            return out
+        c = self.config
+        latest = int(np.floor((now - self._anchor - self.margin_s) * c.fps)) - c.latency_frames
+        oldest = latest - int(MAX_CATCH_UP_S * c.fps)
+        if self.next_out < oldest:
+            self.stats.frames_skipped += oldest - self.next_out
+            self.next_out = oldest
         while self.next_out is not None:
             dl = self.deadline(self.next_out)
             if dl is None or dl > now:

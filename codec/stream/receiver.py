@@ -26,8 +26,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..errors import AuthError, FragmentError
+from ..skeleton import Skeleton
 from ..wire import ConfigSegment, Packet, PacketType, extend_seq
-from .config import StreamConfig
+from .config import StreamConfig, preset
 from .decoder import DecoderStats, OutputFrame, StreamDecoder
 from .keys import JointStatus
 
@@ -113,6 +114,8 @@ class ReceiverStats:
     keys_received_share: float = 0.0
     keys_recovered_share: float = 0.0
     fragments_late: int = 0  # of the current take
+    fragments_too_far: int = 0  # of the current take: beyond the decoder's ring
+    rejected_reasons: dict[str, int] = field(default_factory=dict)  # of the current take
     takes: list[TakeStats] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
@@ -211,6 +214,14 @@ class StreamReceiver:
         self._n_times = 0
         self._key_counts = np.zeros(3, dtype=np.int64)  # keys output, received, recovered
         self._stats = ReceiverStats()
+
+    @staticmethod
+    def warm_up(skeleton: Skeleton) -> None:
+        """Compile (or load from numba's cache) every kernel of the receive path before the
+        first packet, for both quantiser kinds and both representations: otherwise the first
+        config stalls the loop for the loading (~0.6 s) while its session's packets queue."""
+        for name in ("paper", "default", "simple"):
+            StreamDecoder(preset(name, skeleton))
 
     # -- read-only views ----------------------------------------------------------------------
     @property
@@ -410,6 +421,8 @@ class StreamReceiver:
         dec = self._decoder
         if dec is not None:
             out.fragments_late = dec.stats.late
+            out.fragments_too_far = dec.stats.too_far
+            out.rejected_reasons = dict(dec.stats.rejected)
         if self._verifier is not None:
             out.packets_forged = self._verifier.forged
             out.packets_replayed = self._verifier.replayed

@@ -64,7 +64,7 @@ def _no_spoof(t: int, cfg: StreamConfig) -> list[int]:
     return []
 
 
-@pytest.mark.parametrize("ahead", [32_000, 3_000, 200, 60])
+@pytest.mark.parametrize("ahead", [32_000, 3_000, 200])
 def test_a_key_time_far_ahead_does_not_move_the_playout_clock(ahead: int) -> None:
     clean, most_clean, _ = _run("interactive", _no_spoof, ZERO)
     out, most, rx = _run("interactive", lambda t, c: [t + ahead], ZERO)
