@@ -15,6 +15,8 @@ import sys
 import time
 from typing import Any
 
+from .common import positive
+
 
 def add_command(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -29,6 +31,27 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         help="which benchmark",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--clip",
+        metavar="PATH",
+        help="decode: the motion to stream (looped to 40 s; default builtin:flip)",
+    )
+    p.add_argument(
+        "--fps", type=positive(), default=30.0, help="decode: stream frame rate (default 30)"
+    )
+    p.add_argument(
+        "--preset",
+        action="append",
+        metavar="NAME",
+        help="decode: a preset to time (repeatable; default every preset and `limits`, the "
+        "costliest config the receiver accepts from a peer)",
+    )
+    p.add_argument(
+        "--performers",
+        type=positive(int),
+        default=1,
+        help="decode: sessions decoded side by side in one process (default 1)",
+    )
     p.add_argument(
         "--blocks",
         type=int,
@@ -64,20 +87,21 @@ def run(args: argparse.Namespace) -> int:
     if args.what == "decode":
         from .bench_decode import run_decode_bench
 
-        res = run_decode_bench()
+        res = run_decode_bench(args.clip, args.fps, args.preset, args.performers)
         if args.json:
             print(json.dumps(res))
             return 0
+        print(res["clip"])
         print(
-            f"{'preset':12} {'frames':>6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
-            f"{'recovered':>9}"
+            f"{'preset':12} {'keys':>4} {'fps':>5} {'perf':>4} {'frames':>6} {'p50 ms':>8} "
+            f"{'p99 ms':>8} {'max ms':>8} {'deadline':>8} {'recovered':>9}"
         )
         dcases: list[dict[str, Any]] = res["cases"]  # type: ignore[assignment]
         for c in dcases:
             print(
-                f"{c['preset']:12} {c['frames_timed']:>6} {c['frame_ms_p50']:>8.3f} "
-                f"{c['frame_ms_p99']:>8.3f} {c['frame_ms_max']:>8.3f} "
-                f"{c['recovered_share']:>9.1%}"
+                f"{c['preset']:12} {c['keys_per_frame']:>4} {c['fps']:>5g} {c['performers']:>4} "
+                f"{c['frames_timed']:>6} {c['frame_ms_p50']:>8.3f} {c['frame_ms_p99']:>8.3f} "
+                f"{c['frame_ms_max']:>8.3f} {c['deadline_ms']:>8.2f} {c['recovered_share']:>9.1%}"
             )
         return 0
     if args.what == "transports":

@@ -154,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
     # what the recording holds (--frames may stop it before the session's last frame)
     out["frames"] = recorder.n_frames
     out["malformed_reasons"] = dict(link.stats.malformed)
+    out["link"] = link.stats.as_dict()  # packets, bytes, disconnects and reconnects
     out["started_at"] = start  # time.monotonic() values: comparable across processes
     out["first_frame_s"] = None if first_frame_at is None else first_frame_at - start
     out["ended_by"] = ended_by

@@ -79,6 +79,7 @@ class DecoderStats:
     fragments: int = 0
     reanchored: int = 0  # times the playout clock was found wrong and set again
     frames_skipped: int = 0  # overdue by more than MAX_CATCH_UP_S: never played
+    keys_over_budget: int = 0  # lost keys with redundancy left to interpolation (budget)
     duplicates: int = 0
     late: int = 0
     too_far: int = 0
@@ -94,6 +95,29 @@ class DecoderStats:
     @property
     def packets_rejected(self) -> int:
         return sum(self.rejected.values())
+
+
+# Time to syndrome-decode one lost key on the reference machine (2-core x86-64, numba),
+# measured with the worst-frame pattern: its bit LLRs, then one BP (+ OSD) block per offset.
+# LLRs: 31 us for float32 keys, ~10 us per 16 bits a value for fixed point; a block of
+# k = 96: 9 us at column weight <= 3, 32 us at 4 (MAX_COLUMN_WEIGHT).
+LLR_US_FLOAT32 = 31.0
+LLR_US_PER_FIXED_BIT = 10.0 / 16
+BLOCK_US = {1: 9.0, 2: 9.0, 3: 9.0, 4: 32.0}
+# Share of a frame period the syndrome decoding of one frame may take, so that with the
+# interpolation, the IK and the I/O a frame stays within its deadline even when a config
+# asks for the most keys at the highest rate the limits allow (bench decode's `limits`).
+DECODE_SHARE = 0.4
+
+
+def recover_budget(config: StreamConfig) -> int:
+    """How many lost keys of one frame are syndrome-decoded at most (the rest, in key
+    order, are interpolated): DECODE_SHARE of the frame period over the modelled cost per
+    key. Deterministic: it depends on the config only, never on the machine's load."""
+    q = config.quantizer
+    llr = LLR_US_FLOAT32 if q.kind == "float32" else LLR_US_PER_FIXED_BIT * q.bits
+    per_key = llr + len(config.offsets) * BLOCK_US[min(config.column_weight, 4)]
+    return max(1, int(DECODE_SHARE * 1e6 / config.fps / per_key))
 
 
 def _reason(err: Exception) -> str:
@@ -156,6 +180,7 @@ class StreamDecoder:
         self._floor = np.where(self._wrap, 0.05, q.step if q.kind == "fixed" else 1e-4)
         self._plan = c.layout.plan()
         self._key_joint = np.array(c.layout.joints)
+        self.recover_budget = recover_budget(c)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -400,6 +425,11 @@ class StreamDecoder:
         if not usable.any():
             return
         cand = lost[usable]
+        if c.strategy == "ildpc" and len(cand) > self.recover_budget:
+            # a frame's decoding is bounded whatever the config asks: the keys past the
+            # budget (in key order: root and trunk first) are interpolated instead
+            self.stats.keys_over_budget += len(cand) - self.recover_budget
+            cand = cand[: self.recover_budget]
         if c.strategy == "duplicate":
             for i in range(len(c.offsets)):
                 rows = cand[self._red_have[slot, i, cand] & ~self._have[slot, cand]]

@@ -20,15 +20,17 @@ from ..wire import MAX_REDUNDANCY_OFFSETS, PACKET_OVERHEAD
 # no key, so 512 joints leave room while keeping per-joint work small.
 MAX_JOINTS = 512
 MAX_NAME_CHARS = 64  # joint and preset names (BVH and FBX names are far shorter)
-# Frame rates: capture systems run at up to 240-360 fps; a deadline under 2 ms is no
-# longer a real-time render target.
-MIN_FPS, MAX_FPS = 1.0, 480.0
+# Frame rates: capture systems stream at 60 to 240 fps; at 240 fps the largest skeleton's
+# fixed cost per frame (parse, interpolation, IK of 255 keys: ~1 ms here) still leaves most
+# of the 4.2 ms deadline (at 480 fps its p99 was past the 2.1 ms deadline).
+MIN_FPS, MAX_FPS = 1.0, 240.0
 # Interleaving window D_I in frames: the broadcast class allows <= 10 s of added delay,
 # i.e. 2 D_I + D_L <= 10 s; 600 frames is 5 s at 120 fps. The decoder's rings grow with it.
 MAX_WINDOW = 600
-# Ones per column of the sparse parity matrix: regular LDPC codes use 3 to 6; the BP cost per
-# iteration grows with it (the decoder's time per key is ~ column weight x k).
-MAX_COLUMN_WEIGHT = 8
+# Ones per column of the sparse parity matrix: short regular LDPC codes use 3 or 4; the cost
+# per block grows steeply past that (k = m = 96: 9 us at 3, 32 us at 4, 79 us at 8), and
+# the decoder's per-frame budget (codec.stream.decoder.recover_budget) models up to 4.
+MAX_COLUMN_WEIGHT = 4
 # Seeds are numpy SeedSequence entropy: non-negative, and 32 bits is plenty.
 MAX_SEED = 2**32 - 1
 # Packets: at least a header, a CRC and one small fragment; at most a UDP datagram.

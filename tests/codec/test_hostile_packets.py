@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from codec.stream import OutputFrame, StreamConfig, StreamEncoder, StreamReceiver, preset
-from codec.stream.decoder import MAX_EARLY_S
+from codec.stream.decoder import MAX_EARLY_S, recover_budget
 from codec.stream.encoder import pack_values
 from codec.stream.receiver import MAX_ASSEMBLY_BYTES, SESSION_IDLE_S
 from codec.wire import ConfigSegment, Fragments, Packet, PacketHeader, PacketType
@@ -140,3 +140,17 @@ def test_config_assembly_is_bounded_in_bytes() -> None:
     held = sum(len(d) for parts in rx._assembler._parts.values() for d in parts.values())
     assert 0 < held <= MAX_ASSEMBLY_BYTES
     assert rx.stats().packets_malformed == 0
+
+
+def test_the_costliest_config_a_peer_may_send_is_decoded_within_a_bounded_budget() -> None:
+    """255 keys of float32 with two 96-bit syndromes at column weight 4, at 120 fps: each
+    frame syndrome-decodes at most recover_budget keys, the rest are interpolated."""
+    from node.bench_decode import limits_case, time_worst_frames
+
+    motion, cfg = limits_case(120.0, 3.0)
+    budget = recover_budget(cfg)
+    assert 0 < budget < cfg.n_keys
+    res = time_worst_frames(motion, cfg, every=6)
+    assert res["frames_timed"] > 0 and res["all_keys_lost"]
+    # what came back is at most the budget per timed frame
+    assert 0 < res["recovered_share"] <= budget / cfg.n_keys + 1e-9

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -66,3 +67,18 @@ def test_bench_decode_times_frames_that_lost_every_key() -> None:
     share = {c["preset"]: c["recovered_share"] for c in cases}
     assert min(share["paper"], share["duplicate"], share["default"]) > 0, share
     assert share["simple"] == 0, share
+
+
+def test_bench_decode_on_a_clip_at_any_rate_with_several_performers(data_dir: Path) -> None:
+    from node import bench_decode
+
+    clip = str(data_dir / "85_14-neo.bvh")
+    res = bench_decode.run_decode_bench(clip, 60.0, ["interactive", "limits"], 2, seconds=8.0)
+    assert "85_14-neo.bvh" in str(res["clip"])
+    cases = res["cases"]
+    assert isinstance(cases, list) and [c["preset"] for c in cases] == ["interactive", "limits"]
+    for c in cases:
+        assert c["fps"] == 60.0 and c["performers"] == 2 and c["frames_timed"] > 0
+        assert c["deadline_ms"] == pytest.approx(1000 / 60)
+        assert c["all_keys_lost"] and c["recovered_share"] > 0
+    assert cases[1]["keys_per_frame"] == 255  # the most keys a stream carries
