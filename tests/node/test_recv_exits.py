@@ -78,3 +78,71 @@ def test_an_unwritable_output_is_an_error_before_listening(tmp_path: Path, flag:
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot write" in lines[0] and str(bad) in lines[0], r.stderr
     assert not ready.exists()  # it never listened
+
+
+def test_a_link_that_dies_mid_stream_ends_the_take_with_its_outputs(
+    nodes: Nodes, tmp_path: Path
+) -> None:
+    """socket:// to a TCP relay that hangs up on the receiver: with reconnect off the link
+    fails at once, and recv writes what it has and exits 0 (it used to lose everything)."""
+    import socket
+    import threading
+
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    conns: list[socket.socket] = []
+    hang_up = threading.Event()
+
+    def relay() -> None:
+        server.settimeout(30)
+        rx_conn, _ = server.accept()  # the receiver connects first (the test waits for it)
+        tx_conn, _ = server.accept()
+        conns.extend([rx_conn, tx_conn])
+        tx_conn.settimeout(0.2)
+        while not hang_up.is_set():
+            try:
+                data = tx_conn.recv(65536)
+            except TimeoutError:
+                continue
+            if not data:
+                break
+            rx_conn.sendall(data)
+        rx_conn.close()
+
+    th = threading.Thread(target=relay, daemon=True)
+    th.start()
+    npz, stats = tmp_path / "p.npz", tmp_path / "s.json"
+    rx = nodes.start(
+        "recv",
+        "--link",
+        f"socket://127.0.0.1:{port}?reconnect=0",
+        "--positions",
+        str(npz),
+        "--stats-json",
+        str(stats),
+        ready=True,
+        tty=True,
+    )
+    rx.wait_ready()
+    nodes.start(
+        "send",
+        "builtin:walk",
+        "--link",
+        f"socket://127.0.0.1:{port}",
+        "--preset",
+        "radio",
+        "--loop",
+        "--quiet",
+    )
+    rx.wait_status(frames=30)
+    hang_up.set()
+    text = rx.finish(60)
+    th.join(10)
+    for c in conns:
+        c.close()
+    server.close()
+    st = json.loads(stats.read_text())
+    assert st["ended_by"].startswith("link failed"), st["ended_by"]
+    assert "link failed" in text and "Traceback" not in text
+    d = np.load(npz)
+    assert len(d["positions"]) == st["frames"] >= 30
