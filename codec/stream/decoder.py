@@ -249,7 +249,8 @@ class StreamDecoder:
             self._anchor = self._anchor0 = None  # the clock was wrong: start it again here
             self.stats.reanchored += 1
         self._early_since = None
-        if self.next_out is not None and self._outside_window(t):
+        anchored = self._anchor is not None
+        if anchored and self.next_out is not None and self._outside_window(t):
             return True
         # clock anchor: the least-delayed packet defines the offset to the sender's schedule
         off = arrival - send_t
@@ -266,8 +267,8 @@ class StreamDecoder:
                 np.ceil((arrival - self._anchor - self.margin_s) * c.fps - c.latency_frames)
             )
             self.next_out = max(0, t - t % c.schedule.window, first_due)
-            if self._outside_window(t):
-                return True
+        if not anchored and self._outside_window(t):  # the first packet: checked once placed
+            return True
         vals = unpack_values(self.config, key_ids, frags.values)
         if not np.isfinite(vals).all():
             # float32 keys can carry NaN or Inf: never let them reach the curves or the IK
@@ -323,14 +324,15 @@ class StreamDecoder:
 
     def pop(self, now: float) -> list[OutputFrame]:
         """Every frame whose deadline has passed, in order; after a stall (or a clock set
-        again) only the last MAX_CATCH_UP_S of them, the rest counted as skipped."""
+        again) only the last MAX_CATCH_UP_S of them, the rest counted as skipped. (Before the
+        first frame, all of them: a known start frame means the whole recording is wanted.)"""
         out: list[OutputFrame] = []
         if self.next_out is None or self._anchor is None:
             return out
         c = self.config
         latest = int(np.floor((now - self._anchor - self.margin_s) * c.fps)) - c.latency_frames
         oldest = latest - int(MAX_CATCH_UP_S * c.fps)
-        if self.next_out < oldest:
+        if self.stats.frames and self.next_out < oldest:  # a stall: not the stream's start
             self.stats.frames_skipped += oldest - self.next_out
             self.next_out = oldest
         while self.next_out is not None:

@@ -10,7 +10,7 @@ from codec.skeleton import positions
 from codec.stream import JointStatus, preset
 from codec.stream.receiver import SESSION_IDLE_S
 from node.sources import load_motion
-from sim.channel import NoLoss, parse_loss
+from sim.channel import NoLoss, TraceReplay, parse_loss
 from sim.experiment import evaluate, simulate_stream
 
 WALK = load_motion("builtin:walk", fps=30)  # 10 s
@@ -89,3 +89,19 @@ def test_lossy_carousel_decodes_as_well_as_a_config_known_in_advance(name: str) 
     assert run.stats.sessions == 1
     assert carousel.frames >= known.frames - 2 * cfg.window - cfg.lead
     assert carousel.mpjpe_mm < 1.5 * known.mpjpe_mm + 1.0
+
+
+@pytest.mark.parametrize("name", ["simple", "interactive", "default"])
+def test_a_stream_whose_first_seconds_are_lost_still_plays_from_its_first_frame(
+    name: str,
+) -> None:
+    """Every packet of the first 4 s is lost (more than the decoder's ring holds): the first
+    packet that arrives sets the clock, and the stream plays, from frame 0, received whole
+    after that (the outage is held, not skipped)."""
+    cfg = preset(name, WALK.skeleton)
+    lost = np.zeros(100_000, dtype=bool)
+    lost[: 4 * 30 * cfg.packets_per_frame] = True
+    run = simulate_stream(WALK, cfg, TraceReplay(lost))
+    assert list(run.frame_index) == list(range(WALK.n_frames))
+    after = run.frame_index >= 4 * 30 + 2 * cfg.window + cfg.lead + 1
+    assert (run.key_status[after] == JointStatus.RECEIVED).all()
