@@ -14,6 +14,7 @@ from codec.skeleton import positions
 from node.motion_tools import write_positions_npz
 from node.sources import find_asf, load_motion
 from tests.conftest import CLIP_FRAMES, DATA, needs_data
+from tests.motion_files import TINY_ASF
 
 bvh_pkg = pytest.importorskip("bvh", reason="the independent reader 'bvh' (test extra) is missing")
 if TYPE_CHECKING:
@@ -220,31 +221,6 @@ def test_empty_and_missing_files(tmp_path: Path) -> None:
         read_bvh(_write(tmp_path, "  \n"))
     with pytest.raises(MotionFormatError, match="file not found"):
         read_bvh(tmp_path / "nope.bvh")
-
-
-TINY_ASF = """:version 1.10
-:units
-  length 0.45
-  angle deg
-:root
-   order TX TY TZ RX RY RZ
-   axis XYZ
-   position 0 0 0
-   orientation 0 0 0
-:bonedata
-  begin
-     id 1
-     name lfemur
-     direction 0 -1 0
-     length 10
-     axis 0 0 20 XYZ
-     dof rx ry rz
-  end
-:hierarchy
-  begin
-    root lfemur
-  end
-"""
 
 
 def test_amc_errors_name_the_line(tmp_path: Path) -> None:

@@ -12,6 +12,7 @@ import pytest
 
 from node.cli import main
 from tests.conftest import CLIP_FRAMES, DATA, needs_data
+from tests.motion_files import TINY_ASF
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -68,29 +69,6 @@ def _bvh(frame_time: str = "0.0333333", offset: str = "0 0 0", depth: int = 1) -
     return "\n".join([*head, "MOTION", "Frames: 2", f"Frame Time: {frame_time}", values, values])
 
 
-_ASF = """:version 1.10
-:units
-  length 0.45
-  angle deg
-:root
-   order TX TY TZ RX RY RZ
-   axis XYZ
-   position 0 0 0
-   orientation 0 0 0
-:bonedata
-  begin
-     id 1
-     name lfemur
-     direction 0 -1 0
-     length 10
-     axis 0 0 20 XYZ
-     dof rx ry rz
-  end
-:hierarchy
-  begin
-    root lfemur
-  end
-"""
 _AMC = ":FULLY-SPECIFIED\n:DEGREES\n1\nroot 0 0 0 0 0 0\nlfemur 10 0 0\n"
 
 # name: (file name, its text, extra convert arguments, line the message names, what it says)
@@ -103,42 +81,42 @@ CRAFTED = {
     "bvh frame time nan": ("ftnan.bvh", _bvh("nan"), [], 13, "finite number in Frame Time"),
     "asf root axis QQQ": (
         "01.asf",
-        _ASF.replace("   axis XYZ", "   axis QQQ"),
+        TINY_ASF.replace("   axis XYZ", "   axis QQQ"),
         [],
         7,
         "axis order of X, Y and Z",
     ),
     "asf bone axis XY": (
         "01.asf",
-        _ASF.replace("axis 0 0 20 XYZ", "axis 0 0 20 XY"),
+        TINY_ASF.replace("axis 0 0 20 XYZ", "axis 0 0 20 XY"),
         [],
         16,
         "axis order of X, Y and Z",
     ),
     "asf length nan": (
         "01.asf",
-        _ASF.replace("length 10", "length nan"),
+        TINY_ASF.replace("length 10", "length nan"),
         [],
         15,
         "finite number in length",
     ),
     "asf length missing": (
         "01.asf",
-        _ASF.replace("length 10", "length"),
+        TINY_ASF.replace("length 10", "length"),
         [],
         15,
         "expected 1 value after 'length'",
     ),
     "asf position of two values": (
         "01.asf",
-        _ASF.replace("position 0 0 0", "position 0 0"),
+        TINY_ASF.replace("position 0 0 0", "position 0 0"),
         [],
         8,
         "expected 3 values after 'position'",
     ),
     "asf units length inf": (
         "01.asf",
-        _ASF.replace("length 0.45", "length inf"),
+        TINY_ASF.replace("length 0.45", "length inf"),
         [],
         3,
         "finite number in units length",

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from codec.formats import read_bvh
-from tests.node._procs import CLI, Nodes, free_udp_port
+from tests.node._procs import CLI, Node, Nodes, free_udp_port
 
 
 @pytest.fixture
@@ -23,27 +23,33 @@ def nodes(tmp_path: Path) -> Iterator[Nodes]:
     started.close()
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT], ids=str)
-def test_a_signal_writes_everything_received(
-    nodes: Nodes, tmp_path: Path, sig: signal.Signals
-) -> None:
-    port = free_udp_port()
-    out, npz, stats = tmp_path / "o.bvh", tmp_path / "p.npz", tmp_path / "s.json"
+def _recording(nodes: Nodes, link: str, *extra: str) -> Node:
+    """recv on ``link`` writing p.npz and s.json (and ``extra``) with its live status line,
+    returned once it listens."""
+    tmp = nodes.tmp_path
     rx = nodes.start(
         "recv",
         "--link",
-        f"udp://127.0.0.1:{port}",
-        "-o",
-        str(out),
+        link,
         "--positions",
-        str(npz),
+        str(tmp / "p.npz"),
         "--stats-json",
-        str(stats),
+        str(tmp / "s.json"),
+        *extra,
         ready=True,
         tty=True,
     )
     rx.wait_ready()
-    link = f"udp://127.0.0.1:{port}"
+    return rx
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT], ids=str)
+def test_a_signal_writes_everything_received(
+    nodes: Nodes, tmp_path: Path, sig: signal.Signals
+) -> None:
+    link = f"udp://127.0.0.1:{free_udp_port()}"
+    out, npz, stats = tmp_path / "o.bvh", tmp_path / "p.npz", tmp_path / "s.json"
+    rx = _recording(nodes, link, "-o", str(out))
     tx = nodes.start("send", "builtin:walk", "--link", link, "--preset", "interactive", "--quiet")
     rx.wait_status(frames=40)
     rx.proc.send_signal(sig)
@@ -112,18 +118,7 @@ def test_a_link_that_dies_mid_stream_ends_the_take_with_its_outputs(
     th = threading.Thread(target=relay, daemon=True)
     th.start()
     npz, stats = tmp_path / "p.npz", tmp_path / "s.json"
-    rx = nodes.start(
-        "recv",
-        "--link",
-        f"socket://127.0.0.1:{port}?reconnect=0",
-        "--positions",
-        str(npz),
-        "--stats-json",
-        str(stats),
-        ready=True,
-        tty=True,
-    )
-    rx.wait_ready()
+    rx = _recording(nodes, f"socket://127.0.0.1:{port}?reconnect=0")
     nodes.start(
         "send",
         "builtin:walk",
