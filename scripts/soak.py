@@ -1,7 +1,10 @@
 #!/usr/bin/env python3
 """Soak (not part of the test suite): an hour of stream at 30 fps in virtual time through the
-full codec (encoder -> Gilbert-Elliott 74 % / 35 -> decoder -> IK), checking that memory
-stays flat, no output is NaN and the frame count is exact. Prints RSS as it goes.
+render node's whole path: encoder with its config carousel -> Gilbert-Elliott 74 % / 35 ->
+receive session (StreamReceiver) -> the recv node's file sinks (BVH and npz written to disk
+as frames come). Checks that memory stays flat (within 20 MB of its value after the first
+minute), that no output is NaN, that the frame count is exact, and that the files written
+read back with every frame. Prints RSS as it goes.
 
 Usage: python scripts/soak.py [MINUTES] [PRESET]   (default 60 minutes, preset default)
 """
@@ -10,14 +13,20 @@ from __future__ import annotations
 
 import resource
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
+from codec.formats import read_bvh
 from codec.skeleton import resample
-from codec.stream import StreamDecoder, StreamEncoder, preset
+from codec.stream import OutputFrame, StreamEncoder, StreamReceiver, preset
+from node.sinks import FileRecorder
 from sim.channel import parse_loss
 from sim.synth import builtin_motion
+
+FLAT_MB = 20.0
 
 
 def rss_mb() -> float:
@@ -35,27 +44,43 @@ def main() -> int:
     cfg = preset(name, clip.skeleton)
     keys = cfg.layout.keys_from_motion(clip)
     n = int(minutes * 60 * cfg.fps)
+    every = int(0.5 * cfg.fps)  # the sender node's carousel
     enc = StreamEncoder(cfg, session_id=3)
-    dec = StreamDecoder(cfg, margin_s=0.0, start_frame=0)
+    rx = StreamReceiver(margin_s=0.0, start_frame=0)
+    out_dir = Path(tempfile.mkdtemp(prefix="soak-"))
+    rec = FileRecorder(str(out_dir / "soak.bvh"), str(out_dir / "soak.npz"))
     loss = parse_loss("ge:0.74,35", 1)
-    out = 0
+    expect = 0
     bad = 0
     t0 = time.perf_counter()
-    start_rss = None
+    start_rss: float | None = None
+    peak = 0.0
+
+    def take(frames: list[OutputFrame]) -> int:
+        nonlocal expect, bad
+        for f in frames:
+            if f.index != expect:
+                raise SystemExit(f"frame {f.index} out of order (expected {expect})")
+            bad += int(not np.isfinite(f.positions).all())
+            expect += 1
+        if frames and rx.take is not None:
+            rec.add(frames, rx.take)
+        return len(frames)
+
     for t in range(n):
         now = t / cfg.fps
-        for p in enc.push(keys[t % clip.n_frames]):
+        packets = (enc.config_packets() if t % every == 0 else []) + enc.push(
+            keys[t % clip.n_frames]
+        )
+        for p in packets:
             if not loss.lost():
-                dec.push(p, now)
-        for f in dec.pop(now):
-            if f.index != out:
-                print(f"frame {f.index} out of order (expected {out})")
-                return 1
-            bad += int(not np.isfinite(f.positions).all())
-            out += 1
+                rx.handle(p, now)
+        take(rx.poll(now))
         if t == 30 * 60:  # after one minute: the buffers are warm
             start_rss = rss_mb()
             print(f"after 1 min: RSS {start_rss:.1f} MB", flush=True)
+        if t % (30 * 60) == 0:
+            peak = max(peak, rss_mb())
         if t % (30 * 600) == 0 and t:
             print(
                 f"{t / 1800:5.0f} min of stream, {time.perf_counter() - t0:6.1f} s, "
@@ -65,16 +90,28 @@ def main() -> int:
     for i, tick in enumerate(enc.flush_ticks()):
         for p in tick:
             if not loss.lost():
-                dec.push(p, (n + i) / cfg.fps)
-    for f in dec.flush(n):
-        bad += int(not np.isfinite(f.positions).all())
-        out += 1
+                rx.handle(p, (n + i) / cfg.fps)
+        take(rx.poll((n + i) / cfg.fps))
+    take(rx.finish(n))
     end_rss = rss_mb()
+    written = rec.close()
+    back = read_bvh(out_dir / "soak.bvh")
+    npz_frames = len(np.load(out_dir / "soak.npz")["frame_index"])
+    st = rx.stats()
     print(
         f"{minutes:g} min of stream ({n} frames) in {time.perf_counter() - t0:.1f} s: "
-        f"{out} frames out, {bad} with NaN, RSS {start_rss} -> {end_rss:.1f} MB"
+        f"{expect} frames out, {bad} with NaN, RSS after 1 min {start_rss} MB, peak "
+        f"{peak:.1f}, end {end_rss:.1f} MB; wrote {', '.join(written)} ({back.n_frames} BVH "
+        f"frames, {npz_frames} npz rows); {st.keys_recovered_share:.1%} of keys recovered"
     )
-    ok = out == n and bad == 0 and start_rss is not None and end_rss < start_rss + 20
+    ok = (
+        expect == n
+        and bad == 0
+        and back.n_frames == npz_frames == n
+        and start_rss is not None
+        and max(peak, end_rss) < start_rss + FLAT_MB
+    )
+    print("OK" if ok else "FAILED")
     return 0 if ok else 1
 
 
