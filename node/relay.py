@@ -9,6 +9,7 @@ import time
 
 from sim.channel import ChannelSpecError, Impairments, LinkModel, parse_loss
 from transports import UrlError, open_transport
+from transports.errors import TransportError
 
 from .common import add_ready_file_arg, positive, probability, write_ready_file
 
@@ -35,6 +36,12 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--reorder", type=probability, default=0.0, help="share held back")
     p.add_argument("--duplicate", type=probability, default=0.0, help="share sent twice")
     p.add_argument("--corrupt", type=probability, default=0.0, help="share with a byte changed")
+    p.add_argument(
+        "--tap",
+        metavar="URL",
+        help="also send a copy of every packet forwarded (after the link model) to URL, "
+        "e.g. to watch or record what the far end got",
+    )
     p.add_argument("--duration", type=positive(), metavar="S", help="stop after S seconds")
     add_ready_file_arg(p)
     p.set_defaults(func=run)
@@ -53,10 +60,12 @@ def run(args: argparse.Namespace) -> int:
         raise UrlError(str(e)) from None
     src = open_transport(args.listen, "recv")
     dst = open_transport(args.forward, "send")
+    tap = open_transport(args.tap, "send") if args.tap else None
     # both ends are open: packets arriving from now on are queued by the listening link
     write_ready_file(args.ready_file, args.listen)
     queue: list[tuple[float, int, bytes]] = []
     n = 0
+    tap_failed = 0
     start = time.monotonic()
     try:
         while args.duration is None or time.monotonic() - start < args.duration:
@@ -71,14 +80,23 @@ def run(args: argparse.Namespace) -> int:
                 data = heapq.heappop(queue)[2]
                 if len(data) <= dst.max_packet_size:
                     dst.send(data)
+                if tap is not None and len(data) <= tap.max_packet_size:
+                    try:
+                        tap.send(data)
+                    except TransportError:
+                        tap_failed += 1  # nobody listening: the tap never stops the relay
     except KeyboardInterrupt:
         pass
     finally:
         src.close()
         dst.close()
+        if tap is not None:
+            tap.close()
     print(
         f"relay: {src.stats.packets_received} in, {link.dropped} dropped, "
-        f"{dst.stats.packets_sent} out",
+        f"{dst.stats.packets_sent} out"
+        + (f", {tap.stats.packets_sent} tapped" if tap is not None else "")
+        + (f" ({tap_failed} tap sends failed)" if tap_failed else ""),
         file=sys.stderr,
     )
     return 0
