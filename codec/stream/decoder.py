@@ -49,10 +49,11 @@ PLAUSIBLE_SIGMAS = 6.0
 # refused before it touches any state; spoofed key times can shift the playout by this
 # much once, never drag it along.
 MAX_EARLY_S = 2.0
-# ...unless every packet for this long is "early" and none fits the clock: then the clock,
-# not the stream, is wrong (the first packet was stalled longer still), and it is re-anchored.
-# A spoofer cannot trigger this while the genuine stream flows (each genuine packet ends
-# the run).
+# ...unless no packet for this long fits the clock and the playout point (all early, or all
+# far behind or ahead of the ring): then they, not the stream, are wrong (the first packet
+# was stalled longer still, or a spoof set them before the genuine stream began), and both
+# are set again. A spoofer cannot trigger this while the genuine stream flows (each genuine
+# packet ends the run).
 REANCHOR_S = 1.0
 # Overdue frames played at once after a stall (a suspended laptop, a clock set again): the
 # last this many seconds of them; older ones are skipped, not played as a burst of minutes.
@@ -168,7 +169,7 @@ class StreamDecoder:
         self._status = np.zeros((r, k), dtype=np.int8)
         self._anchor: float | None = None
         self._anchor0: float | None = None  # the first packet's anchor: bounds how far it moves
-        self._early_since: float | None = None  # arrival of the first of a run of early packets
+        self._misfit_since: float | None = None  # arrival of the first of a run of misfits
         self._ref_frame: int | None = None
         # the first frame to output: given when the stream's start is known (a recording, the
         # simulator), else the start of the block of the first packet seen (a late join)
@@ -231,34 +232,42 @@ class StreamDecoder:
             self.stats.rejected[_reason(e)] += 1
             return False
         key_ids = frags.key_ids
+        vals = unpack_values(self.config, key_ids, frags.values)
+        if not np.isfinite(vals).all():
+            # float32 keys can carry NaN or Inf: refused before they touch any state, so they
+            # never reach the clock, the curves or the IK
+            self.stats.rejected["non-finite key values"] += 1
+            return False
         ref = self._ref_frame if self._ref_frame is not None else frags.key_time
         t = extend_frame(ref, frags.key_time)
         if t < 0:
             self.stats.rejected["negative frame index"] += 1
             return False
-        # range checks first: a key time outside the playout window, or one the sender cannot
+        # range checks next: a key time outside the playout window, or one the sender cannot
         # have reached yet by the clock, touches no state (not the anchor, not the ring)
         c = self.config
         send_t = float(c.schedule.send_tick(t)) / c.fps
-        if self._anchor0 is not None and send_t - (arrival - self._anchor0) > MAX_EARLY_S:
-            if self._early_since is None:
-                self._early_since = arrival
-            if arrival - self._early_since < REANCHOR_S:
-                self.stats.rejected["key time ahead of the clock"] += 1
-                return False
-            self._anchor = self._anchor0 = None  # the clock was wrong: start it again here
+        misfit = self._misfit(t, send_t, arrival)
+        if misfit is not None:
+            if self._misfit_since is None:
+                self._misfit_since = arrival
+            if arrival - self._misfit_since < REANCHOR_S:
+                return self._count_misfit(misfit)
+            # nothing has fitted the clock or the playout point for REANCHOR_S: they are
+            # wrong (a first packet stalled, or spoofed before the genuine stream began), not
+            # the stream; start both again from this packet, as a late join would
+            self._anchor = self._anchor0 = None
+            self.next_out = None
             self.stats.reanchored += 1
-        self._early_since = None
+        self._misfit_since = None
         anchored = self._anchor is not None
-        if anchored and self.next_out is not None and self._outside_window(t):
-            return True
         # clock anchor: the least-delayed packet defines the offset to the sender's schedule
         off = arrival - send_t
         if self._anchor is None or off < self._anchor:
             self._anchor = off
         if self._anchor0 is None:
             self._anchor0 = off
-        if self._ref_frame is None or t > self._ref_frame:
+        if self._ref_frame is None or t > self._ref_frame or not anchored:
             self._ref_frame = t
         if self.next_out is None:
             # a late join: start at the block of the first packet, but never at a frame whose
@@ -267,13 +276,8 @@ class StreamDecoder:
                 np.ceil((arrival - self._anchor - self.margin_s) * c.fps - c.latency_frames)
             )
             self.next_out = max(0, t - t % c.schedule.window, first_due)
-        if not anchored and self._outside_window(t):  # the first packet: checked once placed
-            return True
-        vals = unpack_values(self.config, key_ids, frags.values)
-        if not np.isfinite(vals).all():
-            # float32 keys can carry NaN or Inf: never let them reach the curves or the IK
-            self.stats.rejected["non-finite key values"] += 1
-            return False
+        if not anchored and self._misfit(t, send_t, arrival) is not None:
+            return self._count_misfit("late" if t < self.next_out else "too far")
         slot = self._slot(t)
         new = ~self._have[slot, key_ids]
         self.stats.duplicates += int((~new).sum())
@@ -294,17 +298,32 @@ class StreamDecoder:
             self._red_have[s2, i, key_ids] = True
         return True
 
-    def _outside_window(self, t: int) -> bool:
-        """Count and report a key time outside the ring around the playout point (too late
-        to matter, or too far ahead to keep)."""
-        assert self.next_out is not None
+    def _misfit(self, t: int, send_t: float, arrival: float) -> str | None:
+        """Why frame ``t`` (sent at ``send_t`` on the sender's schedule) does not fit the
+        clock and the playout point, or ``None``: ``early`` (the sender cannot have sent it
+        yet), ``late`` (behind the ring: its frame played long ago), ``too far`` (ahead of
+        the ring)."""
+        if self._anchor0 is not None and send_t - (arrival - self._anchor0) > MAX_EARLY_S:
+            return "early"
+        if self.next_out is None or self._anchor is None:
+            return None
         if t < self.next_out - self.back:
-            self.stats.late += 1
-            return True
+            return "late"
         if t >= self.next_out + self.ring - self.back - 1:
+            return "too far"
+        return None
+
+    def _count_misfit(self, misfit: str) -> bool:
+        """Count a packet that did not fit; whether it counts as accepted (a late or too
+        far packet is well formed, only useless; an early one is refused)."""
+        if misfit == "early":
+            self.stats.rejected["key time ahead of the clock"] += 1
+            return False
+        if misfit == "late":
+            self.stats.late += 1
+        else:
             self.stats.too_far += 1
-            return True
-        return False
+        return True
 
     def _slot(self, t: int) -> int:
         s = t % self.ring

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from codec.stream import OutputFrame, StreamConfig, StreamEncoder, StreamReceiver, preset
-from codec.stream.decoder import MAX_EARLY_S, recover_budget
+from codec.stream.decoder import MAX_EARLY_S, REANCHOR_S, recover_budget
 from codec.stream.encoder import pack_values
 from codec.stream.receiver import MAX_ASSEMBLY_BYTES, SESSION_IDLE_S
 from codec.wire import ConfigSegment, Fragments, Packet, PacketHeader, PacketType
@@ -154,3 +154,36 @@ def test_the_costliest_config_a_peer_may_send_is_decoded_within_a_bounded_budget
     assert res["frames_timed"] > 0 and res["all_keys_lost"]
     # what came back is at most the budget per timed frame
     assert 0 < res["recovered_share"] <= budget / cfg.n_keys + 1e-9
+
+
+def test_non_finite_spoofs_just_ahead_leave_the_output_unchanged() -> None:
+    """A NaN packet for a frame a little ahead is refused before it can move the clock (it
+    used to set the anchor first and be refused after)."""
+    clean, _, _ = _run("paper", _no_spoof, ZERO)
+    out, _, rx = _run("paper", lambda t, c: [t + 15, t + 30], np.full(3, np.nan))
+    assert rx.decoder_stats is not None
+    assert rx.decoder_stats.rejected["non-finite key values"] > 0
+    assert [f.index for f in out] == [f.index for f in clean]
+    assert all(np.array_equal(a.positions, b.positions) for a, b in zip(out, clean))
+
+
+def test_a_spoof_before_the_genuine_stream_cannot_hold_its_clock() -> None:
+    """A spoofed DATA packet (far-off key time) right after the config, before the first
+    genuine one, sets the clock and the playout point; the genuine stream then fits neither,
+    and after REANCHOR_S both are set again from it."""
+    cfg = preset("interactive", MOTION.skeleton)
+    keys = cfg.layout.keys_from_motion(MOTION)
+    enc = StreamEncoder(cfg, session_id=9)
+    rx = StreamReceiver(margin_s=0.05)
+    for p in enc.config_packets():
+        rx.handle(p, 0.0)
+    rx.handle(_spoof(cfg, 9, 3000, ZERO), 0.0)
+    out: list[OutputFrame] = []
+    for t in range(MOTION.n_frames):
+        for p in enc.push(keys[t]):
+            rx.handle(p, t / cfg.fps)
+        out += rx.poll(t / cfg.fps)
+    assert rx.decoder_stats is not None and rx.decoder_stats.reanchored == 1
+    genuine = [f for f in out if f.index < MOTION.n_frames]
+    assert len(genuine) >= MOTION.n_frames - cfg.latency_frames - (REANCHOR_S + 1) * cfg.fps
+    assert all((f.key_status == 0).all() for f in genuine[-200:])

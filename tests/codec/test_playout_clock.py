@@ -59,9 +59,12 @@ def _first_send_tick() -> int:
 
 def test_a_receiver_stalled_for_seconds_plays_only_the_last_second_at_once() -> None:
     stall_end = 400  # no pop for 10 s before this period
-    pops, dec = _stream({}, pop_at={t for t in range(MOTION.n_frames) if t < 100 or t >= stall_end})
+    pops, _ = _stream({}, pop_at={t for t in range(MOTION.n_frames) if t < 100 or t >= stall_end})
     burst = pops[100]  # the first pop after the stall
     assert 0 < len(burst) <= MAX_CATCH_UP_S * CFG.fps + 1
-    assert dec.stats.frames_skipped > 250
+    # the 10 s of frames that fell due meanwhile were mostly never played (skipped, or the
+    # playout point set again once the packets no longer fitted it), not played in a burst
+    played = sum(len(p) for p in pops)
+    assert played < MOTION.n_frames - CFG.latency_frames - 250
     steady = max(len(p) for p in pops[50:100])
     assert max(len(p) for p in pops[101:]) <= steady  # then as before the stall

@@ -20,6 +20,7 @@ import pytest
 
 from codec.skeleton import positions
 from codec.stream import preset
+from codec.stream.receiver import SESSION_IDLE_S
 from node.sources import load_motion
 from sim.channel import parse_loss
 from sim.experiment import simulate_stream
@@ -229,11 +230,12 @@ def test_late_join_and_sender_restart(nodes: Nodes, tmp_path: Path) -> None:
     assert st["first_frame_s"] is not None and st["first_frame_s"] <= due, st
     takes = st["takes"]
     assert len(takes) == 2 and takes[0]["session"] != takes[1]["session"]
-    # the new take opens on the new sender's first packets (a sender starts with its config,
-    # so sooner than the carousel's next repeat, 0.5 s on), and plays from then on
+    # the new take opens once the old session has been silent for SESSION_IDLE_S (a live
+    # session is never displaced), on the new sender's next config (the carousel repeats
+    # every 0.5 s), and plays from then on; its data meanwhile was held, not lost
     t2 = takes[1]
     assert t2["first_packet_at"] >= restart_at
-    assert t2["config_at"] - t2["first_packet_at"] < 0.5
+    assert t2["config_at"] - t2["first_packet_at"] < SESSION_IDLE_S + 0.5 + 0.3
     assert t2["first_frame_at"] - t2["config_at"] <= due
     d = np.load(tmp_path / "r.npz")
     take = d["take"]
