@@ -15,6 +15,8 @@ first starts ``OUT-take<N>.npz``.
 from __future__ import annotations
 
 import os
+import queue
+import threading
 import zipfile
 from pathlib import Path
 from typing import IO
@@ -26,8 +28,12 @@ from codec.formats.bvh_writer import BvhWriter
 from codec.skeleton import Motion, Skeleton
 from codec.stream import OutputFrame, Take
 
-# Frames buffered before they are written out: 2 s at 120 fps, ~0.3 MB for 100 joints.
-CHUNK_FRAMES = 256
+# Frames handed to the writer thread at once: ~1 s at 60 fps (each hand-over is one queue
+# operation; the formatting of a chunk happens in the writer thread).
+CHUNK_FRAMES = 64
+# Frames queued for the writer at most (~2 MB for 100 joints): a slow disk makes add() wait
+# rather than grow memory or drop frames.
+QUEUE_FRAMES = 4096
 
 
 def numbered(path: Path, n: int) -> Path:
@@ -119,7 +125,13 @@ class NpzWriter:
 
 
 class FileRecorder:
-    """Writes every take's frames (up to ``limit`` frames in all) as they come."""
+    """Writes every take's frames (up to ``limit`` frames in all) as they come.
+
+    The writing (Euler angles, text rows, npz columns) runs in a thread of its own, so the
+    receive loop that calls :meth:`add` never waits for a disk or a chunk's formatting; the
+    queue between them holds QUEUE_FRAMES frames, beyond which ``add`` waits (a recording
+    loses no frame).
+    """
 
     def __init__(
         self, bvh: str | None = None, npz: str | None = None, limit: int | None = None
@@ -127,16 +139,17 @@ class FileRecorder:
         for p in (bvh, npz):
             if p:
                 check_writable(p)
-        self.bvh, self.npz = (Path(bvh) if bvh else None), (Path(npz) if npz else None)
         self.limit = limit
         self.n_frames = 0
-        self.written: list[str] = []
-        self._take: Take | None = None
-        self._takes_seen = 0
+        self._writer = _TakeWriter(Path(bvh) if bvh else None, Path(npz) if npz else None)
+        self._queue: queue.Queue[tuple[list[OutputFrame], Take] | None] = queue.Queue(
+            maxsize=max(1, QUEUE_FRAMES // CHUNK_FRAMES)
+        )
         self._pending: list[OutputFrame] = []
-        self._bvh_writer: BvhWriter | None = None
-        self._npz_writer: NpzWriter | None = None
-        self._npz_files = 0
+        self._pending_take: Take | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="file-recorder", daemon=True)
+        self._thread.start()
 
     @property
     def full(self) -> bool:
@@ -148,19 +161,60 @@ class FileRecorder:
             frames = frames[: self.limit - self.n_frames]
         if not frames:
             return
-        if self._take is None or take.index != self._take.index:
-            self._open_take(take)
+        if self._pending_take is not None and take.index != self._pending_take.index:
+            self._hand_over()
+        self._pending_take = take
         self._pending += frames
         self.n_frames += len(frames)
         if len(self._pending) >= CHUNK_FRAMES:
-            self._flush()
+            self._hand_over()
+
+    def _hand_over(self) -> None:
+        if self._pending and self._pending_take is not None:
+            self._queue.put((self._pending, self._pending_take))
+        self._pending = []
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._writer.write(*item)
+                except BaseException as e:  # reported by close(), in the caller's thread
+                    self._error = e
+
+    def close(self) -> list[str]:
+        """Finish every file; returns the paths written (none for a recording without
+        frames). Raises what the writer thread met (a full disk, say)."""
+        self._hand_over()
+        self._queue.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._writer.close()
+
+
+class _TakeWriter:
+    """The writer thread's side: one BVH per take, npz files per skeleton."""
+
+    def __init__(self, bvh: Path | None, npz: Path | None) -> None:
+        self.bvh, self.npz = bvh, npz
+        self.written: list[str] = []
+        self._take: Take | None = None
+        self._takes_seen = 0
+        self._bvh_writer: BvhWriter | None = None
+        self._npz_writer: NpzWriter | None = None
+        self._npz_files = 0
+
+    def write(self, frames: list[OutputFrame], take: Take) -> None:
+        if self._take is None or take.index != self._take.index:
+            self._open_take(take)
+        if self._bvh_writer is not None:
+            self._bvh_writer.write(take_motion(take, frames))
+        if self._npz_writer is not None:
+            self._npz_writer.write(frames, self._takes_seen - 1, take.session)
 
     def _open_take(self, take: Take) -> None:
-        self._flush()
-        if self._bvh_writer is not None:
-            self._bvh_writer.close()
-            self.written.append(str(self._bvh_writer.path))
-            self._bvh_writer = None
+        self._close_bvh()
         self._take = take
         self._takes_seen += 1
         sk, fps = take.config.skeleton, take.config.fps
@@ -171,14 +225,11 @@ class FileRecorder:
             self._npz_files += 1
             self._npz_writer = NpzWriter(numbered(self.npz, self._npz_files), sk, fps)
 
-    def _flush(self) -> None:
-        if not self._pending or self._take is None:
-            return
-        frames, self._pending = self._pending, []
+    def _close_bvh(self) -> None:
         if self._bvh_writer is not None:
-            self._bvh_writer.write(take_motion(self._take, frames))
-        if self._npz_writer is not None:
-            self._npz_writer.write(frames, self._takes_seen - 1, self._take.session)
+            self._bvh_writer.close()
+            self.written.append(str(self._bvh_writer.path))
+            self._bvh_writer = None
 
     def _close_npz(self) -> None:
         if self._npz_writer is not None:
@@ -187,13 +238,7 @@ class FileRecorder:
             self._npz_writer = None
 
     def close(self) -> list[str]:
-        """Finish every file; returns the paths written (none for a recording without
-        frames)."""
-        self._flush()
-        if self._bvh_writer is not None:
-            self._bvh_writer.close()
-            self.written.append(str(self._bvh_writer.path))
-            self._bvh_writer = None
+        self._close_bvh()
         self._close_npz()
         return self.written
 

@@ -22,28 +22,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _procs import free_udp_port, rss_mb  # scripts/ is on sys.path when a script runs
 
 from codec.skeleton import positions
 from node.sources import load_motion
 
 CLI = [sys.executable, "-m", "node.cli"]
-
-
-def port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def rss_mb(pid: int) -> float:
-    try:
-        with open(f"/proc/{pid}/status") as fh:
-            for line in fh:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return float("nan")
 
 
 def wait_ready(nodes: dict[Path, subprocess.Popen[bytes]], timeout: float = 30.0) -> None:
@@ -61,7 +45,7 @@ def wait_ready(nodes: dict[Path, subprocess.Popen[bytes]], timeout: float = 30.0
 def main() -> int:
     preset = sys.argv[1] if len(sys.argv) > 1 else "interactive"
     tmp = Path(tempfile.mkdtemp())
-    a, b = port(), port()
+    a, b = free_udp_port(), free_udp_port()
     # per packet: 1 = lost. ~35 packets/s with the carousel: 5 s up, ~10 s down, then up
     trace = "0\n" * 180 + "1\n" * 350 + "0\n" * 100000
     (tmp / "trace.txt").write_text(trace)
@@ -120,7 +104,7 @@ def main() -> int:
 
     def watch() -> None:
         while not stop.is_set():
-            rss.append(rss_mb(rx.pid))
+            rss.append(rss_mb(rx.pid) or float("nan"))
             time.sleep(0.5)
 
     def flood() -> None:

@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _procs import free_udp_port, rss_mb  # scripts/ is on sys.path when a script runs
 
 from codec.auth import Signer
 from codec.stream import StreamConfig, StreamEncoder
@@ -135,23 +136,6 @@ class Procs:
             if p.poll() is None:
                 p.kill()
                 p.wait()
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((HOST, 0))
-        return int(s.getsockname()[1])
-
-
-def rss_mb(pid: int) -> float | None:
-    try:
-        with open(f"/proc/{pid}/status") as fh:
-            for line in fh:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return None
 
 
 # -- what the attacker sees: the relay's tap ----------------------------------------------------
@@ -650,7 +634,7 @@ def run_once(args: argparse.Namespace, keyed: bool, attacked: bool, out: Path) -
         key = secrets.token_hex(32).encode()
         (tmp / "key").write_bytes(key)
         key_args = ["--key", str(tmp / "key")]
-    relay_port, recv_port, tap_port = free_port(), free_port(), free_port()
+    relay_port, recv_port, tap_port = free_udp_port(HOST), free_udp_port(HOST), free_udp_port(HOST)
     tap = Tap(tap_port, keyed)
     attack: Attack | None = None
     n_frames = int(args.seconds * FPS)
