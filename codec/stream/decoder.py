@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import re
 import time as _time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,6 +55,9 @@ MAX_EARLY_S = 2.0
 # are set again. A spoofer cannot trigger this while the genuine stream flows (each genuine
 # packet ends the run).
 REANCHOR_S = 1.0
+# Packets of such a run kept to replay once the clock is set again: REANCHOR_S of the
+# densest stream (~20 packets a frame at 120 fps is 2,400 a second).
+MAX_MISFITS_HELD = 4096
 # Overdue frames played at once after a stall (a suspended laptop, a clock set again): the
 # last this many seconds of them; older ones are skipped, not played as a burst of minutes.
 MAX_CATCH_UP_S = 1.0
@@ -170,6 +173,9 @@ class StreamDecoder:
         self._anchor: float | None = None
         self._anchor0: float | None = None  # the first packet's anchor: bounds how far it moves
         self._misfit_since: float | None = None  # arrival of the first of a run of misfits
+        # that run's packets, replayed if it ends in setting the clock again
+        self._misfits: deque[tuple[Packet, float, float]] = deque(maxlen=MAX_MISFITS_HELD)
+        self._replaying = False
         self._ref_frame: int | None = None
         # the first frame to output: given when the stream's start is known (a recording, the
         # simulator), else the start of the block of the first packet seen (a late join)
@@ -251,15 +257,13 @@ class StreamDecoder:
         if misfit is not None:
             if self._misfit_since is None:
                 self._misfit_since = arrival
-            if arrival - self._misfit_since < REANCHOR_S:
+            if arrival - self._misfit_since < REANCHOR_S or self._replaying:
+                if not self._replaying:
+                    self._misfits.append((pkt, arrival, arrival - send_t))
                 return self._count_misfit(misfit)
-            # nothing has fitted the clock or the playout point for REANCHOR_S: they are
-            # wrong (a first packet stalled, or spoofed before the genuine stream began), not
-            # the stream; start both again from this packet, as a late join would
-            self._anchor = self._anchor0 = None
-            self.next_out = None
-            self.stats.reanchored += 1
+            return self._reanchor(pkt, arrival, arrival - send_t)
         self._misfit_since = None
+        self._misfits.clear()
         anchored = self._anchor is not None
         # clock anchor: the least-delayed packet defines the offset to the sender's schedule
         off = arrival - send_t
@@ -297,6 +301,32 @@ class StreamDecoder:
             self._red[s2, i, key_ids] = frags.redundancy[i]
             self._red_have[s2, i, key_ids] = True
         return True
+
+    def _reanchor(self, pkt: Packet, arrival: float, offset: float) -> bool:
+        """Nothing has fitted the clock or the playout point for REANCHOR_S: they are wrong
+        (a first packet stalled, or a spoof set them before the genuine stream began), not
+        the stream. Start both again, as a late join would, from the packets of that run
+        that agree with each other (the offset to the sender's schedule of most of them:
+        a spoof among them does not), replayed in arrival order, so nothing of the genuine
+        stream is lost."""
+        run = [*self._misfits, (pkt, arrival, offset)]
+        self._misfits.clear()
+        self._misfit_since = None
+        median = float(np.median([o for _, _, o in run]))
+        self._anchor = self._anchor0 = None
+        self.next_out = None
+        self._ref_frame = None
+        self.stats.reanchored += 1
+        ok = False
+        self._replaying = True  # a packet that does not fit now is dropped, not buffered
+        try:
+            for p, at, o in run:
+                if abs(o - median) <= MAX_EARLY_S:
+                    ok = self.push_packet(p, at) or ok
+        finally:
+            self._replaying = False
+        self._misfit_since = None
+        return ok
 
     def _misfit(self, t: int, send_t: float, arrival: float) -> str | None:
         """Why frame ``t`` (sent at ``send_t`` on the sender's schedule) does not fit the

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from codec.stream import OutputFrame, StreamConfig, StreamEncoder, StreamReceiver, preset
-from codec.stream.decoder import MAX_EARLY_S, REANCHOR_S, recover_budget
+from codec.stream.decoder import MAX_EARLY_S, recover_budget
 from codec.stream.encoder import pack_values
 from codec.stream.receiver import MAX_ASSEMBLY_BYTES, SESSION_IDLE_S
 from codec.wire import ConfigSegment, Fragments, Packet, PacketHeader, PacketType
@@ -170,20 +170,32 @@ def test_non_finite_spoofs_just_ahead_leave_the_output_unchanged() -> None:
 def test_a_spoof_before_the_genuine_stream_cannot_hold_its_clock() -> None:
     """A spoofed DATA packet (far-off key time) right after the config, before the first
     genuine one, sets the clock and the playout point; the genuine stream then fits neither,
-    and after REANCHOR_S both are set again from it."""
+    and after REANCHOR_S both are set again from the packets that agree, which are replayed:
+    the genuine stream plays whole, as if the spoof had never come."""
     cfg = preset("interactive", MOTION.skeleton)
     keys = cfg.layout.keys_from_motion(MOTION)
     enc = StreamEncoder(cfg, session_id=9)
     rx = StreamReceiver(margin_s=0.05)
     for p in enc.config_packets():
         rx.handle(p, 0.0)
-    rx.handle(_spoof(cfg, 9, 3000, ZERO), 0.0)
-    out: list[OutputFrame] = []
-    for t in range(MOTION.n_frames):
-        for p in enc.push(keys[t]):
-            rx.handle(p, t / cfg.fps)
-        out += rx.poll(t / cfg.fps)
+
+    def run(spoof: bool) -> tuple[list[OutputFrame], StreamReceiver]:
+        enc = StreamEncoder(cfg, session_id=9)
+        rx = StreamReceiver(margin_s=0.2)
+        for p in enc.config_packets():
+            rx.handle(p, 0.0)
+        if spoof:
+            rx.handle(_spoof(cfg, 9, 3000, ZERO), 0.0)
+        out: list[OutputFrame] = []
+        for t in range(MOTION.n_frames):
+            for p in enc.push(keys[t]):
+                rx.handle(p, t / cfg.fps)
+            out += rx.poll(t / cfg.fps)
+        return out, rx
+
+    clean, _ = run(False)
+    out, rx = run(True)
     assert rx.decoder_stats is not None and rx.decoder_stats.reanchored == 1
     genuine = [f for f in out if f.index < MOTION.n_frames]
-    assert len(genuine) >= MOTION.n_frames - cfg.latency_frames - (REANCHOR_S + 1) * cfg.fps
-    assert all((f.key_status == 0).all() for f in genuine[-200:])
+    assert [f.index for f in genuine] == [f.index for f in clean]
+    assert all(np.array_equal(a.positions, b.positions) for a, b in zip(genuine, clean))
