@@ -11,7 +11,7 @@ import pytest
 from codec.stream import OutputFrame, StreamConfig, StreamEncoder, StreamReceiver, preset
 from codec.stream.decoder import MAX_EARLY_S, recover_budget
 from codec.stream.encoder import pack_values
-from codec.stream.receiver import MAX_ASSEMBLY_BYTES, SESSION_IDLE_S
+from codec.stream.receiver import MAX_ASSEMBLY_BYTES, MAX_HELD_BYTES, SESSION_IDLE_S
 from codec.wire import ConfigSegment, Fragments, Packet, PacketHeader, PacketType
 from sim.channel import parse_loss
 from sim.synth import builtin_motion
@@ -199,3 +199,17 @@ def test_a_spoof_before_the_genuine_stream_cannot_hold_its_clock() -> None:
     genuine = [f for f in out if f.index < MOTION.n_frames]
     assert [f.index for f in genuine] == [f.index for f in clean]
     assert all(np.array_equal(a.positions, b.positions) for a, b in zip(genuine, clean))
+
+
+def test_data_held_for_sessions_without_a_config_is_bounded_in_bytes() -> None:
+    """Three sessions send big DATA packets and never a config: what is held for them stays
+    within MAX_HELD_BYTES (it was capped by count only: 4,096 packets a session)."""
+    rx = StreamReceiver()
+    payload = bytes(1150)
+    for i in range(12_000):
+        head = PacketHeader(PacketType.DATA, 100 + i % 3, i & 0xFFFF, 0, 1)
+        rx.handle(Packet(head, payload).pack(), i / 1000)
+    st = rx.stats()
+    assert st.packets_waiting_config == 12_000 and st.packets_held_dropped > 0
+    assert rx._held_bytes <= MAX_HELD_BYTES
+    assert sum(len(p.payload) for held in rx._held.values() for p, _ in held) == rx._held_bytes
