@@ -371,17 +371,19 @@ class StreamDecoder:
             return None
         return self._anchor + (t + self.config.latency_frames) / self.config.fps + self.margin_s
 
-    def pop(self, now: float) -> list[OutputFrame]:
+    def pop(self, now: float, skip_stale: bool = True) -> list[OutputFrame]:
         """Every frame whose deadline has passed, in order; after a stall (or a clock set
         again) only the last MAX_CATCH_UP_S of them, the rest counted as skipped. (Before the
-        first frame, all of them: a known start frame means the whole recording is wanted.)"""
+        first frame, all of them: a known start frame means the whole recording is wanted;
+        and all of them with ``skip_stale`` off, for packets replayed on their own
+        timeline.)"""
         out: list[OutputFrame] = []
         if self.next_out is None or self._anchor is None:
             return out
         c = self.config
         latest = int(np.floor((now - self._anchor - self.margin_s) * c.fps)) - c.latency_frames
         oldest = latest - int(MAX_CATCH_UP_S * c.fps)
-        if self.stats.frames and self.next_out < oldest:  # a stall: not the stream's start
+        if skip_stale and self.stats.frames and self.next_out < oldest:  # a stall
             self.stats.frames_skipped += oldest - self.next_out
             self.next_out = oldest
         while self.next_out is not None:

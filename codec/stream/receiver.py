@@ -202,6 +202,7 @@ class StreamReceiver:
         self._verifier = verifier
         self._assembler = _ConfigAssembler()
         self._decoder: StreamDecoder | None = None
+        self._replayed: list[OutputFrame] = []  # decoded while held data was replayed
         self._takes: OrderedDict[int, Take] = OrderedDict()  # the most recent, by index
         self._take_stats: OrderedDict[int, TakeStats] = OrderedDict()
         self._n_takes = 0
@@ -330,6 +331,7 @@ class StreamReceiver:
             self._takes.popitem(last=False)
             self._take_stats.popitem(last=False)
         self._last_alive = now
+        self._replayed = []  # the previous take's: never played now
         self._decoder = StreamDecoder(
             cfg,
             session_id=pkt.session,
@@ -342,7 +344,12 @@ class StreamReceiver:
             self._seq.count(pkt.seq)
         held = self._held.pop(pkt.session, [])
         self._held_bytes -= sum(len(p.payload) for p, _ in held)
+        # replayed on their own timeline, with the frames that fell due in between decoded
+        # as they would have been had the config been known (the held data may span more
+        # than the decoder's ring); they come out with the next poll, counted apart as
+        # frames_before_config
         for p, t in held:
+            self._replayed += self._decoder.pop(t, skip_stale=False)
             self._seq.count(p.seq)
             if not self._decoder.push_packet(p, t):
                 self._stats.packets_rejected += 1
@@ -362,7 +369,7 @@ class StreamReceiver:
         """Every frame of the current take whose deadline has passed, in order."""
         if self._decoder is None:
             return []
-        frames = self._decoder.pop(now)
+        frames, self._replayed = self._replayed + self._decoder.pop(now), []
         self._account(frames, now)
         return frames
 
@@ -371,7 +378,7 @@ class StreamReceiver:
         recording or a simulation: nothing more will arrive)."""
         if self._decoder is None:
             return []
-        frames = self._decoder.flush(up_to)
+        frames, self._replayed = self._replayed + self._decoder.flush(up_to), []
         self._account(frames, None)
         return frames
 

@@ -105,3 +105,33 @@ def test_a_stream_whose_first_seconds_are_lost_still_plays_from_its_first_frame(
     assert list(run.frame_index) == list(range(WALK.n_frames))
     after = run.frame_index >= 4 * 30 + 2 * cfg.window + cfg.lead + 1
     assert (run.key_status[after] == JointStatus.RECEIVED).all()
+
+
+@pytest.mark.parametrize("name", ["simple", "interactive"])
+def test_data_held_for_seconds_before_the_config_is_decoded_whole(name: str) -> None:
+    """The config arrives 7 s after the data (its first carousel packets lost): the held data
+    spans more than the decoder's ring, and is replayed on its own timeline, so every frame
+    since the first packet comes out, with its data, none skipped."""
+    from codec.stream import StreamEncoder, StreamReceiver
+
+    cfg = preset(name, WALK.skeleton)
+    keys = cfg.layout.keys_from_motion(WALK)
+    enc = StreamEncoder(cfg, session_id=5)
+    rx = StreamReceiver(margin_s=0.0)
+    out = []
+    config_at = 7 * 30
+    for t in range(WALK.n_frames):
+        now = t / cfg.fps
+        if t == config_at:
+            for p in enc.config_packets():
+                rx.handle(p, now)
+        for p in enc.push(keys[t]):
+            rx.handle(p, now)
+        out += rx.poll(now)
+    idx = np.array([f.index for f in out])
+    assert idx[0] <= 2 * cfg.window and np.all(np.diff(idx) == 1)
+    before = idx < config_at - cfg.latency_frames
+    assert before.sum() > 150
+    status = np.array([f.key_status for f in out])
+    assert (status[before][2 * cfg.window :] == JointStatus.RECEIVED).all()
+    assert rx.stats().frames_before_config >= before.sum()
