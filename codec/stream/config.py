@@ -115,6 +115,11 @@ class StreamConfig:
             k = self.key_bits
             if not 1 <= self.syndrome_bits <= k:
                 raise ConfigError(f"syndrome_bits must be in [1, {k}] (the key's data bits)")
+            if not 0 <= self.check_bits < self.syndrome_bits:
+                raise ConfigError(
+                    f"check_bits must be in [0, syndrome_bits={self.syndrome_bits}), "
+                    f"got {self.check_bits}"
+                )
         if self.max_packet_size < PACKET_OVERHEAD + self.fragment_size:
             raise ConfigError(
                 f"max_packet_size {self.max_packet_size} cannot hold one fragment "

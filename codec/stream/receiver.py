@@ -298,7 +298,10 @@ class StreamReceiver:
         if cur is not None and now - self._last_alive < SESSION_IDLE_S:
             st.configs_deferred += 1  # the live session goes on; the newcomer's data is held
             return
-        self._new_take(pkt, cfg, now)
+        try:
+            self._new_take(pkt, cfg, now)
+        except (ValueError, ArithmeticError):  # building its decoder failed: a bad config
+            st.packets_malformed += 1
 
     def _hold(self, pkt: Packet, now: float) -> None:
         held = self._held.get(pkt.session)
@@ -320,6 +323,13 @@ class StreamReceiver:
         return held
 
     def _new_take(self, pkt: Packet, cfg: StreamConfig, now: float) -> None:
+        decoder = StreamDecoder(  # first: a config it cannot build on changes nothing
+            cfg,
+            session_id=pkt.session,
+            margin_s=self.margin_s,
+            generation=pkt.generation,
+            start_frame=self.start_frame,
+        )
         first = self._first_seen.get(pkt.session, now)
         take = Take(self._n_takes, pkt.session, cfg, started=now, first_packet=first)
         self._n_takes += 1
@@ -332,13 +342,7 @@ class StreamReceiver:
             self._take_stats.popitem(last=False)
         self._last_alive = now
         self._replayed = []  # the previous take's: never played now
-        self._decoder = StreamDecoder(
-            cfg,
-            session_id=pkt.session,
-            margin_s=self.margin_s,
-            generation=pkt.generation,
-            start_frame=self.start_frame,
-        )
+        self._decoder = decoder
         if self._seq is None or self._seq.session != pkt.session:
             self._seq = _SequenceCounter(pkt.session)
             self._seq.count(pkt.seq)

@@ -78,6 +78,8 @@ def check_config_dict(d: Any) -> None:
         _range(f"offsets[{i}]", _typed(f"offsets[{i}]", o, int), 1, MAX_WINDOW)
     _range("syndrome_bits", d["syndrome_bits"], 0, 96)
     _range("check_bits", d["check_bits"], 0, 96)
+    if d["strategy"] == "ildpc" and d["check_bits"] >= max(d["syndrome_bits"], 1):
+        raise ConfigError("config: check_bits must be less than syndrome_bits")
     _range("code_seed", d["code_seed"], 0, MAX_SEED)
     _range("column_weight", d["column_weight"], 1, MAX_COLUMN_WEIGHT)
     _range("max_packet_size", d["max_packet_size"], MIN_PACKET_SIZE, MAX_PACKET_SIZE)

@@ -53,6 +53,7 @@ MUTATIONS: dict[str, Callable[[dict[str, Any]], None]] = {
     "three offsets": _set("offsets", [1, 2, 3]),
     "offset as float": _set("offsets", [20.5, 60]),
     "column weight 96": _set("column_weight", 96),
+    "check bits = syndrome bits": _set("check_bits", BASE["syndrome_bits"]),
     "max packet size 10**9": _set("max_packet_size", 10**9),
     "quantizer missing": lambda d: d.pop("quantizer"),
     "unknown field": _set("extra", 1),
