@@ -29,7 +29,8 @@ With a pre-shared key (``--key``) the packet above is followed by a signed trail
 DATA payload: ``count`` fragments of the config's fixed :class:`FragmentLayout`::
 
     0  1  key id (index into the config's key layout)
-    1  2  key time (frame index mod 65536; the receiver extends it)
+    1  2  key time (frame index mod the largest multiple of D_I under 65536; extended by
+          the receiver)
     3  v  the key's three values (float32 or packed Gray-coded fixed point)
     .. r  per redundancy offset: the syndrome of the same key at frame t + D_L
           (ceil(m / 8) bytes) or, for the duplicate strategy, a copy of its values
@@ -409,6 +410,23 @@ def extend_seq(last: int | None, seq16: int) -> int:
     return cand
 
 
-def extend_frame(ref: int, t16: int) -> int:
-    """Extend a 16-bit key time to the frame index nearest to ``ref``."""
-    return extend_seq(ref, t16)
+KEY_TIME_SPAN = 1 << 16  # the key time field's range
+
+
+def key_time_modulus(window: int) -> int:
+    """Key times count frames modulo the largest multiple of the interleaving window that
+    fits the 16-bit field, so a receiver that knows a key time only modulo that (a late
+    join, a clock set again) still knows each frame's place in its block, and so its send
+    time (the schedule repeats every window)."""
+    w = max(1, window)
+    return (KEY_TIME_SPAN // w) * w
+
+
+def extend_frame(ref: int, key_time: int, modulus: int = KEY_TIME_SPAN) -> int:
+    """Extend a key time (frame index mod ``modulus``) to the frame index nearest ``ref``."""
+    cand = ref - (ref % modulus) + key_time
+    if cand - ref > modulus // 2:
+        cand -= modulus
+    elif ref - cand > modulus // 2:
+        cand += modulus
+    return cand

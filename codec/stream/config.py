@@ -14,7 +14,14 @@ from ..interleave import KINDS, Schedule
 from ..ldpc import LdpcCode, LdpcParams
 from ..quantize import Quantizer
 from ..skeleton import Skeleton
-from ..wire import MAX_KEYS, MAX_REDUNDANCY_OFFSETS, PACKET_OVERHEAD, ConfigBlob, FragmentLayout
+from ..wire import (
+    MAX_KEYS,
+    MAX_REDUNDANCY_OFFSETS,
+    PACKET_OVERHEAD,
+    ConfigBlob,
+    FragmentLayout,
+    key_time_modulus,
+)
 from .keys import KeyLayout
 from .schema import (
     MAX_COLUMN_WEIGHT,
@@ -180,6 +187,10 @@ class StreamConfig:
     def bytes_per_frame(self) -> int:
         """Bytes on the wire per frame, headers included (config carousel excluded)."""
         return self.n_keys * self.fragment_size + self.packets_per_frame * PACKET_OVERHEAD
+
+    @property
+    def key_time_modulus(self) -> int:
+        return key_time_modulus(self.window)
 
     @property
     def lead(self) -> int:

@@ -244,8 +244,12 @@ class StreamDecoder:
             # never reach the clock, the curves or the IK
             self.stats.rejected["non-finite key values"] += 1
             return False
+        modulus = self.config.key_time_modulus
+        if frags.key_time >= modulus:
+            self.stats.rejected["key time out of range"] += 1
+            return False
         ref = self._ref_frame if self._ref_frame is not None else frags.key_time
-        t = extend_frame(ref, frags.key_time)
+        t = extend_frame(ref, frags.key_time, modulus)
         if t < 0:
             self.stats.rejected["negative frame index"] += 1
             return False

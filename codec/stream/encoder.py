@@ -146,7 +146,12 @@ class StreamEncoder:
         per = c.keys_per_packet
         for lo in range(0, c.n_keys, per):
             hi = min(lo + per, c.n_keys)
-            frags = Fragments(self._key_ids[lo:hi], f, self._values[slot, lo:hi], red[:, lo:hi])
+            frags = Fragments(
+                self._key_ids[lo:hi],
+                f % c.key_time_modulus,
+                self._values[slot, lo:hi],
+                red[:, lo:hi],
+            )
             out.append(self._packet(PacketType.DATA, hi - lo, frags.pack(), absent))
         return out
 

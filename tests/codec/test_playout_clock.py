@@ -68,3 +68,25 @@ def test_a_receiver_stalled_for_seconds_plays_only_the_last_second_at_once() -> 
     assert played < MOTION.n_frames - CFG.latency_frames - 250
     steady = max(len(p) for p in pops[50:100])
     assert max(len(p) for p in pops[101:]) <= steady  # then as before the stall
+
+
+def test_a_late_join_past_the_16_bit_key_time_wrap_keeps_the_schedule() -> None:
+    """Key times count frames modulo a multiple of the window, so a receiver that joins
+    after frame 65,536 (36 min at 30 fps) still places every frame in its block: lossless,
+    every frame after the first block is received whole."""
+    from codec.wire import key_time_modulus
+
+    assert key_time_modulus(CFG.window) % CFG.window == 0
+    enc = StreamEncoder(CFG, session_id=1)
+    join = 65_600
+    for t in range(join):
+        enc.push(KEYS[t % len(KEYS)])
+    dec = StreamDecoder(CFG, margin_s=0.05)
+    out: list[OutputFrame] = []
+    for t in range(join, join + 300):
+        now = t / CFG.fps
+        for p in enc.push(KEYS[t % len(KEYS)]):
+            assert dec.push(p, now)
+        out += dec.pop(now)
+    assert len(out) > 200 and dec.stats.rejected == {}
+    assert all((f.key_status == 0).all() for f in out[2 * CFG.window :])
