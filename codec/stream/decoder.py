@@ -43,12 +43,14 @@ WINDOW_BACK = 96
 # interpolated estimate (a right decode lands outside it with probability ~2e-9 per value).
 PLAUSIBLE_SIGMAS = 6.0
 # How far the playout clock may move earlier, in all, from where the session's first packet
-# put it: that packet's extra delay over the least-delayed one (network jitter, or the
-# receiver stalled while it was queued: a loaded machine, a collection). A packet earlier
-# than that claims a frame the sender cannot have sent yet (a spoofed key time) and is
-# refused before it touches any state; spoofed key times can shift the playout by this
-# much once, never drag it along.
-MAX_EARLY_S = 2.0
+# put it, as a share of the playout margin: that packet's extra delay over the least-delayed
+# one. A packet earlier than that claims a frame the sender cannot have sent yet (a spoofed
+# key time) and is refused before it touches any state, so spoofed key times can shift the
+# playout by at most half the margin, which the margin absorbs (a genuine packet still beats
+# its deadline). A first packet delayed by more (a stall) is the re-anchoring's job below.
+EARLY_SHARE_OF_MARGIN = 0.5
+MIN_EARLY_S = 0.02  # the floor, for a zero margin (the simulator's exact arrivals)
+MAX_EARLY_S = 2.0  # and the cap, for a margin of seconds
 # ...unless no packet for this long fits the clock and the playout point (all early, or all
 # far behind or ahead of the ring): then they, not the stream, are wrong (the first packet
 # was stalled longer still, or a spoof set them before the genuine stream began), and both
@@ -172,7 +174,10 @@ class StreamDecoder:
         self._status = np.zeros((r, k), dtype=np.int8)
         self._anchor: float | None = None
         self._anchor0: float | None = None  # the first packet's anchor: bounds how far it moves
-        self._misfit_since: float | None = None  # arrival of the first of a run of misfits
+        # the vote on the clock: since when, packets that did not fit it and that did
+        self._vote_since: float | None = None
+        self._n_bad = self._n_good = 0
+        self._all_late = True
         # that run's packets, replayed if it ends in setting the clock again
         self._misfits: deque[tuple[Packet, float, float]] = deque(maxlen=MAX_MISFITS_HELD)
         self._replaying = False
@@ -188,6 +193,7 @@ class StreamDecoder:
         self._plan = c.layout.plan()
         self._key_joint = np.array(c.layout.joints)
         self.recover_budget = recover_budget(c)
+        self.max_early_s = min(MAX_EARLY_S, max(MIN_EARLY_S, EARLY_SHARE_OF_MARGIN * margin_s))
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -258,16 +264,17 @@ class StreamDecoder:
         c = self.config
         send_t = float(c.schedule.send_tick(t)) / c.fps
         misfit = self._misfit(t, send_t, arrival)
+        # a packet for a frame already played fits the ring but not the clock: it is kept,
+        # and votes that the clock is wrong (genuine packets beat their deadline)
+        late = misfit is None and self.next_out is not None and t < self.next_out
+        if not self._replaying and (misfit is not None or late or self._vote_since is not None):
+            if misfit is not None or late:
+                self._misfits.append((pkt, arrival, arrival - send_t))
+                self._all_late = self._all_late and misfit is None
+            if self._vote(misfit is not None or late, arrival):
+                return self._reanchor()
         if misfit is not None:
-            if self._misfit_since is None:
-                self._misfit_since = arrival
-            if arrival - self._misfit_since < REANCHOR_S or self._replaying:
-                if not self._replaying:
-                    self._misfits.append((pkt, arrival, arrival - send_t))
-                return self._count_misfit(misfit)
-            return self._reanchor(pkt, arrival, arrival - send_t)
-        self._misfit_since = None
-        self._misfits.clear()
+            return self._count_misfit(misfit)
         anchored = self._anchor is not None
         # clock anchor: the least-delayed packet defines the offset to the sender's schedule
         off = arrival - send_t
@@ -306,30 +313,51 @@ class StreamDecoder:
             self._red_have[s2, i, key_ids] = True
         return True
 
-    def _reanchor(self, pkt: Packet, arrival: float, offset: float) -> bool:
-        """Nothing has fitted the clock or the playout point for REANCHOR_S: they are wrong
-        (a first packet stalled, or a spoof set them before the genuine stream began), not
-        the stream. Start both again, as a late join would, from the packets of that run
-        that agree with each other (the offset to the sender's schedule of most of them:
-        a spoof among them does not), replayed in arrival order, so nothing of the genuine
-        stream is lost."""
-        run = [*self._misfits, (pkt, arrival, offset)]
+    def _vote(self, bad: bool, arrival: float) -> bool:
+        """Whether the clock or the playout point is wrong: over REANCHOR_S from the first
+        packet that did not fit them, more packets did not fit than did. (A genuine packet
+        now and then cannot keep a spoofed clock, nor a spoof now and then a genuine one
+        from being set again: the majority of the packets decides.)"""
+        if self._vote_since is None:
+            self._vote_since, self._n_bad, self._n_good, self._all_late = arrival, 0, 0, True
+        if bad:
+            self._n_bad += 1
+        else:
+            self._n_good += 1
+        if arrival - self._vote_since < REANCHOR_S:
+            return False
+        wrong = self._n_bad > self._n_good
+        self._vote_since = None
+        if not wrong:
+            self._misfits.clear()
+        return wrong
+
+    def _reanchor(self) -> bool:
+        """The clock or the playout point is wrong (a first packet stalled, a spoof set them
+        before the genuine stream began or moved the clock): not the stream. Set them again,
+        as a late join would, from the packets that did not fit and agree with each other
+        (the offset to the sender's schedule of most of them: a spoof among them does not),
+        replayed in arrival order, so nothing of the genuine stream is lost. If they were
+        all merely late (the clock too early), the playout point only moves forward."""
+        run = list(self._misfits)
         self._misfits.clear()
-        self._misfit_since = None
+        all_late, old_next = self._all_late, self.next_out
         median = float(np.median([o for _, _, o in run]))
         self._anchor = self._anchor0 = None
         self.next_out = None
-        self._ref_frame = None
+        if not all_late:
+            self._ref_frame = None
         self.stats.reanchored += 1
         ok = False
         self._replaying = True  # a packet that does not fit now is dropped, not buffered
         try:
             for p, at, o in run:
-                if abs(o - median) <= MAX_EARLY_S:
+                if abs(o - median) <= self.max_early_s:
                     ok = self.push_packet(p, at) or ok
         finally:
             self._replaying = False
-        self._misfit_since = None
+        if all_late and old_next is not None and (self.next_out or 0) < old_next:
+            self.next_out = old_next  # never play a frame twice
         return ok
 
     def _misfit(self, t: int, send_t: float, arrival: float) -> str | None:
@@ -337,7 +365,7 @@ class StreamDecoder:
         clock and the playout point, or ``None``: ``early`` (the sender cannot have sent it
         yet), ``late`` (behind the ring: its frame played long ago), ``too far`` (ahead of
         the ring)."""
-        if self._anchor0 is not None and send_t - (arrival - self._anchor0) > MAX_EARLY_S:
+        if self._anchor0 is not None and send_t - (arrival - self._anchor0) > self.max_early_s:
             return "early"
         if self.next_out is None or self._anchor is None:
             return None

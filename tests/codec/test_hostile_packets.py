@@ -77,7 +77,7 @@ def test_a_key_time_far_ahead_does_not_move_the_playout_clock(ahead: int) -> Non
 
 def test_spoofs_just_ahead_cannot_drag_the_clock_along() -> None:
     """Packets each a little earlier than the last could walk a naive least-delay anchor
-    backwards without bound; the anchor moves at most MAX_EARLY_S from its first value."""
+    backwards without bound; the anchor moves at most max_early_s from its first value."""
     clean, _, _ = _run("interactive", _no_spoof, ZERO)
     step = [0]
 
@@ -86,7 +86,7 @@ def test_spoofs_just_ahead_cannot_drag_the_clock_along() -> None:
         return [t + step[0]]
 
     out, most, _ = _run("interactive", creeping, ZERO)
-    assert most <= 1 + MAX_EARLY_S * 30  # one bounded catch-up at most
+    assert most <= 1 + MAX_EARLY_S * 30  # one bounded catch-up at most (2 s: the cap)
     assert len(out) >= len(clean) - 1 - MAX_EARLY_S * 30
 
 

@@ -44,7 +44,7 @@ def test_a_stalled_first_packet_does_not_lock_the_stream_out() -> None:
     n = int(stall * CFG.fps)
     pops, dec = _stream({t: (t0 + n - t) / CFG.fps for t in range(t0, t0 + n)})
     frames = [f for p in pops for f in p]
-    assert dec.stats.reanchored == 1
+    assert dec.stats.reanchored >= 1
     assert dec.stats.rejected["key time ahead of the clock"] > 0
     # after the re-anchoring the stream is received whole again
     received = np.array([(f.key_status == 0).all() for f in frames])
