@@ -146,7 +146,11 @@ def run(args: argparse.Namespace) -> int:
         finally:
             link.close()
             status.done()
-            written = recorder.close()
+            try:
+                written = recorder.close()
+            except (OSError, ValueError) as e:  # a full disk, say: the stats still go out
+                written, ended_by = [], f"outputs not written: {e}"
+                print(f"mocap-node recv: {ended_by}", file=sys.stderr)
     if stop.by is not None:
         ended_by = stop.by
     st = rx.stats()

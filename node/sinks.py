@@ -106,6 +106,10 @@ class NpzWriter:
         self._cols["take"].append(np.full(n, take_no))
         self._cols["session"].append(np.full(n, session))
 
+    def abort(self) -> None:
+        for col in self._cols.values():
+            col.drop()
+
     def close(self) -> None:
         sk = self.skeleton
         tmp = self.path.with_name(f".{self.path.name}.tmp")
@@ -188,9 +192,13 @@ class FileRecorder:
         self._hand_over()
         self._queue.put(None)
         self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return self._writer.close()
+        if self._error is None:
+            try:
+                return self._writer.close()
+            except BaseException as e:
+                self._error = e
+        self._writer.abort()  # no half-written file, no temporary file left behind
+        raise self._error
 
 
 class _TakeWriter:
@@ -220,7 +228,8 @@ class _TakeWriter:
         sk, fps = take.config.skeleton, take.config.fps
         if self.bvh:
             self._bvh_writer = BvhWriter(numbered(self.bvh, self._takes_seen), sk, fps)
-        if self.npz and (self._npz_writer is None or not self._npz_writer.skeleton.same_as(sk)):
+        w = self._npz_writer
+        if self.npz and (w is None or not w.skeleton.same_as(sk) or w.fps != fps):
             self._close_npz()
             self._npz_files += 1
             self._npz_writer = NpzWriter(numbered(self.npz, self._npz_files), sk, fps)
@@ -238,9 +247,19 @@ class _TakeWriter:
             self._npz_writer = None
 
     def close(self) -> list[str]:
-        self._close_bvh()
-        self._close_npz()
+        try:
+            self._close_bvh()
+        finally:
+            self._close_npz()  # one writer failing does not cost the other its file
         return self.written
+
+    def abort(self) -> None:
+        if self._bvh_writer is not None:
+            self._bvh_writer.abort()
+            self._bvh_writer = None
+        if self._npz_writer is not None:
+            self._npz_writer.abort()
+            self._npz_writer = None
 
 
 def take_motion(take: Take, frames: list[OutputFrame]) -> Motion:

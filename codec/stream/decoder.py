@@ -57,6 +57,9 @@ MAX_EARLY_S = 2.0  # and the cap, for a margin of seconds
 # are set again. A spoofer cannot trigger this while the genuine stream flows (each genuine
 # packet ends the run).
 REANCHOR_S = 1.0
+# ...where "no packet fits" means fewer than this share of what the stream sends in that time
+# (the genuine stream at 90 % loss still fits more; a spoofer trickling packets does not).
+FIT_SHARE = 0.1
 # Packets of such a run kept to replay once the clock is set again: REANCHOR_S of the
 # densest stream (~20 packets a frame at 120 fps is 2,400 a second).
 MAX_MISFITS_HELD = 4096
@@ -315,9 +318,9 @@ class StreamDecoder:
 
     def _vote(self, bad: bool, arrival: float) -> bool:
         """Whether the clock or the playout point is wrong: over REANCHOR_S from the first
-        packet that did not fit them, more packets did not fit than did. (A genuine packet
-        now and then cannot keep a spoofed clock, nor a spoof now and then a genuine one
-        from being set again: the majority of the packets decides.)"""
+        packet that did not fit them, fewer fitted than did not, and fewer than FIT_SHARE
+        of what the stream sends. (A spoof now and then cannot hold a wrong clock; a flood
+        of spoofs cannot displace a right one while the genuine stream arrives.)"""
         if self._vote_since is None:
             self._vote_since, self._n_bad, self._n_good, self._all_late = arrival, 0, 0, True
         if bad:
@@ -326,7 +329,11 @@ class StreamDecoder:
             self._n_good += 1
         if arrival - self._vote_since < REANCHOR_S:
             return False
-        wrong = self._n_bad > self._n_good
+        # wrong only if hardly anything fitted: far fewer packets than the stream sends
+        # (so a flood of spoofs cannot outvote a genuine stream that still arrives), and
+        # fewer than did not fit (so a spoof now and then cannot hold a wrong clock)
+        expected = self.config.packets_per_frame * self.config.fps * REANCHOR_S
+        wrong = self._n_good < min(self._n_bad, FIT_SHARE * expected)
         self._vote_since = None
         if not wrong:
             self._misfits.clear()
