@@ -188,6 +188,7 @@ class StreamDecoder:
         # the first frame to output: given when the stream's start is known (a recording, the
         # simulator), else the start of the block of the first packet seen (a late join)
         self.next_out: int | None = start_frame
+        self.start_frame = start_frame
         self._last_out = np.zeros((k, 3))
         self._have_last_out = False
         self._wrap = c.layout.is_rotation()
@@ -367,6 +368,11 @@ class StreamDecoder:
             self.next_out = old_next  # never play a frame twice
         return ok
 
+    @property
+    def last_frame(self) -> int | None:
+        """The newest frame a packet has carried (``None`` before any)."""
+        return self._ref_frame
+
     def _misfit(self, t: int, send_t: float, arrival: float) -> str | None:
         """Why frame ``t`` (sent at ``send_t`` on the sender's schedule) does not fit the
         clock and the playout point, or ``None``: ``early`` (the sender cannot have sent it
@@ -422,7 +428,8 @@ class StreamDecoder:
         c = self.config
         latest = int(np.floor((now - self._anchor - self.margin_s) * c.fps)) - c.latency_frames
         oldest = latest - int(MAX_CATCH_UP_S * c.fps)
-        if skip_stale and self.stats.frames and self.next_out < oldest:  # a stall
+        stall = self.stats.frames or self.start_frame is None  # not a known start
+        if skip_stale and stall and self.next_out < oldest:
             self.stats.frames_skipped += oldest - self.next_out
             self.next_out = oldest
         while self.next_out is not None:

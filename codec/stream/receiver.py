@@ -57,6 +57,9 @@ MAX_ASSEMBLY_BYTES = 4 << 20
 SESSION_IDLE_S = 1.0
 # Takes whose summaries are kept for the statistics (the most recent); `sessions` counts all.
 MAX_TAKES_LISTED = 256
+# Held data older than this when its config arrives is dropped, not replayed: five carousel
+# periods of a slow radio link; it bounds the decoding a late config can set off at once.
+MAX_HELD_AGE_S = 10.0
 # Decode times kept for the percentiles: the most recent 2^16 frames (36 min at 30 fps);
 # the statistics stay O(1) in memory however long the session runs.
 MAX_TIMES_KEPT = 1 << 16
@@ -203,6 +206,7 @@ class StreamReceiver:
         self._assembler = _ConfigAssembler()
         self._decoder: StreamDecoder | None = None
         self._replayed: list[OutputFrame] = []  # decoded while held data was replayed
+        self._tail: list[OutputFrame] = []  # a finished take's last frames, not yet handed out
         self._takes: OrderedDict[int, Take] = OrderedDict()  # the most recent, by index
         self._take_stats: OrderedDict[int, TakeStats] = OrderedDict()
         self._n_takes = 0
@@ -330,6 +334,14 @@ class StreamReceiver:
             generation=pkt.generation,
             start_frame=self.start_frame,
         )
+        # the previous take's frames up to the last one its sender sent are played out (at
+        # once: its sender is gone), not dropped with its decoder
+        old = self._decoder
+        if old is not None and old.last_frame is not None:
+            tail = self._replayed + old.flush(old.last_frame + 1)
+            self._replayed = []
+            self._account(tail, None)
+            self._tail += tail
         first = self._first_seen.get(pkt.session, now)
         take = Take(self._n_takes, pkt.session, cfg, started=now, first_packet=first)
         self._n_takes += 1
@@ -341,13 +353,16 @@ class StreamReceiver:
             self._takes.popitem(last=False)
             self._take_stats.popitem(last=False)
         self._last_alive = now
-        self._replayed = []  # the previous take's: never played now
+        self._replayed = []
         self._decoder = decoder
         if self._seq is None or self._seq.session != pkt.session:
             self._seq = _SequenceCounter(pkt.session)
             self._seq.count(pkt.seq)
         held = self._held.pop(pkt.session, [])
         self._held_bytes -= sum(len(p.payload) for p, _ in held)
+        fresh = [(p, t) for p, t in held if now - t <= MAX_HELD_AGE_S]
+        self._stats.packets_held_dropped += len(held) - len(fresh)
+        held = fresh
         # replayed on their own timeline, with the frames that fell due in between decoded
         # as they would have been had the config been known (the held data may span more
         # than the decoder's ring); they come out with the next poll, counted apart as
@@ -375,7 +390,8 @@ class StreamReceiver:
             return []
         frames, self._replayed = self._replayed + self._decoder.pop(now), []
         self._account(frames, now)
-        return frames
+        tail, self._tail = self._tail, []
+        return tail + frames
 
     def finish(self, up_to: int) -> list[OutputFrame]:
         """The current take's frames below ``up_to`` regardless of the clock (the end of a
@@ -384,6 +400,7 @@ class StreamReceiver:
             return []
         frames, self._replayed = self._replayed + self._decoder.flush(up_to), []
         self._account(frames, None)
+        frames, self._tail = self._tail + frames, []
         return frames
 
     def _account(self, frames: list[OutputFrame], now: float | None) -> None:

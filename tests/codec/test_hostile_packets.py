@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from codec.stream import OutputFrame, StreamConfig, StreamEncoder, StreamReceiver, preset
-from codec.stream.decoder import MAX_EARLY_S, recover_budget
+from codec.stream.decoder import MAX_CATCH_UP_S, MAX_EARLY_S, recover_budget
 from codec.stream.encoder import pack_values
 from codec.stream.receiver import MAX_ASSEMBLY_BYTES, MAX_HELD_BYTES, SESSION_IDLE_S
 from codec.wire import ConfigSegment, Fragments, Packet, PacketHeader, PacketType
@@ -213,3 +213,18 @@ def test_data_held_for_sessions_without_a_config_is_bounded_in_bytes() -> None:
     assert st.packets_waiting_config == 12_000 and st.packets_held_dropped > 0
     assert rx._held_bytes <= MAX_HELD_BYTES
     assert sum(len(p.payload) for held in rx._held.values() for p, _ in held) == rx._held_bytes
+
+
+def test_a_config_long_after_its_held_data_sets_off_no_burst() -> None:
+    """One DATA packet of a session, then its config ten minutes later: the stale held data
+    is dropped (MAX_HELD_AGE_S) instead of decoding ten minutes of frames in one poll."""
+    cfg = preset("interactive", MOTION.skeleton)
+    enc = StreamEncoder(cfg, session_id=4)
+    keys = cfg.layout.keys_from_motion(MOTION)
+    first = next(p for t in range(100) for p in enc.push(keys[t]))
+    rx = StreamReceiver(margin_s=0.0)
+    rx.handle(first, 0.0)
+    for p in enc.config_packets():
+        rx.handle(p, 600.0)
+    assert len(rx.poll(600.0)) <= MAX_CATCH_UP_S * cfg.fps + 1
+    assert rx.stats().packets_held_dropped == 1

@@ -66,6 +66,8 @@ def test_sender_restart_opens_a_second_take_on_the_motion_it_sends() -> None:
     assert first.any() and second.any()
     # the first take plays on (holding its last pose) until its session has been silent
     # for SESSION_IDLE_S and the newcomer's config opens the second take
+    # every frame the old sender sent is played, none dropped with its decoder at the switch
+    assert set(range(restart)) <= set(run.frame_index[first].tolist())
     after = first & (run.frame_index >= restart)
     assert (run.key_status[after] != JointStatus.RECEIVED).all()
     assert run.frame_index[after].max(initial=restart) < restart + SESSION_IDLE_S * 30 + 15
