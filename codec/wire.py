@@ -203,10 +203,6 @@ class FragmentLayout:
         if self.value_bytes < 1 or self.redundancy_bytes < 0:
             raise FragmentError("fragment field sizes must be positive")
 
-    @property
-    def values_at(self) -> int:
-        return KEY_HEAD.size
-
     def redundancy_at(self, i: int) -> int:
         """Where offset ``i``'s slot starts inside a fragment."""
         return KEY_HEAD.size + self.value_bytes + i * self.redundancy_bytes
@@ -397,20 +393,13 @@ class SignedPacket:
 
 
 # -- sequence arithmetic --------------------------------------------------------------------
+KEY_TIME_SPAN = 1 << 16  # the key time field's range, and the sequence number's
+
+
 def extend_seq(last: int | None, seq16: int) -> int:
     """Extend a 16-bit sequence number to 64 bits relative to the last extended value
     (RFC 3550 A.1)."""
-    if last is None:
-        return seq16
-    cand = (last & ~0xFFFF) | seq16
-    if cand - last > 0x8000:
-        cand -= 0x10000
-    elif last - cand > 0x8000:
-        cand += 0x10000
-    return cand
-
-
-KEY_TIME_SPAN = 1 << 16  # the key time field's range
+    return seq16 if last is None else extend_frame(last, seq16)
 
 
 def key_time_modulus(window: int) -> int:

@@ -103,7 +103,7 @@ class _Stop:
 
 def run(args: argparse.Namespace) -> int:
     key = load_key(args.key) if args.key else None
-    # outputs are checked (their temporary files created) before the link opens
+    # outputs are checked for writability before the link opens
     recorder = FileRecorder(args.output, args.positions, limit=args.frames)
     if args.stats_json:
         check_writable(args.stats_json)
@@ -137,8 +137,6 @@ def run(args: argparse.Namespace) -> int:
                         first_frame_at = time.monotonic()
                 if status.due():
                     status.show(status_text(rx.stats()))
-        except KeyboardInterrupt:
-            stop.by = "SIGINT"
         except TransportError as e:
             # the link died and could not be reopened: the take ends here, cleanly
             ended_by = f"link failed: {e}"

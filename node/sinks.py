@@ -2,14 +2,14 @@
 
 Both writers keep nothing in memory but a chunk of frames: BVH motion rows and npz columns
 go to temporary files beside the outputs from the first frame on, and ``close`` assembles
-the final files (renamed into place, so a reader never sees half a file). The temporary
-files are created when the recorder is, so an unwritable output is an error at start, not
-a lost recording at exit.
+the final files (renamed into place, so a reader never sees half a file). Each output is
+checked for writability when the recorder is made, so an unwritable output is an error at
+start, not a lost recording at exit.
 
 BVH: ``OUT.bvh`` for the first take with frames, ``OUT-take2.bvh`` ... for the next ones.
 npz: joint positions with ``frame_index``, ``take`` and ``session`` per row (the layout
 ``mocap-node convert`` writes, plus those columns); a take on another skeleton than the
-first starts ``OUT-take<N>.npz``.
+first (or at another rate) starts ``OUT-take<N>.npz``.
 """
 
 from __future__ import annotations

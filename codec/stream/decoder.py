@@ -51,11 +51,10 @@ PLAUSIBLE_SIGMAS = 6.0
 EARLY_SHARE_OF_MARGIN = 0.5
 MIN_EARLY_S = 0.02  # the floor, for a zero margin (the simulator's exact arrivals)
 MAX_EARLY_S = 2.0  # and the cap, for a margin of seconds
-# ...unless no packet for this long fits the clock and the playout point (all early, or all
-# far behind or ahead of the ring): then they, not the stream, are wrong (the first packet
-# was stalled longer still, or a spoof set them before the genuine stream began), and both
-# are set again. A spoofer cannot trigger this while the genuine stream flows (each genuine
-# packet ends the run).
+# ...unless for this long hardly any packet fits the clock and the playout point (early,
+# late for a frame already played, or outside the ring): then they, not the stream, are
+# wrong (the first packet was stalled longer still, or a spoof set them before the genuine
+# stream began), and both are set again.
 REANCHOR_S = 1.0
 # ...where "no packet fits" means fewer than this share of what the stream sends in that time
 # (the genuine stream at 90 % loss still fits more; a spoofer trickling packets does not).
@@ -274,8 +273,7 @@ class StreamDecoder:
         if not self._replaying and (misfit is not None or late or self._vote_since is not None):
             if misfit is not None or late:
                 self._misfits.append((pkt, arrival, arrival - send_t))
-                self._all_late = self._all_late and misfit is None
-            if self._vote(misfit is not None or late, arrival):
+            if self._vote(misfit is not None or late, misfit is None, arrival):
                 return self._reanchor()
         if misfit is not None:
             return self._count_misfit(misfit)
@@ -317,7 +315,7 @@ class StreamDecoder:
             self._red_have[s2, i, key_ids] = True
         return True
 
-    def _vote(self, bad: bool, arrival: float) -> bool:
+    def _vote(self, bad: bool, fits_ring: bool, arrival: float) -> bool:
         """Whether the clock or the playout point is wrong: over REANCHOR_S from the first
         packet that did not fit them, fewer fitted than did not, and fewer than FIT_SHARE
         of what the stream sends. (A spoof now and then cannot hold a wrong clock; a flood
@@ -326,6 +324,7 @@ class StreamDecoder:
             self._vote_since, self._n_bad, self._n_good, self._all_late = arrival, 0, 0, True
         if bad:
             self._n_bad += 1
+            self._all_late = self._all_late and fits_ring
         else:
             self._n_good += 1
         if arrival - self._vote_since < REANCHOR_S:

@@ -320,11 +320,13 @@ class StreamReceiver:
         held.append((pkt, now))
         self._held_bytes += size
 
-    def _drop_held(self, session: int) -> list[tuple[Packet, float]]:
+    def _take_held(self, session: int) -> list[tuple[Packet, float]]:
         held = self._held.pop(session, [])
         self._held_bytes -= sum(len(p.payload) for p, _ in held)
-        self._stats.packets_held_dropped += len(held)
         return held
+
+    def _drop_held(self, session: int) -> None:
+        self._stats.packets_held_dropped += len(self._take_held(session))
 
     def _new_take(self, pkt: Packet, cfg: StreamConfig, now: float) -> None:
         decoder = StreamDecoder(  # first: a config it cannot build on changes nothing
@@ -339,7 +341,6 @@ class StreamReceiver:
         old = self._decoder
         if old is not None and old.last_frame is not None:
             tail = self._replayed + old.flush(old.last_frame + 1)
-            self._replayed = []
             self._account(tail, None)
             self._tail += tail
         first = self._first_seen.get(pkt.session, now)
@@ -358,8 +359,7 @@ class StreamReceiver:
         if self._seq is None or self._seq.session != pkt.session:
             self._seq = _SequenceCounter(pkt.session)
             self._seq.count(pkt.seq)
-        held = self._held.pop(pkt.session, [])
-        self._held_bytes -= sum(len(p.payload) for p, _ in held)
+        held = self._take_held(pkt.session)
         fresh = [(p, t) for p, t in held if now - t <= MAX_HELD_AGE_S]
         self._stats.packets_held_dropped += len(held) - len(fresh)
         held = fresh
