@@ -26,6 +26,7 @@ from .keys import KeyLayout
 from .schema import (
     MAX_COLUMN_WEIGHT,
     MAX_FPS,
+    MAX_NAME_CHARS,
     MAX_PACKET_SIZE,
     MAX_SEED,
     MAX_WINDOW,
@@ -55,6 +56,9 @@ class StreamConfig:
     code_seed, column_weight : the LDPC construction
     max_packet_size : largest packet the transport carries (64 for CAN FD, ~1200 for UDP)
     name : the preset this came from, for reports
+    performer : who the stream shows (``send --performer``), so a receiver of several
+        senders can tell them apart; ``""``: unnamed (left out of the wire form, so the
+        config of an unnamed stream and its hash are what they were before the field)
     """
 
     skeleton: Skeleton
@@ -72,6 +76,7 @@ class StreamConfig:
     column_weight: int = 3
     max_packet_size: int = 1200
     name: str = "custom"
+    performer: str = ""
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -134,6 +139,11 @@ class StreamConfig:
             )
         if self.representation == "fk" and self.strategy in ("ildpc",):
             raise ConfigError("ildpc sends positions: use representation='positions'")
+        if len(self.performer) > MAX_NAME_CHARS or not self.performer.isprintable():
+            raise ConfigError(
+                f"performer name: at most {MAX_NAME_CHARS} printable characters, "
+                f"got {self.performer!r}"
+            )
 
     # -- derived ------------------------------------------------------------------------------
     @cached_property
@@ -242,6 +252,8 @@ class StreamConfig:
             elif isinstance(v, tuple):
                 v = list(v)
             d[f.name] = v
+        if not self.performer:
+            del d["performer"]  # optional on the wire: see the class docstring
         return d
 
     @classmethod

@@ -58,6 +58,8 @@ _TOP: dict[str, type] = {
     "max_packet_size": int,
     "name": str,
 }
+# optional: a stream without a performer name leaves the field out (see StreamConfig)
+_WITH_PERFORMER: dict[str, type] = {**_TOP, "performer": str}
 _SKELETON: dict[str, type] = {"names": list, "parents": list, "offsets": list, "channels": list}
 _QUANTIZER: dict[str, type] = {"kind": str, "bits": int, "lo": float, "hi": float}
 _CHANNELS = frozenset(f"{axis}{kind}" for axis in "XYZ" for kind in ("position", "rotation"))
@@ -65,11 +67,16 @@ _CHANNELS = frozenset(f"{axis}{kind}" for axis in "XYZ" for kind in ("position",
 
 def check_config_dict(d: Any) -> None:
     """Raise :class:`ConfigError` naming the first field that is not what a config holds."""
-    _fields("config", d, _TOP)
+    named = isinstance(d, dict) and "performer" in d
+    _fields("config", d, _WITH_PERFORMER if named else _TOP)
     _depth(d, 0)
     _range("fps", d["fps"], MIN_FPS, MAX_FPS)
     for name in ("strategy", "representation", "interleaver", "name"):
         _chars(name, d[name])
+    if "performer" in d:
+        _chars("performer", d["performer"])
+        if not d["performer"].isprintable():
+            raise ConfigError("performer: printable characters only")
     _range("window", d["window"], 1, MAX_WINDOW)
     offsets = d["offsets"]
     if len(offsets) > MAX_REDUNDANCY_OFFSETS:
