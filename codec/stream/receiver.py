@@ -9,9 +9,12 @@ the wall clock and the simulator with a virtual one. It owns, in order:
 3. config assembly from the carousel's segments, per session;
 4. held data: packets of a session whose config has not arrived yet, replayed once it has
    (never decoded on a guessed config);
-5. takes: a session (a sender start) or a new config of it opens a new take with its own
-   :class:`~codec.stream.decoder.StreamDecoder`;
-6. playout and deadline accounting, and typed statistics (:class:`ReceiverStats`).
+5. sessions and takes: every live session (a sender start: one performer) is decoded at
+   once, each in a take of its own with its own :class:`~codec.stream.decoder.StreamDecoder`,
+   up to MAX_LIVE_SESSIONS and MAX_LIVE_KEYS_PER_S of them; a session that goes silent ends
+   (its frames up to its sender's last are played out) without touching the others;
+6. playout and deadline accounting, and typed statistics (:class:`ReceiverStats`, with a
+   :class:`TakeStats` per take).
 
 It keeps no output frames: callers record what ``poll`` returns (the node writes files,
 the simulator scores them), so a day-long take costs no memory here.
@@ -19,7 +22,7 @@ the simulator scores them), so a day-long take costs no memory here.
 
 from __future__ import annotations
 
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Protocol
 
@@ -36,9 +39,9 @@ from .keys import JointStatus
 # Sessions whose first arrival time is remembered (for the take's `first_packet_at`): more
 # than any link carries at once; beyond it the oldest is forgotten.
 MAX_SESSIONS_SEEN = 64
-# Sessions whose data is held while their config is missing: a restart plus a few strays.
-# Held data of more sessions is dropped, oldest session first.
-MAX_HELD_SESSIONS = 4
+# Sessions whose data is held while their config is missing: a few performers joining at
+# once plus a few strays. Held data of more sessions is dropped, oldest session first.
+MAX_HELD_SESSIONS = 8
 # Packets held per session: one carousel period (<= 1 s) of the densest preset at 120 fps
 # (~20 packets a frame) is ~2,400 packets.
 MAX_HELD_PACKETS = 4096
@@ -50,10 +53,19 @@ MAX_PARTIAL_CONFIGS = 16
 # Bytes of config segments being assembled, over all partial configs: a complete blob is at
 # most ~MAX_CONFIG_JSON (it only shrinks in compression), and a few may be in flight at once.
 MAX_ASSEMBLY_BYTES = 4 << 20
-# A live session is never displaced: a config of another session (a sender restart, or a
-# forged one on an unkeyed link) opens a take only once the current session has sent nothing
-# for this long; longer than the carousel period and the link's jitter, shorter than a real
-# sender restart. Until then the newcomer's data is held (bounded above).
+# Sessions decoded at once (performers): a stage rarely has more; each costs a decoder (a
+# few MB at most) and its frames' decoding, so a flood of forged sessions on an unkeyed link
+# cannot grow either past this. A newcomer beyond it waits, its data held (bounded above).
+MAX_LIVE_SESSIONS = 8
+# ...and keys decoded per second over the live sessions: the costliest single config the
+# limits allow (255 keys at 240 fps, which `bench decode`'s limits case keeps within its
+# deadlines), or many ordinary ones (8 performers of 31 keys at 30 fps are 7,440).
+MAX_LIVE_KEYS_PER_S = 255 * 240
+# A live session is never displaced while it sends: a config of another session of the same
+# performer (a sender restart, or a forged one on an unkeyed link) ends the old one only once
+# it has sent nothing for this long; a newcomer finding every slot taken takes the slot of a
+# session whose last accepted data is this old. Longer than the carousel period and the
+# link's jitter, shorter than a real sender restart.
 SESSION_IDLE_S = 1.0
 # Takes whose summaries are kept for the statistics (the most recent); `sessions` counts all.
 MAX_TAKES_LISTED = 256
@@ -63,6 +75,8 @@ MAX_HELD_AGE_S = 10.0
 # Decode times kept for the percentiles: the most recent 2^16 frames (36 min at 30 fps);
 # the statistics stay O(1) in memory however long the session runs.
 MAX_TIMES_KEPT = 1 << 16
+# ...and per take, for its own figures (the live view's panel): 2 min at 30 fps.
+MAX_TIMES_PER_TAKE = 1 << 12
 
 
 class PacketVerifier(Protocol):
@@ -84,14 +98,27 @@ class Take:
     started: float  # clock time of the config that opened the take
     first_packet: float  # clock time of the session's first packet
 
+    @property
+    def performer(self) -> str:
+        return self.config.performer
+
 
 @dataclass
 class TakeStats:
     session: str  # hex, as the stats JSON has always shown it
+    performer: str = ""
     frames: int = 0
     config_at: float = 0.0
     first_packet_at: float = 0.0
     first_frame_at: float | None = None
+    ended_at: float | None = None  # when its session ended (None: live, or the end of input)
+    deadline_misses: int = 0
+    packet_loss: float = 0.0  # RFC 3550 A.3, of its session
+    keys_received_share: float = 0.0
+    keys_recovered_share: float = 0.0
+    frame_ms_p50: float = 0.0  # of its most recent MAX_TIMES_PER_TAKE frames
+    frame_ms_p99: float = 0.0
+    latency_s: float = 0.0  # capture to playout: the config's latency plus the margin
 
 
 @dataclass
@@ -113,12 +140,13 @@ class ReceiverStats:
     packets_held_dropped: int = 0
     configs_deferred: int = 0  # configs of a newcomer while the live session went on
     sessions: int = 0
-    packet_loss: float = 0.0  # of the current session, RFC 3550 A.3
+    live_sessions: int = 0  # sessions being decoded now
+    packet_loss: float = 0.0  # of the live sessions together, RFC 3550 A.3
     keys_received_share: float = 0.0
     keys_recovered_share: float = 0.0
-    fragments_late: int = 0  # of the current take
-    fragments_too_far: int = 0  # of the current take: beyond the decoder's ring
-    rejected_reasons: dict[str, int] = field(default_factory=dict)  # of the current take
+    fragments_late: int = 0  # of every take
+    fragments_too_far: int = 0  # of every take: beyond the decoder's ring
+    rejected_reasons: dict[str, int] = field(default_factory=dict)  # of every take
     takes: list[TakeStats] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
@@ -142,11 +170,15 @@ class _SequenceCounter:
         self.received += 1
 
     @property
-    def loss(self) -> float:
+    def expected(self) -> int:
         if self._first is None or self._last is None:
-            return 0.0
-        expected = self._last - self._first + 1
-        return max(0.0, 1.0 - self.received / expected)
+            return 0
+        return self._last - self._first + 1
+
+    @property
+    def loss(self) -> float:
+        expected = self.expected
+        return max(0.0, 1.0 - self.received / expected) if expected else 0.0
 
 
 class _ConfigAssembler:
@@ -177,8 +209,48 @@ class _ConfigAssembler:
         self._bytes -= sum(map(len, self._parts.pop(key).values()))
 
 
+class _Session:
+    """One live session (a sender start, one performer): its take, decoder and figures."""
+
+    def __init__(self, take: Take, decoder: StreamDecoder, stats: TakeStats, now: float) -> None:
+        self.take, self.decoder, self.stats = take, decoder, stats
+        self.seq = _SequenceCounter(take.session)
+        cfg = take.config
+        self.load = cfg.n_keys * cfg.fps  # keys to decode per second
+        self.own_budget = decoder.recover_budget
+        self.last_data = now  # when its decoder last accepted a data packet (or it opened)
+        self.pending: list[OutputFrame] = []  # decoded while its held data was replayed
+        self.times = np.zeros(MAX_TIMES_PER_TAKE)
+        self.n_times = 0
+        self.key_counts = np.zeros(3, dtype=np.int64)  # keys output, received, recovered
+
+    def figures(self) -> TakeStats:
+        """Its TakeStats with the figures filled in from the counters."""
+        ts = self.stats
+        ts.packet_loss = self.seq.loss
+        total, received, recovered = (int(x) for x in self.key_counts)
+        if total:
+            ts.keys_received_share = received / total
+            ts.keys_recovered_share = recovered / total
+        n = min(self.n_times, MAX_TIMES_PER_TAKE)
+        if n:
+            ts.frame_ms_p50 = float(np.percentile(self.times[:n], 50))
+            ts.frame_ms_p99 = float(np.percentile(self.times[:n], 99))
+        return ts
+
+
 class StreamReceiver:
     """The render side's receive session (no I/O; time is passed in).
+
+    Every live session is decoded at once, each in its own take (several performers on one
+    link); frames of all of them come out of ``poll`` in one list, each carrying its take's
+    index (:meth:`take_of`).
+
+    Sessions end when they go silent (no data accepted): after ``session_timeout_s``, or,
+    without one (a recording, the simulator, where the link may fade for long), once they
+    have been silent SESSION_IDLE_S while a newer session of the same performer is live (a
+    sender restart). An ending session plays its frames up to its sender's last one at their
+    deadlines, then its take is done (:meth:`pop_ended`).
 
     Parameters
     ----------
@@ -190,6 +262,7 @@ class StreamReceiver:
     start_frame : the first frame of every take, when the sender's stream is known to start
         there and the receiver to have listened from the start (a recording, the
         simulator); ``None`` (a node): the start of the block of the first packet
+    session_timeout_s : a session that sent no data for this long ends (``None``: see above)
     """
 
     def __init__(
@@ -198,20 +271,23 @@ class StreamReceiver:
         deadline_ms: float = 1000 / 30,
         verifier: PacketVerifier | None = None,
         start_frame: int | None = None,
+        session_timeout_s: float | None = None,
     ) -> None:
         self.margin_s = margin_s
         self.deadline_ms = deadline_ms
         self.start_frame = start_frame
+        self.session_timeout_s = session_timeout_s
         self._verifier = verifier
         self._assembler = _ConfigAssembler()
-        self._decoder: StreamDecoder | None = None
-        self._replayed: list[OutputFrame] = []  # decoded while held data was replayed
-        self._tail: list[OutputFrame] = []  # a finished take's last frames, not yet handed out
+        self._live: OrderedDict[int, _Session] = OrderedDict()  # by session id, oldest first
+        self._draining: list[_Session] = []  # ended: playing out up to their sender's last
+        self._ended: list[Take] = []  # takes done since the last pop_ended
+        self._tail: list[OutputFrame] = []  # frames of sessions finished at once, not yet out
         self._takes: OrderedDict[int, Take] = OrderedDict()  # the most recent, by index
         self._take_stats: OrderedDict[int, TakeStats] = OrderedDict()
         self._n_takes = 0
-        self._last_alive = 0.0  # when the current session last sent anything
-        self._seq: _SequenceCounter | None = None
+        self._last_decoder_stats: DecoderStats | None = None
+        self._done = DecoderStats()  # ended sessions' rejections, summed
         self._first_seen: OrderedDict[int, float] = OrderedDict()
         self._held: OrderedDict[int, list[tuple[Packet, float]]] = OrderedDict()
         self._held_bytes = 0
@@ -236,8 +312,24 @@ class StreamReceiver:
 
     @property
     def take(self) -> Take | None:
-        """The current take (the one ``poll`` plays), if any config has arrived."""
+        """The newest live take (else the newest take), if any config has arrived."""
+        if self._live:
+            return next(reversed(self._live.values())).take
         return next(reversed(self._takes.values())) if self._takes else None
+
+    @property
+    def live(self) -> tuple[Take, ...]:
+        """The takes being decoded now (their sessions live), oldest first."""
+        return tuple(s.take for s in self._live.values())
+
+    def take_of(self, frame: OutputFrame) -> Take:
+        """The take a frame that ``poll`` or ``finish`` returned belongs to."""
+        return self._takes[frame.take]
+
+    def pop_ended(self) -> list[Take]:
+        """Takes whose sessions ended, with all their frames handed out, since the last call."""
+        ended, self._ended = self._ended, []
+        return ended
 
     @property
     def frames(self) -> int:
@@ -245,7 +337,10 @@ class StreamReceiver:
 
     @property
     def decoder_stats(self) -> DecoderStats | None:
-        return self._decoder.stats if self._decoder is not None else None
+        """The newest live session's decoder statistics (else the last one's)."""
+        if self._live:
+            return next(reversed(self._live.values())).decoder.stats
+        return self._last_decoder_stats
 
     # -- input --------------------------------------------------------------------------------
     def handle(self, data: bytes, now: float) -> None:
@@ -267,15 +362,17 @@ class StreamReceiver:
             self._first_seen[pkt.session] = now
             while len(self._first_seen) > MAX_SESSIONS_SEEN:
                 self._first_seen.popitem(last=False)
-        if self._seq is not None and pkt.session == self._seq.session:
-            self._seq.count(pkt.seq)
-            self._last_alive = now
+        s = self._live.get(pkt.session)
+        if s is not None:
+            s.seq.count(pkt.seq)
         if pkt.kind == PacketType.CONFIG:
             self._handle_config(pkt, now)
-        elif self._decoder is None or pkt.session != self._decoder.session_id:
+        elif s is None:
             st.packets_waiting_config += 1
             self._hold(pkt, now)
-        elif not self._decoder.push_packet(pkt, now):
+        elif s.decoder.push_packet(pkt, now):
+            s.last_data = now
+        else:
             st.packets_rejected += 1
 
     def _handle_config(self, pkt: Packet, now: float) -> None:
@@ -296,16 +393,47 @@ class StreamReceiver:
         if cfg.config_hash != config_hash:
             st.packets_rejected += 1
             return
-        cur = self.take
-        if cur is not None and cur.session == pkt.session and cur.config.config_hash == config_hash:
-            return  # the carousel repeating the current config
-        if cur is not None and now - self._last_alive < SESSION_IDLE_S:
-            st.configs_deferred += 1  # the live session goes on; the newcomer's data is held
+        cur = self._live.get(pkt.session)
+        if cur is not None:
+            # the carousel repeating it, or another config of a session that sends (forged,
+            # on an unkeyed link: a live take is never displaced); a sender that changed its
+            # config gets a new take once its old one ends (its data no longer fits)
+            if cur.take.config.config_hash != config_hash:
+                st.configs_deferred += 1
+            return
+        victims = self._victims(cfg.n_keys * cfg.fps, now)
+        if victims is None:  # every slot taken by a session that sends: it waits, held
+            st.configs_deferred += 1
             return
         try:
-            self._new_take(pkt, cfg, now)
+            decoder = StreamDecoder(  # first: a config it cannot build on changes nothing
+                cfg,
+                session_id=pkt.session,
+                margin_s=self.margin_s,
+                generation=pkt.generation,
+                start_frame=self.start_frame,
+            )
         except (ValueError, ArithmeticError):  # building its decoder failed: a bad config
             st.packets_malformed += 1
+            return
+        for v in victims:
+            self._end(v, now)
+        self._open(pkt, decoder, now)
+
+    def _victims(self, load: float, now: float) -> list[_Session] | None:
+        """The sessions to end so a newcomer of ``load`` keys a second fits the limits (those
+        whose last data is oldest, if at least SESSION_IDLE_S old), or ``None``."""
+        live = sorted(self._live.values(), key=lambda s: s.last_data)
+        n, total = len(live), sum(s.load for s in live) + load
+        out: list[_Session] = []
+        for s in live:
+            if n < MAX_LIVE_SESSIONS and total <= MAX_LIVE_KEYS_PER_S:
+                break
+            if now - s.last_data < SESSION_IDLE_S:
+                return None
+            out.append(s)
+            n, total = n - 1, total - s.load
+        return out if n < MAX_LIVE_SESSIONS and total <= MAX_LIVE_KEYS_PER_S else None
 
     def _hold(self, pkt: Packet, now: float) -> None:
         held = self._held.get(pkt.session)
@@ -328,98 +456,151 @@ class StreamReceiver:
     def _drop_held(self, session: int) -> None:
         self._stats.packets_held_dropped += len(self._take_held(session))
 
-    def _new_take(self, pkt: Packet, cfg: StreamConfig, now: float) -> None:
-        decoder = StreamDecoder(  # first: a config it cannot build on changes nothing
-            cfg,
-            session_id=pkt.session,
-            margin_s=self.margin_s,
-            generation=pkt.generation,
-            start_frame=self.start_frame,
-        )
-        # the previous take's frames up to the last one its sender sent are played out (at
-        # once: its sender is gone), not dropped with its decoder
-        old = self._decoder
-        if old is not None and old.last_frame is not None:
-            tail = self._replayed + old.flush(old.last_frame + 1)
-            self._account(tail, None)
-            self._tail += tail
+    def _open(self, pkt: Packet, decoder: StreamDecoder, now: float) -> None:
+        cfg = decoder.config
         first = self._first_seen.get(pkt.session, now)
         take = Take(self._n_takes, pkt.session, cfg, started=now, first_packet=first)
         self._n_takes += 1
         self._takes[take.index] = take
-        self._take_stats[take.index] = TakeStats(
-            f"{pkt.session:08x}", config_at=now, first_packet_at=first
+        ts = TakeStats(
+            f"{pkt.session:08x}",
+            performer=cfg.performer,
+            config_at=now,
+            first_packet_at=first,
+            latency_s=cfg.latency_s + self.margin_s,
         )
+        self._take_stats[take.index] = ts
         while len(self._takes) > MAX_TAKES_LISTED:
             self._takes.popitem(last=False)
             self._take_stats.popitem(last=False)
-        self._last_alive = now
-        self._replayed = []
-        self._decoder = decoder
-        if self._seq is None or self._seq.session != pkt.session:
-            self._seq = _SequenceCounter(pkt.session)
-            self._seq.count(pkt.seq)
+        s = self._live[pkt.session] = _Session(take, decoder, ts, now)
+        self._share_budget()
+        s.seq.count(pkt.seq)
         held = self._take_held(pkt.session)
         fresh = [(p, t) for p, t in held if now - t <= MAX_HELD_AGE_S]
         self._stats.packets_held_dropped += len(held) - len(fresh)
-        held = fresh
         # replayed on their own timeline, with the frames that fell due in between decoded
         # as they would have been had the config been known (the held data may span more
         # than the decoder's ring); they come out with the next poll, counted apart as
         # frames_before_config
-        for p, t in held:
-            self._replayed += self._decoder.pop(t, skip_stale=False)
-            self._seq.count(p.seq)
-            if not self._decoder.push_packet(p, t):
+        for p, t in fresh:
+            s.pending += decoder.pop(t, skip_stale=False)
+            s.seq.count(p.seq)
+            if not decoder.push_packet(p, t):
                 self._stats.packets_rejected += 1
-        # older sessions' data can never be decoded now
-        for session in list(self._held):
-            self._drop_held(session)
+
+    def _share_budget(self) -> None:
+        """The syndrome-decoding budget of a frame period (see ``recover_budget``) is shared
+        by the live sessions, so several of them cost no more time than one."""
+        n = len(self._live)
+        for s in self._live.values():
+            s.decoder.recover_budget = max(1, s.own_budget // n)
+
+    def _end(self, s: _Session, now: float) -> None:
+        """Session ``s`` is done: it plays out up to its sender's last frame, then its take
+        ends; at most MAX_LIVE_SESSIONS play out at once (the oldest is finished at once)."""
+        del self._live[s.take.session]
+        self._share_budget()
+        s.stats.ended_at = now
+        self._draining.append(s)
+        if len(self._draining) > MAX_LIVE_SESSIONS:
+            old = self._draining[0]
+            self._tail += self._drained(old, self._flush(old))
+
+    def _flush(self, s: _Session) -> list[OutputFrame]:
+        dec = s.decoder
+        frames = s.pending + (dec.flush(dec.last_frame + 1) if dec.last_frame is not None else [])
+        s.pending = []
+        self._account(s, frames, None)
+        return frames
+
+    def _drained(self, s: _Session, frames: list[OutputFrame]) -> list[OutputFrame]:
+        self._draining.remove(s)
+        s.figures()
+        dec = s.decoder.stats
+        self._done.late += dec.late
+        self._done.too_far += dec.too_far
+        self._done.rejected.update(dec.rejected)
+        self._last_decoder_stats = dec
+        self._ended.append(s.take)
+        return frames
+
+    def _expire(self, now: float) -> None:
+        """End the sessions that went silent (see the class docstring)."""
+        live = list(self._live.values())
+        for i, s in enumerate(live):
+            silent = now - s.last_data
+            timed_out = self.session_timeout_s is not None and silent >= self.session_timeout_s
+            restarted = silent >= SESSION_IDLE_S and any(
+                n.take.config.performer == s.take.config.performer for n in live[i + 1 :]
+            )
+            if timed_out or restarted:
+                self._end(s, now)
 
     # -- output -------------------------------------------------------------------------------
     def next_deadline(self) -> float | None:
         """When the next frame is due, on the caller's clock (``None``: nothing scheduled)."""
-        dec = self._decoder
-        if dec is None or dec.next_out is None:
-            return None
-        return dec.deadline(dec.next_out)
+        due = [
+            dl
+            for s in (*self._live.values(), *self._draining)
+            if s.decoder.next_out is not None
+            and (dl := s.decoder.deadline(s.decoder.next_out)) is not None
+        ]
+        return min(due, default=None)
 
     def poll(self, now: float) -> list[OutputFrame]:
-        """Every frame of the current take whose deadline has passed, in order."""
-        if self._decoder is None:
-            return []
-        frames, self._replayed = self._replayed + self._decoder.pop(now), []
-        self._account(frames, now)
-        tail, self._tail = self._tail, []
-        return tail + frames
+        """Every frame of every take whose deadline has passed, in order within each take."""
+        out, self._tail = self._tail, []
+        for s in list(self._live.values()):
+            frames, s.pending = s.pending + s.decoder.pop(now), []
+            self._account(s, frames, now)
+            out += frames
+        for s in list(self._draining):
+            dec, last = s.decoder, s.decoder.last_frame
+            frames, s.pending = s.pending + (dec.pop(now) if last is not None else []), []
+            frames = [f for f in frames if last is not None and f.index <= last]
+            self._account(s, frames, now)
+            out += frames
+            if last is None or dec.next_out is None or dec.next_out > last:
+                self._drained(s, [])
+        self._expire(now)
+        return out
 
     def finish(self, up_to: int) -> list[OutputFrame]:
-        """The current take's frames below ``up_to`` regardless of the clock (the end of a
-        recording or a simulation: nothing more will arrive)."""
-        if self._decoder is None:
-            return []
-        frames, self._replayed = self._replayed + self._decoder.flush(up_to), []
-        self._account(frames, None)
-        frames, self._tail = self._tail + frames, []
-        return frames
+        """Every take's frames regardless of the clock (the end of a recording or a
+        simulation: nothing more will arrive): the newest live take's below ``up_to``, the
+        others' up to their sender's last."""
+        out, self._tail = self._tail, []
+        newest = self.take if self._live else None
+        for s in [*self._draining, *self._live.values()]:
+            if newest is not None and s.take is newest:
+                frames, s.pending = s.pending + s.decoder.flush(up_to), []
+                self._account(s, frames, None)
+            else:
+                frames = self._flush(s)
+            out += frames
+        return out
 
-    def _account(self, frames: list[OutputFrame], now: float | None) -> None:
-        if not frames or self._decoder is None or self.take is None:
+    def _account(self, s: _Session, frames: list[OutputFrame], now: float | None) -> None:
+        if not frames:
             return
-        st, take = self._stats, self.take
-        ts = self._take_stats[take.index]
+        st, take, ts = self._stats, s.take, s.stats
         for f in frames:
             f.take = take.index
             self._times[self._n_times % MAX_TIMES_KEPT] = f.decode_ms
             self._n_times += 1
-            self._key_counts += (
+            s.times[s.n_times % MAX_TIMES_PER_TAKE] = f.decode_ms
+            s.n_times += 1
+            counts = (
                 f.key_status.size,
                 int(np.count_nonzero(f.key_status == JointStatus.RECEIVED)),
                 int(np.count_nonzero(f.key_status == JointStatus.RECOVERED)),
             )
+            self._key_counts += counts
+            s.key_counts += counts
             if now is None:
                 continue
-            dl = self._decoder.deadline(f.index)
+            dl = s.decoder.deadline(f.index)
             if dl is None:
                 continue
             if dl < take.started:
@@ -430,6 +611,7 @@ class StreamReceiver:
             late_ms = (now - dl) * 1e3
             if f.decode_ms > self.deadline_ms or late_ms > self.deadline_ms:
                 st.deadline_misses += 1
+                ts.deadline_misses += 1
         if ts.first_frame_at is None and now is not None:
             ts.first_frame_at = now
         ts.frames += len(frames)
@@ -439,6 +621,8 @@ class StreamReceiver:
         """A snapshot of the statistics (cheap: O(1) in the session's length, but for the
         percentiles over the kept decode times)."""
         st = self._stats
+        for s in (*self._live.values(), *self._draining):
+            s.figures()
         out = replace(st, takes=[replace(t) for t in self._take_stats.values()])
         n = min(self._n_times, MAX_TIMES_KEPT)
         if n:
@@ -446,18 +630,23 @@ class StreamReceiver:
             out.frame_ms_p50 = float(np.percentile(ms, 50))
             out.frame_ms_p99 = float(np.percentile(ms, 99))
             out.frame_ms_max = float(ms.max())
-        dec = self._decoder
-        if dec is not None:
-            out.fragments_late = dec.stats.late
-            out.fragments_too_far = dec.stats.too_far
-            out.rejected_reasons = dict(dec.stats.rejected)
+        late, too_far, rejected = self._done.late, self._done.too_far, Counter(self._done.rejected)
+        for s in (*self._live.values(), *self._draining):
+            late += s.decoder.stats.late
+            too_far += s.decoder.stats.too_far
+            rejected.update(s.decoder.stats.rejected)
+        out.fragments_late, out.fragments_too_far = late, too_far
+        out.rejected_reasons = dict(rejected)
         if self._verifier is not None:
             out.packets_forged = self._verifier.forged
             out.packets_replayed = self._verifier.replayed
         out.sessions = self._n_takes
-        out.packet_loss = self._seq.loss if self._seq is not None else 0.0
-        total, received, recovered = (int(x) for x in self._key_counts)
+        out.live_sessions = len(self._live)
+        expected = sum(s.seq.expected for s in self._live.values())
+        received = sum(s.seq.received for s in self._live.values())
+        out.packet_loss = max(0.0, 1.0 - received / expected) if expected else 0.0
+        total, got, recovered = (int(x) for x in self._key_counts)
         if total:
-            out.keys_received_share = received / total
+            out.keys_received_share = got / total
             out.keys_recovered_share = recovered / total
         return out

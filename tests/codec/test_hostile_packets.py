@@ -11,7 +11,12 @@ import pytest
 from codec.stream import OutputFrame, StreamConfig, StreamEncoder, StreamReceiver, preset
 from codec.stream.decoder import MAX_CATCH_UP_S, MAX_EARLY_S, recover_budget
 from codec.stream.encoder import pack_values
-from codec.stream.receiver import MAX_ASSEMBLY_BYTES, MAX_HELD_BYTES, SESSION_IDLE_S
+from codec.stream.receiver import (
+    MAX_ASSEMBLY_BYTES,
+    MAX_HELD_BYTES,
+    MAX_LIVE_SESSIONS,
+    SESSION_IDLE_S,
+)
 from codec.wire import ConfigSegment, Fragments, Packet, PacketHeader, PacketType
 from sim.channel import parse_loss
 from sim.synth import builtin_motion
@@ -101,32 +106,72 @@ def test_non_finite_values_never_reach_the_output(name: str, value: float) -> No
     assert rx.decoder_stats.rejected["non-finite key values"] > 0
 
 
-def test_a_valid_config_of_another_session_does_not_displace_the_live_one() -> None:
-    """On an unkeyed link anybody can send a well-formed config for a new session; the live
-    session keeps its take, and the newcomer gets one only after the live one goes silent."""
+def _live_with_intruders(
+    intruders: list[StreamEncoder], stop: int | None = None, timeout: float | None = None
+) -> tuple[list[OutputFrame], StreamReceiver]:
+    """The live session 1 (interactive) until frame ``stop``, with configs of
+    ``intruders`` (and no data) every 5 frames."""
     cfg = preset("interactive", MOTION.skeleton)
     keys = cfg.layout.keys_from_motion(MOTION)
     live = StreamEncoder(cfg, session_id=1)
-    intruder = StreamEncoder(preset("default", MOTION.skeleton), session_id=2)
-    rx = StreamReceiver(margin_s=0.0)
+    rx = StreamReceiver(margin_s=0.0, session_timeout_s=timeout)
     played: list[OutputFrame] = []
-    stop = 200  # the live sender stops here
     for t in range(MOTION.n_frames):
         now = t / cfg.fps
-        if t < stop:
+        if stop is None or t < stop:
             for p in (live.config_packets() if t % 15 == 0 else []) + live.push(keys[t]):
                 rx.handle(p, now)
         if t % 5 == 0:
-            for p in intruder.config_packets():
-                rx.handle(p, now)
+            for enc in intruders:
+                for p in enc.config_packets():
+                    rx.handle(p, now)
         played += rx.poll(now)
+    return played, rx
+
+
+def test_a_valid_config_of_another_session_does_not_disturb_the_live_one() -> None:
+    """On an unkeyed link anybody can send a well-formed config for a new session: it gets a
+    take of its own (it could be another performer), which plays nothing without data; the
+    live take plays exactly what it plays alone. The live session, once silent, ends after
+    SESSION_IDLE_S (a newer session of the same performer is live: a sender restart)."""
+    stop = 200  # the live sender stops here
+    alone, _ = _live_with_intruders([], stop)
+    intruder = StreamEncoder(preset("default", MOTION.skeleton), session_id=2)
+    played, rx = _live_with_intruders([intruder], stop)
     st = rx.stats()
     assert [tk.session for tk in st.takes] == ["00000001", "00000002"]
-    assert st.configs_deferred > 0
-    switched = rx.takes[1].started
-    assert stop / cfg.fps + SESSION_IDLE_S <= switched < stop / cfg.fps + SESSION_IDLE_S + 0.2
-    first = [f for f in played if f.take == 0]
-    assert len(first) >= stop - cfg.latency_frames
+    assert all(f.take == 0 for f in played)  # the intruder's take played nothing
+    first = [f for f in alone if f.index < stop]
+    assert [f.index for f in played if f.index < stop] == [f.index for f in first]
+    assert all(
+        np.array_equal(a.positions, b.positions)
+        for a, b in zip([f for f in played if f.index < stop], first)
+    )
+    assert len(played) >= stop - 29  # interactive's latency: 29 frames
+    ended = rx.takes[0]
+    assert st.takes[0].ended_at is not None
+    last = (stop - 1) / 30  # its last packet
+    assert last + SESSION_IDLE_S <= st.takes[0].ended_at < last + SESSION_IDLE_S + 0.1
+    assert rx.live == (rx.takes[1],) and ended.session == 1
+
+
+def test_configs_of_more_sessions_than_the_receiver_decodes_wait_without_disturbing_it() -> None:
+    """Configs of 2 x MAX_LIVE_SESSIONS sessions that send no data: at most MAX_LIVE_SESSIONS
+    are live at once, the rest are deferred (their configs cost no decoder), and the
+    genuine session plays exactly what it plays alone."""
+    alone, _ = _live_with_intruders([])
+    intruders = [
+        StreamEncoder(preset("default", MOTION.skeleton, performer=f"p{i}"), session_id=100 + i)
+        for i in range(2 * MAX_LIVE_SESSIONS)
+    ]
+    played, rx = _live_with_intruders(intruders)
+    st = rx.stats()
+    assert st.live_sessions <= MAX_LIVE_SESSIONS and st.configs_deferred > 0
+    assert [f.index for f in played] == [f.index for f in alone]
+    assert all(np.array_equal(a.positions, b.positions) for a, b in zip(played, alone))
+    assert st.deadline_misses == 0
+    # the genuine one never lost its slot; config-only ones were ended to make room
+    assert rx.takes[0].session == 1 and 1 in [t.session for t in rx.live]
 
 
 def test_config_assembly_is_bounded_in_bytes() -> None:
