@@ -8,8 +8,8 @@ check is rejected whole, never half-used (aiortc's ``RtpPacket`` is the model).
 Packet (all integers little-endian)::
 
     0     1  version (bits 4-7, 1) | absent-redundancy mask (bits 2-3) | type (bits 0-1:
-             1 DATA, 2 CONFIG). Mask bit i set: the fragments carry no redundancy for
-             offset i (frame t + D_L was never captured: the stream ended first)
+             1 DATA, 2 CONFIG, 3 FEC). Mask bit i set: the fragments carry no redundancy
+             for offset i (frame t + D_L was never captured: the stream ended first)
     1     4  session id (random per sender start)
     5     2  sequence number (the receiver extends it to 64 bits, RFC 3550 A.1)
     7     1  config generation
@@ -34,6 +34,13 @@ DATA payload: ``count`` fragments of the config's fixed :class:`FragmentLayout`:
     3  v  the key's three values (float32 or packed Gray-coded fixed point)
     .. r  per redundancy offset: the syndrome of the same key at frame t + D_L
           (ceil(m / 8) bytes) or, for the duplicate strategy, a copy of its values
+
+FEC payload (:class:`FecShare`, the ``fec`` strategy; header count and mask 0): one parity
+share of an interleaving block's data packets (zfec, :mod:`codec.stream.fec`)::
+
+    0  2  key time of the block's first frame (a multiple of D_I)
+    2  2  parity index within the block
+    4  s  the share (the config's share size: its largest DATA payload)
 
 CONFIG payload (:class:`ConfigSegment`): config hash (4), segment count (1), then the
 segment's bytes; the segments joined are a :class:`ConfigBlob`::
@@ -64,6 +71,7 @@ VERSION = 1
 class PacketType(enum.IntEnum):
     DATA = 1
     CONFIG = 2
+    FEC = 3  # a parity share of the fec strategy
 
 
 HEADER = struct.Struct("<BIHBB")  # version|mask|type, session, seq, generation, count
@@ -124,6 +132,8 @@ class PacketHeader:
         absent = (vt >> 2) & 0x03
         if kind == PacketType.CONFIG and absent:
             raise FragmentError("config packet with redundancy flags")
+        if kind == PacketType.FEC and (absent or count):
+            raise FragmentError("fec packet with redundancy flags or a count")
         return cls(kind, session, seq, gen, count, absent)
 
     def pack(self) -> bytes:
@@ -262,6 +272,37 @@ class Fragments:
         head[:, 2] = (self.key_time >> 8) & 0xFF
         parts = [head, self.values, *self.redundancy]
         return np.concatenate(parts, axis=1).tobytes()
+
+    __bytes__ = pack
+
+
+# -- parity shares (the fec strategy) ---------------------------------------------------
+FEC_HEAD = struct.Struct("<HH")  # block key time, parity index
+
+
+@dataclass(frozen=True)
+class FecShare:
+    """One FEC packet's payload: parity share ``index`` of the block whose first frame has
+    key time ``block_time``. Sizes come from the stream config (:mod:`codec.stream.fec`)."""
+
+    block_time: int  # key time of the block's first frame
+    index: int
+    data: bytes
+
+    @classmethod
+    def parse(cls, payload: bytes, share_size: int, n_parity: int) -> FecShare:
+        want = FEC_HEAD.size + share_size
+        if len(payload) != want:
+            raise FragmentError(f"fec packet payload is {len(payload)} bytes, expected {want}")
+        block_time, index = FEC_HEAD.unpack_from(payload)
+        if index >= n_parity:
+            raise FragmentError(
+                f"fec parity index {index} is out of range (a block has {n_parity})"
+            )
+        return cls(block_time, index, bytes(payload[FEC_HEAD.size :]))
+
+    def pack(self) -> bytes:
+        return FEC_HEAD.pack(self.block_time & 0xFFFF, self.index & 0xFFFF) + self.data
 
     __bytes__ = pack
 

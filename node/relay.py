@@ -28,7 +28,9 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         "--loss",
         default="none",
         metavar="SPEC",
-        help="ge:LOSS,BURST | ge:P,R,1-H,1-K | bernoulli:P | trace:FILE | none",
+        help="ge:LOSS,BURST (burst in packets) | ge-ms:LOSS,BURST_MS (burst in milliseconds "
+        "of the packets' arrival times at the relay) | ge:P,R,1-H,1-K | bernoulli:P | "
+        "trace:FILE | none",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the loss and impairments")
     p.add_argument("--delay-ms", type=float, default=0.0, help="fixed delay")

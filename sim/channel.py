@@ -9,12 +9,17 @@ Spec strings (the CLI's ``--loss``, the virtual link's ``loss=``):
   packets (a Bad state that always loses, a Good state that never does)
 * ``ge:P,R,1-H,1-K``        netem's ``gemodel p r 1-h 1-k``: G->B and B->G transition
   probabilities and the loss probabilities in Bad and in Good
+* ``ge-ms:LOSS,BURST_MS``   Gilbert-Elliott in time: stationary loss LOSS, a Bad state lasting
+  BURST_MS milliseconds on average, whatever the packet rate (so presets that send different
+  numbers of packets per frame meet the same channel); it needs each packet's send time
+  (:meth:`LossModel.lost_at`), which the link model, the relay and the simulator give
 * ``trace:FILE``            replay a recorded pattern (``0``/``1`` per packet, 1 = lost;
   whitespace and ``#`` comments ignored), cycling when it ends
 """
 
 from __future__ import annotations
 
+import math
 import os
 import random
 import stat
@@ -59,6 +64,11 @@ class LossModel:
 
     def lost(self) -> bool:
         raise NotImplementedError
+
+    def lost_at(self, t: float) -> bool:
+        """Whether a packet sent at ``t`` (seconds, any origin) is lost; models that count
+        packets rather than time ignore ``t``."""
+        return self.lost()
 
     def pattern(self, n: int) -> NDArray[np.bool_]:
         """The next ``n`` decisions as an array (True = lost)."""
@@ -154,6 +164,59 @@ class GilbertElliott(LossModel):
         return self.pi_bad * self.loss_bad + (1 - self.pi_bad) * self.loss_good
 
 
+#: longest mean burst of ``ge-ms``: a minute (beyond it the "channel" is an outage)
+MAX_BURST_MS = 60_000.0
+
+
+class GilbertElliottTime(LossModel):
+    """Gilbert-Elliott in continuous time: the channel is Bad (every packet lost) or Good
+    (none lost); Bad lasts ``burst_ms`` on average and holds ``loss`` of the time.
+
+    Between two packets ``dt`` apart the two-state chain moves by its exact transition
+    probabilities (rates ``a`` Good -> Bad, ``b = 1 / burst`` Bad -> Good, ``pi = loss``):
+    ``P(Bad | Bad) = pi + (1 - pi) e^{-(a+b) dt}``, ``P(Bad | Good) = pi (1 - e^{-(a+b) dt})``,
+    so packets sent at the same instant share a state and a burst costs a stream the same
+    time whatever its packet rate.
+    """
+
+    def __init__(self, loss: float, burst_ms: float, seed: int = 0) -> None:
+        if not 0.0 <= loss < 1.0:
+            raise ChannelSpecError(f"loss must be in [0, 1), got {loss:g}")
+        if not 0.0 < burst_ms <= MAX_BURST_MS:
+            raise ChannelSpecError(
+                f"mean burst must be in (0, {MAX_BURST_MS:g}] ms, got {burst_ms:g}"
+            )
+        self.loss, self.burst_ms = loss, burst_ms
+        b = 1000.0 / burst_ms
+        self._rate = b / (1.0 - loss)  # a + b, with a = b loss / (1 - loss)
+        self._rng = random.Random(seed)
+        self._bad = self._rng.random() < loss  # the stationary distribution
+        self._t: float | None = None
+
+    def lost(self) -> bool:
+        raise ChannelSpecError(
+            "ge-ms loss needs each packet's send time (LossModel.lost_at); "
+            "use ge:LOSS,BURST for a packet-counted channel"
+        )
+
+    def lost_at(self, t: float) -> bool:
+        if self._t is not None:
+            # a packet earlier than the last (reordered on its way in) shares its state
+            stay = math.exp(-self._rate * max(0.0, t - self._t))
+            p_bad = self.loss + (1 - self.loss) * stay if self._bad else self.loss * (1 - stay)
+            self._bad = self._rng.random() < p_bad
+        self._t = t if self._t is None else max(self._t, t)
+        return self._bad
+
+    def pattern_at(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """The decisions for packets sent at ``times`` (seconds)."""
+        return np.fromiter((self.lost_at(float(t)) for t in times), dtype=bool, count=len(times))
+
+    @property
+    def expected_loss(self) -> float:
+        return self.loss
+
+
 class TraceReplay(LossModel):
     def __init__(self, pattern: NDArray[np.bool_], source: str = "trace") -> None:
         self._pattern = np.asarray(pattern, dtype=bool)
@@ -217,7 +280,7 @@ def _check_prob(name: str, v: float) -> None:
         raise ChannelSpecError(f"{name} must be a probability in [0, 1], got {v:g}")
 
 
-_SPEC_FORMS = "none, bernoulli:P, ge:LOSS,BURST, ge:P,R,1-H,1-K or trace:FILE"
+_SPEC_FORMS = "none, bernoulli:P, ge:LOSS,BURST, ge:P,R,1-H,1-K, ge-ms:LOSS,BURST_MS or trace:FILE"
 
 
 def parse_loss(spec: str, seed: int = 0) -> LossModel:
@@ -225,7 +288,7 @@ def parse_loss(spec: str, seed: int = 0) -> LossModel:
     s = spec.strip()
     kind, _, arg = s.partition(":")
     kind = kind.lower()
-    if kind not in ("none", "0", "bernoulli", "ge", "trace"):
+    if kind not in ("none", "0", "bernoulli", "ge", "ge-ms", "trace"):
         raise ChannelSpecError(
             f"bad loss spec {spec!r}: unknown model {kind!r}; expected {_SPEC_FORMS}"
         )
@@ -241,6 +304,8 @@ def parse_loss(spec: str, seed: int = 0) -> LossModel:
         return GilbertElliott.from_loss_burst(nums[0], nums[1], seed)
     if kind == "ge" and len(nums) == 4:
         return GilbertElliott(nums[0], nums[1], nums[2], nums[3], seed=seed)
+    if kind == "ge-ms" and len(nums) == 2:
+        return GilbertElliottTime(nums[0], nums[1], seed)
     if kind == "trace" and arg:
         return TraceReplay.from_file(arg)
     raise ChannelSpecError(f"bad loss spec {spec!r}: expected {_SPEC_FORMS}")
@@ -280,7 +345,7 @@ class LinkModel:
 
     def apply(self, packet: bytes, now: float) -> list[tuple[float, bytes]]:
         """What the link delivers for one packet sent at ``now`` (seconds)."""
-        if self.loss.lost():
+        if self.loss.lost_at(now):
             self.dropped += 1
             return []
         self.passed += 1

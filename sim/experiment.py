@@ -29,6 +29,7 @@ from codec.stream import (
 from codec.stream.config import preset
 
 from .channel import LossModel, loss_stats, parse_loss
+from .genie import Recorder, genie_mpjpe, wrong_share
 from .metrics import Metrics, position_metrics
 
 FloatArray = NDArray[np.float64]
@@ -82,7 +83,7 @@ def simulate_stream(
 
     def send(packets: Iterable[bytes], t: int, now: float) -> None:
         for p in packets:
-            lost = loss.lost()
+            lost = loss.lost_at(now)  # packet-counted models ignore the time
             lost_flags.append(lost)
             if not lost and (join_at is None or t >= join_at):
                 rx.handle(p, now)
@@ -159,6 +160,8 @@ class Case:
     loss: float
     burst: float
     seed: int
+    burst_ms: bool = False  # burst in milliseconds (ge-ms) rather than packets
+    genie: bool = True  # also run the genie bound of the schedule (sim.genie)
 
 
 @dataclass
@@ -169,20 +172,27 @@ class CaseResult:
     delay_s: float
     realised_loss: float
     frame_ms_p99: float
+    wrong_share: float = 0.0
+    genie_mpjpe_mm: float = float("nan")
 
 
 _motions: dict[str, Motion] = {}
 
 
 def _case_config(motion: Motion, strategy: str, overrides: dict[str, object]) -> StreamConfig:
-    return preset(strategy, motion.skeleton, fps=motion.fps, **overrides.get(strategy, {}))  # type: ignore[arg-type]
+    kw = dict(overrides.get(strategy, {}))  # type: ignore[call-overload]
+    if kw.pop("custom", False):  # a config file's fields (sim --strategies FILE.toml)
+        return StreamConfig(skeleton=motion.skeleton, **{**kw, "fps": motion.fps})
+    return preset(strategy, motion.skeleton, fps=motion.fps, **kw)
 
 
 def run_case(case: Case, overrides: dict[str, object] | None = None) -> CaseResult:
     motion = _motions[case.clip]
     cfg = _case_config(motion, case.strategy, overrides or {})
-    spec = f"ge:{case.loss},{case.burst}" if case.loss > 0 else "none"
-    run = simulate_stream(motion, cfg, parse_loss(spec, case.seed))
+    model = "ge-ms" if case.burst_ms else "ge"
+    spec = f"{model}:{case.loss},{case.burst}" if case.loss > 0 else "none"
+    loss = Recorder(parse_loss(spec, case.seed))
+    run = simulate_stream(motion, cfg, loss)
     m = evaluate(run, motion)
     return CaseResult(
         case,
@@ -191,6 +201,8 @@ def run_case(case: Case, overrides: dict[str, object] | None = None) -> CaseResu
         cfg.latency_s,
         run.realised_loss,
         float(np.percentile(run.decode_ms, 99)),
+        wrong_share(run, motion),
+        genie_mpjpe(motion, cfg, loss, run) if case.genie else float("nan"),
     )
 
 
@@ -211,11 +223,13 @@ class Experiment:
     seeds: int
     overrides: dict[str, object] = field(default_factory=dict)
     settings: list[tuple[float, float]] | None = None  # (loss, burst) pairs; default: all
+    burst_ms: bool = False  # bursts in milliseconds (ge-ms), not packets
+    genie: bool = True
 
     def cases(self) -> list[Case]:
         pairs = self.settings or [(lo, b) for lo in self.losses for b in self.bursts]
         return [
-            Case(c, s, lo, b, seed)
+            Case(c, s, lo, b, seed, self.burst_ms, self.genie)
             for c in self.motions
             for s in self.strategies
             for lo, b in pairs
@@ -246,20 +260,22 @@ class Experiment:
 
 
 def summarise(results: list[CaseResult]) -> list[dict[str, object]]:
-    """One row per clip x strategy x loss x burst, mean and spread over seeds."""
-    groups: dict[tuple[str, str, float, float], list[CaseResult]] = {}
+    """One row per clip x strategy x loss x burst, mean and spread over seeds (a burst in
+    milliseconds is ``burst_ms``, with ``burst`` None)."""
+    groups: dict[tuple[str, str, float, float, bool], list[CaseResult]] = {}
     for r in results:
         c = r.case
-        groups.setdefault((c.clip, c.strategy, c.loss, c.burst), []).append(r)
+        groups.setdefault((c.clip, c.strategy, c.loss, c.burst, c.burst_ms), []).append(r)
     rows = []
-    for (clip, strat, lo, b), rs in groups.items():
+    for (clip, strat, lo, b, in_ms), rs in groups.items():
         mp = np.array([r.metrics.mpjpe_mm for r in rs])
+        burst: dict[str, object] = {"burst": None, "burst_ms": b} if in_ms else {"burst": b}
         rows.append(
             {
                 "clip": clip,
                 "strategy": strat,
                 "loss": lo,
-                "burst": b,
+                **burst,
                 "seeds": len(rs),
                 "mpjpe_mm_mean": float(mp.mean()),
                 "mpjpe_mm_std": float(mp.std()),
@@ -272,6 +288,8 @@ def summarise(results: list[CaseResult]) -> list[dict[str, object]]:
                 "bytes_per_frame": rs[0].bytes_per_frame,
                 "delay_s": rs[0].delay_s,
                 "frame_ms_p99": float(np.max([r.frame_ms_p99 for r in rs])),
+                "wrong_share": float(np.mean([r.wrong_share for r in rs])),
+                "genie_mpjpe_mm_mean": float(np.mean([r.genie_mpjpe_mm for r in rs])),
             }
         )
     return rows

@@ -15,6 +15,7 @@ from ..ldpc import LdpcCode, LdpcParams
 from ..quantize import Quantizer
 from ..skeleton import Skeleton
 from ..wire import (
+    FEC_HEAD,
     MAX_KEYS,
     MAX_REDUNDANCY_OFFSETS,
     PACKET_OVERHEAD,
@@ -22,6 +23,7 @@ from ..wire import (
     FragmentLayout,
     key_time_modulus,
 )
+from .fec import FecLayout
 from .keys import KeyLayout
 from .schema import (
     MAX_COLUMN_WEIGHT,
@@ -34,7 +36,7 @@ from .schema import (
     check_config_dict,
 )
 
-STRATEGIES = ("simple", "interleaved", "ildpc", "duplicate")
+STRATEGIES = ("simple", "interleaved", "ildpc", "duplicate", "fec")
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,7 +48,8 @@ class StreamConfig:
     skeleton : the joint tree both ends use
     fps : frame rate
     strategy : ``simple`` / ``interleaved`` (the paper's baselines: no redundancy),
-        ``ildpc`` (syndromes of frame t + D_L), ``duplicate`` (a copy of frame t + D_L's keys)
+        ``ildpc`` (syndromes of frame t + D_L), ``duplicate`` (a copy of frame t + D_L's keys),
+        ``fec`` (zfec parity packets over each interleaving block: :mod:`codec.stream.fec`)
     representation : ``positions`` (the IK representation) or ``fk`` (local rotations)
     interleaver, window : kind and length ``D_I`` (frames) of the interleaver
     offsets : the ``D_L`` of each redundancy stream, each <= max(window, 1)... see ``validate``
@@ -59,6 +62,8 @@ class StreamConfig:
     performer : who the stream shows (``send --performer``), so a receiver of several
         senders can tell them apart; ``""``: unnamed (left out of the wire form, so the
         config of an unnamed stream and its hash are what they were before the field)
+    fec_parity : ``fec``: parity packets per block, in percent of its data packets (left
+        out of the wire form for the other strategies, where it is 0)
     """
 
     skeleton: Skeleton
@@ -77,6 +82,7 @@ class StreamConfig:
     max_packet_size: int = 1200
     name: str = "custom"
     performer: str = ""
+    fec_parity: int = 0
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -106,6 +112,8 @@ class StreamConfig:
             raise ConfigError(f"strategy {self.strategy} needs at least one offset D_L")
         if not redundant and self.offsets:
             object.__setattr__(self, "offsets", ())
+        if self.strategy != "fec" and self.fec_parity:
+            raise ConfigError(f"fec_parity applies to strategy fec only, got {self.strategy}")
         for d in self.offsets:
             if not 1 <= d <= max(self.window, 255):
                 raise ConfigError(f"offset D_L={d} must be in [1, D_I] (D_I={self.window})")
@@ -132,10 +140,11 @@ class StreamConfig:
                     f"check_bits must be in [0, syndrome_bits={self.syndrome_bits}), "
                     f"got {self.check_bits}"
                 )
-        if self.max_packet_size < PACKET_OVERHEAD + self.fragment_size:
+        extra = FEC_HEAD.size if self.strategy == "fec" else 0  # a parity packet's head
+        if self.max_packet_size < PACKET_OVERHEAD + extra + self.fragment_size:
             raise ConfigError(
                 f"max_packet_size {self.max_packet_size} cannot hold one fragment "
-                f"({PACKET_OVERHEAD} + {self.fragment_size} bytes)"
+                f"({PACKET_OVERHEAD + extra} + {self.fragment_size} bytes)"
             )
         if self.representation == "fk" and self.strategy in ("ildpc",):
             raise ConfigError("ildpc sends positions: use representation='positions'")
@@ -144,6 +153,8 @@ class StreamConfig:
                 f"performer name: at most {MAX_NAME_CHARS} printable characters, "
                 f"got {self.performer!r}"
             )
+        if self.strategy == "fec":
+            self.fec_layout  # noqa: B018 - checks the parity and the block's size
 
     # -- derived ------------------------------------------------------------------------------
     @cached_property
@@ -187,7 +198,9 @@ class StreamConfig:
 
     @property
     def keys_per_packet(self) -> int:
-        return self.fragment_layout.per_packet(self.max_packet_size)
+        # fec: a parity packet carries a data packet's payload and its own 4-byte head
+        room = self.max_packet_size - (FEC_HEAD.size if self.strategy == "fec" else 0)
+        return self.fragment_layout.per_packet(room)
 
     @property
     def packets_per_frame(self) -> int:
@@ -195,8 +208,20 @@ class StreamConfig:
 
     @property
     def bytes_per_frame(self) -> int:
-        """Bytes on the wire per frame, headers included (config carousel excluded)."""
-        return self.n_keys * self.fragment_size + self.packets_per_frame * PACKET_OVERHEAD
+        """Bytes on the wire per frame, headers included (config carousel excluded); ``fec``:
+        its parity packets' share, rounded up."""
+        data = self.n_keys * self.fragment_size + self.packets_per_frame * PACKET_OVERHEAD
+        if self.strategy != "fec":
+            return data
+        lay = self.fec_layout
+        return data + -(-lay.n_parity * lay.parity_packet_size // lay.window)
+
+    @cached_property
+    def fec_layout(self) -> FecLayout:
+        """The ``fec`` strategy's share layout (:mod:`codec.stream.fec`)."""
+        if self.strategy != "fec":
+            raise ConfigError(f"strategy {self.strategy} sends no fec parity")
+        return FecLayout.of(self)
 
     @property
     def key_time_modulus(self) -> int:
@@ -254,6 +279,8 @@ class StreamConfig:
             d[f.name] = v
         if not self.performer:
             del d["performer"]  # optional on the wire: see the class docstring
+        if not self.fec_parity:
+            del d["fec_parity"]
         return d
 
     @classmethod

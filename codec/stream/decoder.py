@@ -33,6 +33,7 @@ from ..skeleton import forward_kinematics
 from ..wire import Fragments, Packet, PacketType, extend_frame
 from .config import StreamConfig
 from .encoder import unpack_values
+from .fec import FecReceiver
 from .keys import JointStatus
 
 FloatArray = NDArray[np.float64]
@@ -197,6 +198,8 @@ class StreamDecoder:
         self._key_joint = np.array(c.layout.joints)
         self.recover_budget = recover_budget(c)
         self.max_early_s = min(MAX_EARLY_S, max(MIN_EARLY_S, EARLY_SHARE_OF_MARGIN * margin_s))
+        self._fec = FecReceiver(c) if c.strategy == "fec" else None
+        self._rebuilding = False
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -231,9 +234,10 @@ class StreamDecoder:
 
     def push_packet(self, pkt: Packet, arrival: float) -> bool:
         """:meth:`push` for a packet already parsed (the receive session parses each once)."""
-        if pkt.kind != PacketType.DATA:
+        fec = pkt.kind == PacketType.FEC and self._fec is not None
+        if pkt.kind != PacketType.DATA and not fec:
             return False
-        if self.session_id is None:
+        if self.session_id is None and not fec:
             self.session_id = pkt.session
         if pkt.session != self.session_id:
             self.stats.rejected["other session"] += 1
@@ -241,6 +245,8 @@ class StreamDecoder:
         if self.generation is not None and pkt.generation != self.generation:
             self.stats.rejected["other config generation"] += 1
             return False
+        if fec:
+            return self._fec_parity(pkt)
         try:
             frags = Fragments.parse(pkt.payload, pkt.header.count, self.config.fragment_layout)
         except FragmentError as e:
@@ -303,7 +309,9 @@ class StreamDecoder:
             self.stats.late += 1
         self._vals[slot, key_ids[new]] = vals[new]
         self._have[slot, key_ids[new]] = True
-        self._status[slot, key_ids[new]] = JointStatus.RECEIVED
+        # a packet a fec group rebuilt holds recovered keys, not received ones
+        got = JointStatus.RECOVERED if self._rebuilding else JointStatus.RECEIVED
+        self._status[slot, key_ids[new]] = got
         for i, d in enumerate(self.config.offsets):
             if pkt.header.absent >> i & 1:
                 continue
@@ -313,7 +321,39 @@ class StreamDecoder:
             s2 = self._slot(tgt)
             self._red[s2, i, key_ids] = frags.redundancy[i]
             self._red_have[s2, i, key_ids] = True
+        if self._fec is not None:
+            self._fec_data(t, int(key_ids[0]), pkt)
         return True
+
+    # -- fec (codec.stream.fec): parity shares in, rebuilt DATA packets pushed -------------
+    def _fec_parity(self, pkt: Packet) -> bool:
+        assert self._fec is not None
+        try:
+            rebuilt = self._fec.parity(pkt, self._ref_frame, self.next_out)
+        except FragmentError as e:
+            self.stats.rejected[_reason(e)] += 1
+            return False
+        self._push_rebuilt(rebuilt)
+        return True
+
+    def _fec_data(self, t: int, first_key: int, pkt: Packet) -> None:
+        assert self._fec is not None
+        if not self._rebuilding:  # a rebuilt packet is already a share of its block
+            self._push_rebuilt(self._fec.data(t, first_key, pkt))
+
+    def _push_rebuilt(self, packets: list[tuple[int, Packet]]) -> None:
+        """DATA packets a fec group rebuilt: pushed like received ones, arriving when the
+        clock says their frame was sent (so they never move it, nor vote on it)."""
+        if not packets or self._anchor is None:
+            return
+        c = self.config
+        was = self._replaying
+        self._rebuilding = self._replaying = True
+        try:
+            for t, p in packets:
+                self.push_packet(p, self._anchor + float(c.schedule.send_tick(t)) / c.fps)
+        finally:
+            self._rebuilding, self._replaying = False, was
 
     def _vote(self, bad: bool, fits_ring: bool, arrival: float) -> bool:
         """Whether the clock or the playout point is wrong: over REANCHOR_S from the first

@@ -8,8 +8,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError
-from ..wire import ConfigSegment, Fragments, Packet, PacketHeader, PacketType
+from ..wire import ConfigSegment, FecShare, Fragments, Packet, PacketHeader, PacketType
 from .config import StreamConfig
+from .fec import FecLayout
 
 FloatArray = NDArray[np.float64]
 
@@ -75,6 +76,9 @@ class StreamEncoder:
             (self._ring, len(config.offsets), k, config.redundancy_bytes), dtype=np.uint8
         )
         self._key_ids = np.arange(k, dtype=np.int64)
+        # fec: the parity shares of the block being sent (computed at its first send tick)
+        self._fec = FecLayout.of(config) if config.strategy == "fec" else None
+        self._parity: tuple[int, list[bytes]] | None = None
 
     # -- config carousel -----------------------------------------------------------------------
     def config_packets(self) -> list[bytes]:
@@ -124,6 +128,10 @@ class StreamEncoder:
         c = self.config
         tail = np.arange(max(0, self.n_pushed - 2 * c.window - c.lead), self.n_pushed)
         end = int(c.schedule.send_tick(tail).max()) if len(tail) else self._tick
+        if self._fec is not None and self.n_pushed:
+            # the last block's parity is spread over its whole send period
+            w = c.schedule.window
+            end = max(end, ((self.n_pushed - 1) // w + 2) * w - 2 + c.lead)
         while self._tick <= end:
             out.append(self._packets_for_tick(self._tick))
             self._tick += 1
@@ -132,8 +140,20 @@ class StreamEncoder:
     def _packets_for_tick(self, tick: int) -> list[bytes]:
         c = self.config
         f = c.schedule.frame_at_tick(tick)
-        if f is None or f >= self.n_pushed:
+        if f is None:
             return []
+        parity = self._parity_packets(tick, f) if self._fec is not None else []
+        if f >= self.n_pushed:
+            return parity
+        return self._data_packets(f) + parity
+
+    def _data_packets(self, f: int) -> list[bytes]:
+        payloads, absent = self._payloads(f)
+        return [self._packet(PacketType.DATA, n, p, absent) for n, p in payloads]
+
+    def _payloads(self, f: int) -> tuple[list[tuple[int, bytes]], int]:
+        """Frame ``f``'s DATA payloads (fragment count, bytes) and their absent mask."""
+        c = self.config
         slot = f % self._ring
         red = self._red[slot]
         # frame t + D_L was never captured (the stream ended): zeros, flagged absent
@@ -142,7 +162,7 @@ class StreamEncoder:
             red = red.copy()
             red[ended] = 0
         absent = sum(1 << i for i in ended)
-        out = []
+        out: list[tuple[int, bytes]] = []
         per = c.keys_per_packet
         for lo in range(0, c.n_keys, per):
             hi = min(lo + per, c.n_keys)
@@ -152,8 +172,33 @@ class StreamEncoder:
                 self._values[slot, lo:hi],
                 red[:, lo:hi],
             )
-            out.append(self._packet(PacketType.DATA, hi - lo, frags.pack(), absent))
-        return out
+            out.append((hi - lo, frags.pack()))
+        return out, absent
+
+    def _parity_packets(self, tick: int, f: int) -> list[bytes]:
+        """fec: the parity packets due with the block's frame sent at ``tick``."""
+        c, lay = self.config, self._fec
+        assert lay is not None
+        w = c.schedule.window
+        start = f - f % w
+        if start >= self.n_pushed:
+            return []
+        if self._parity is None or self._parity[0] != start:
+            # the whole block is captured by its first send tick (the stream's end: the
+            # frames never captured count as empty shares, lost to the receiver)
+            data = []
+            for pos in range(w):
+                g = start + int(c.schedule.perm[pos])
+                pl = self._payloads(g)[0] if g < self.n_pushed else []
+                for part in range(lay.packets_per_frame):
+                    data.append(lay.pad(pl[part][1] if pl else b""))
+            self._parity = (start, lay.parity(data))
+        pos = int(c.schedule.inv[f % w])
+        bt = start % c.key_time_modulus
+        return [
+            self._packet(PacketType.FEC, 0, FecShare(bt, q, self._parity[1][q]).pack())
+            for q in lay.parity_at(pos)
+        ]
 
     def _packet(self, kind: PacketType, count: int, payload: bytes, absent: int = 0) -> bytes:
         head = PacketHeader(kind, self.session_id, self._next_seq(), self.generation, count, absent)

@@ -14,6 +14,7 @@ from typing import Any
 
 from ..errors import ConfigError
 from ..wire import MAX_REDUNDANCY_OFFSETS, PACKET_OVERHEAD
+from .fec import MAX_PARITY_PERCENT
 
 # Joints of a skeleton: production rigs with hands and a face have 150-300; a key per
 # joint is at most MAX_KEYS (256, one byte on the wire) and End Sites on their parent cost
@@ -58,8 +59,9 @@ _TOP: dict[str, type] = {
     "max_packet_size": int,
     "name": str,
 }
-# optional: a stream without a performer name leaves the field out (see StreamConfig)
-_WITH_PERFORMER: dict[str, type] = {**_TOP, "performer": str}
+# optional: a stream without a performer name, or with no fec parity, leaves the field out
+# (see StreamConfig)
+_OPTIONAL: dict[str, type] = {"performer": str, "fec_parity": int}
 _SKELETON: dict[str, type] = {"names": list, "parents": list, "offsets": list, "channels": list}
 _QUANTIZER: dict[str, type] = {"kind": str, "bits": int, "lo": float, "hi": float}
 _CHANNELS = frozenset(f"{axis}{kind}" for axis in "XYZ" for kind in ("position", "rotation"))
@@ -67,8 +69,8 @@ _CHANNELS = frozenset(f"{axis}{kind}" for axis in "XYZ" for kind in ("position",
 
 def check_config_dict(d: Any) -> None:
     """Raise :class:`ConfigError` naming the first field that is not what a config holds."""
-    named = isinstance(d, dict) and "performer" in d
-    _fields("config", d, _WITH_PERFORMER if named else _TOP)
+    given = {k: t for k, t in _OPTIONAL.items() if isinstance(d, dict) and k in d}
+    _fields("config", d, {**_TOP, **given})
     _depth(d, 0)
     _range("fps", d["fps"], MIN_FPS, MAX_FPS)
     for name in ("strategy", "representation", "interleaver", "name"):
@@ -78,6 +80,8 @@ def check_config_dict(d: Any) -> None:
         if not d["performer"].isprintable():
             raise ConfigError("performer: printable characters only")
     _range("window", d["window"], 1, MAX_WINDOW)
+    if "fec_parity" in d:
+        _range("fec_parity", d["fec_parity"], 1, MAX_PARITY_PERCENT)
     offsets = d["offsets"]
     if len(offsets) > MAX_REDUNDANCY_OFFSETS:
         raise ConfigError(f"config: at most {MAX_REDUNDANCY_OFFSETS} offsets, got {len(offsets)}")
