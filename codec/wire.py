@@ -7,24 +7,28 @@ check is rejected whole, never half-used (aiortc's ``RtpPacket`` is the model).
 
 Packet (all integers little-endian)::
 
-    0     1  version (bits 4-7, 1) | absent-redundancy mask (bits 2-3) | type (bits 0-1:
-             1 DATA, 2 CONFIG, 3 FEC). Mask bit i set: the fragments carry no redundancy
-             for offset i (frame t + D_L was never captured: the stream ended first)
-    1     4  session id (random per sender start)
-    5     2  sequence number (the receiver extends it to 64 bits, RFC 3550 A.1)
-    7     1  config generation
-    8     1  DATA: number of fragments | CONFIG: segment index
-    9     n  payload
-    9+n   4  CRC-32 of bytes 0 .. 8+n
+    0     1  version (bits 4-7, 2) | type (bits 0-3: 1 DATA, 2 CONFIG, 3 FEC)
+    1     1  absent-redundancy mask: bit i set, the fragments carry no redundancy for
+             offset i (frame t + D_L was never captured: the stream ended first); DATA only
+    2     4  session id (random per sender start)
+    6     2  sequence number (the receiver extends it to 64 bits, RFC 3550 A.1)
+    8     1  config generation
+    9     1  DATA: number of fragments | CONFIG: segment index
+    10    n  payload
+    10+n  4  CRC-32 of bytes 0 .. 9+n
+
+Version 1 (a two-bit mask in bits 2-3 of byte 0, so at most two offsets) is refused with
+``packet version 1 is not supported (expected 2)``: a v1 sender's fragments cannot be
+laid out the same way anyway, since a v2 config may carry up to eight offsets.
 
 With a pre-shared key (``--key``) the packet above is followed by a signed trailer
 (:class:`SignedPacket`); without one nothing follows the CRC::
 
-    13+n  6  counter: the sender's packet count, 48 bits, one per signed packet (the full
+    14+n  6  counter: the sender's packet count, 48 bits, one per signed packet (the full
              number: the receiver's replay window never extends the 16-bit sequence)
-    19+n  6  timestamp: the sender's wall clock when it signed, ms since the Unix epoch,
+    20+n  6  timestamp: the sender's wall clock when it signed, ms since the Unix epoch,
              48 bits (until the year 10889)
-    25+n  8  HMAC-SHA256(key, bytes 0 .. 24+n) truncated: packet, counter and timestamp
+    26+n  8  HMAC-SHA256(key, bytes 0 .. 25+n) truncated: packet, counter and timestamp
 
 DATA payload: ``count`` fragments of the config's fixed :class:`FragmentLayout`::
 
@@ -46,7 +50,7 @@ CONFIG payload (:class:`ConfigSegment`): config hash (4), segment count (1), the
 segment's bytes; the segments joined are a :class:`ConfigBlob`::
 
     0  4  magic b"MCFG"
-    4  1  blob version (1)
+    4  1  blob version (2: a config carries up to eight offsets and its syndrome code)
     5  4  n, length of the body
     9  n  zlib-compressed JSON of the stream config
   9+n  4  CRC-32 of bytes 0 .. 8+n
@@ -65,7 +69,7 @@ from numpy.typing import NDArray
 
 from .errors import AuthError, FragmentError
 
-VERSION = 1
+VERSION = 2
 
 
 class PacketType(enum.IntEnum):
@@ -74,11 +78,11 @@ class PacketType(enum.IntEnum):
     FEC = 3  # a parity share of the fec strategy
 
 
-HEADER = struct.Struct("<BIHBB")  # version|mask|type, session, seq, generation, count
+HEADER = struct.Struct("<BBIHBB")  # version|type, absent mask, session, seq, generation, count
 CRC = struct.Struct("<I")
-PACKET_OVERHEAD = HEADER.size + CRC.size  # 13: what every packet costs beside its payload
+PACKET_OVERHEAD = HEADER.size + CRC.size  # 14: what every packet costs beside its payload
 MAX_COUNT = 0xFF  # the count / segment index byte
-MAX_REDUNDANCY_OFFSETS = 2  # the absent mask has two bits
+MAX_REDUNDANCY_OFFSETS = 8  # the absent mask is one byte
 TAG_SIZE = 8  # truncated HMAC-SHA256: 64 bits, as MAVLink v2's signature (48) and SRTP's (80)
 # The signed trailer's counter and timestamp: 48 bits each, MAVLink v2's timestamp width;
 # a counter at 10^5 packets/s lasts 89 years, a ms timestamp 8,800 years.
@@ -93,7 +97,7 @@ MAX_KEYS = 0x100  # key ids are one byte
 
 SEGMENT_HEAD = struct.Struct("<IB")  # config hash, segment count
 BLOB_MAGIC = b"MCFG"
-BLOB_VERSION = 1
+BLOB_VERSION = 2
 BLOB_HEAD = struct.Struct("<4sBI")  # magic, version, body length
 BLOB_OVERHEAD = BLOB_HEAD.size + CRC.size  # 13
 # A config's JSON is a few kB for a 31-joint skeleton and ~40 kB for a 250-joint one; 1 MiB
@@ -108,7 +112,7 @@ def _crc(data: bytes) -> bytes:
 # -- packets ------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PacketHeader:
-    """The 9 bytes in front of every packet's payload."""
+    """The 10 bytes in front of every packet's payload."""
 
     kind: PacketType
     session: int
@@ -120,16 +124,18 @@ class PacketHeader:
     @classmethod
     def parse(cls, data: bytes) -> PacketHeader:
         """The header at the start of ``data`` (a packet with or without its CRC)."""
+        # the version first: a v1 header is a byte shorter, and must read as a v1 header
+        if len(data) and data[0] >> 4 != VERSION:
+            raise FragmentError(
+                f"packet version {data[0] >> 4} is not supported (expected {VERSION})"
+            )
         if len(data) < HEADER.size:
             raise FragmentError(f"packet length {len(data)} is less than {HEADER.size} bytes")
-        vt, session, seq, gen, count = HEADER.unpack_from(data)
-        if vt >> 4 != VERSION:
-            raise FragmentError(f"packet version {vt >> 4} is not supported (expected {VERSION})")
+        vt, absent, session, seq, gen, count = HEADER.unpack_from(data)
         try:
-            kind = PacketType(vt & 0x03)
+            kind = PacketType(vt & 0x0F)
         except ValueError as err:
-            raise FragmentError(f"unknown packet type {vt & 0x03}") from err
-        absent = (vt >> 2) & 0x03
+            raise FragmentError(f"unknown packet type {vt & 0x0F}") from err
         if kind == PacketType.CONFIG and absent:
             raise FragmentError("config packet with redundancy flags")
         if kind == PacketType.FEC and (absent or count):
@@ -138,7 +144,8 @@ class PacketHeader:
 
     def pack(self) -> bytes:
         return HEADER.pack(
-            (VERSION << 4) | ((self.absent & 0x03) << 2) | int(self.kind),
+            (VERSION << 4) | int(self.kind),
+            self.absent & 0xFF,
             self.session & 0xFFFFFFFF,
             self.seq & 0xFFFF,
             self.generation & 0xFF,

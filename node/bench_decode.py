@@ -9,7 +9,7 @@ receive session each, as several render nodes in one process) and a period's tim
 together.
 
 Besides the presets, the case ``limits`` is the costliest config a peer may send (the most
-keys, float32 values, the longest syndromes at two offsets, the densest parity matrix: see
+keys, float32 values, the longest syndromes at every offset, the densest parity matrix: see
 :mod:`codec.stream.schema`): a hostile config must not make the receiver miss deadlines.
 """
 
@@ -55,7 +55,7 @@ def limits_case(fps: float, seconds: float) -> tuple[Motion, StreamConfig]:
         strategy="ildpc",
         interleaver="spread",
         window=12,
-        offsets=tuple(range(3, 3 * MAX_REDUNDANCY_OFFSETS + 1, 3)),
+        offsets=tuple(range(13 - MAX_REDUNDANCY_OFFSETS, 13)),  # every offset, D_L <= D_I
         syndrome_bits=96,
         column_weight=MAX_COLUMN_WEIGHT,
         quantizer=Quantizer("float32"),

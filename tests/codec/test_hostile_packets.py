@@ -188,7 +188,7 @@ def test_config_assembly_is_bounded_in_bytes() -> None:
 
 
 def test_the_costliest_config_a_peer_may_send_is_decoded_within_a_bounded_budget() -> None:
-    """255 keys of float32 with two 96-bit syndromes at column weight 4, at 120 fps: each
+    """255 keys of float32 with 96-bit syndromes at every offset, column weight 4, 120 fps: each
     frame syndrome-decodes at most recover_budget keys, the rest are interpolated."""
     from node.bench_decode import limits_case, time_worst_frames
 

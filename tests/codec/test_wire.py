@@ -68,17 +68,44 @@ def test_packet_truncated_at_every_length_and_every_bit_flipped() -> None:
 def test_header_rejects_other_versions_types_and_flags() -> None:
     good = PacketHeader(PacketType.CONFIG, 1, 2).pack()
     assert PacketHeader.parse(good).kind == PacketType.CONFIG
-    for first, message in (
-        (0x21, "version 2 is not supported"),
-        (0x10, "unknown packet type 0"),
-        (0x13, "unknown packet type 3"),
-        (0x16, "config packet with redundancy flags"),
+    for head, message in (
+        (bytes([0x12]) + good[1:], "version 1 is not supported"),
+        (bytes([0x32]) + good[1:], "version 3 is not supported"),
+        (bytes([0x20]) + good[1:], "unknown packet type 0"),
+        (bytes([0x2F]) + good[1:], "unknown packet type 15"),
+        (good[:1] + b"\x01" + good[2:], "config packet with redundancy flags"),
     ):
         with pytest.raises(FragmentError, match=message):
-            PacketHeader.parse(bytes([first]) + good[1:])
+            PacketHeader.parse(head)
     for n in range(len(good)):
-        with pytest.raises(FragmentError, match="less than 9 bytes"):
+        with pytest.raises(FragmentError, match=f"less than {len(good)} bytes"):
             PacketHeader.parse(good[:n])
+
+
+def test_every_absent_mask_round_trips() -> None:
+    """The mask is a byte: each of the eight offsets' flags, and all of them, survive."""
+    for absent in (*(1 << i for i in range(8)), 0xFF):
+        head = PacketHeader(PacketType.DATA, 9, 1, 0, 4, absent=absent)
+        pkt = Packet.parse(Packet(head, _fragments().pack()).pack())
+        assert pkt.header.absent == absent
+
+
+def test_version_1_packet_refused_whole() -> None:
+    """A packet in the old layout (9-byte header, the mask in byte 0's bits 2-3), with a
+    valid CRC and at every truncation, is refused by its version, never misread."""
+    body = (
+        bytes([0x10 | (2 << 2) | 1])
+        + (0x12345678).to_bytes(4, "little")
+        + (7).to_bytes(2, "little")
+        + bytes([3, 4])
+        + _fragments().pack()
+    )
+    data = body + zlib.crc32(body).to_bytes(4, "little")
+    with pytest.raises(FragmentError, match=r"packet version 1 is not supported \(expected 2\)"):
+        Packet.parse(data)
+    for n in range(1, 10):
+        with pytest.raises(FragmentError, match="packet version 1 is not supported"):
+            PacketHeader.parse(data[:n])
 
 
 def test_fragments_round_trip_and_every_wrong_length() -> None:
@@ -116,7 +143,7 @@ def test_layout_sizes_and_limits() -> None:
     assert LAYOUT.redundancy_at(1) == 3 + 6 + 6
     assert LAYOUT.per_packet(64) == (64 - PACKET_OVERHEAD) // LAYOUT.size
     assert FragmentLayout(1, 1).per_packet(10_000) == 255  # the count is one byte
-    for bad in ({"n_keys": 0}, {"n_keys": 257}, {"n_offsets": 3}, {"value_bytes": 0}):
+    for bad in ({"n_keys": 0}, {"n_keys": 257}, {"n_offsets": 9}, {"value_bytes": 0}):
         with pytest.raises(FragmentError):
             FragmentLayout(**{"n_keys": 4, "value_bytes": 6, **bad})
 
