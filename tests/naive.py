@@ -9,6 +9,7 @@ Oracle -> kernel (and the wrapper that calls it):
 * :func:`syndrome` -> ``codec.ldpc._kernels._syndrome`` (``LdpcCode.syndrome``)
 * :func:`ml_decode` -> ``codec.ldpc._kernels._decode_batch`` (``LdpcCode.decode``)
 * :func:`gf2_rank` -> ``codec.ldpc.code.gf2_rank`` (``LdpcCode.rank``)
+* :func:`coset_ml` -> ``codec.ldpc._ml_kernels._ml_decode_batch`` (``codec.ldpc.ml.decode_ml``)
 * :func:`gray_llrs`, :func:`float32_llrs` -> ``codec._quantize_kernels`` (``Quantizer.llrs``)
 * :func:`find_neighbours` then :func:`interpolate` -> ``codec._curve_kernels._interp``
   (``codec.curves.estimate_lost``)
@@ -67,6 +68,44 @@ def gf2_rank(h: BitArray) -> int:
     combos = (np.arange(1 << m)[:, None] >> np.arange(m)) & 1  # every subset of rows
     space = {row.tobytes() for row in (combos @ h.astype(np.int64)) % 2}
     return len(space).bit_length() - 1
+
+
+def coset_ml(
+    h: BitArray,
+    z: BitArray,
+    est: FloatArray,
+    sigma: FloatArray,
+    q: Quantizer,
+    nu: float,
+    period: float = 0.0,
+) -> tuple[BitArray | None, float, int]:
+    """Exhaustive ML decoding of one key of ``k <= 20`` bits (three values of ``q``) from
+    stacked syndrome rows ``h x = z``: the best key, its posterior and the coset's size.
+
+    Every ``x`` in ``{0, 1}^k`` that has the syndromes is decoded to its three values and
+    scored by ``sum log p((v - est) / sigma)``, ``p`` Gaussian (``nu = 0``) or Student-t with
+    ``nu`` degrees of freedom; ``period`` wraps the error (angles). Stands for
+    ``codec.ldpc._ml_kernels._ml_decode_batch`` (``codec.ldpc.ml.decode_ml``) with its
+    search unbounded. ``(None, 0, 0)`` when no key has the syndromes.
+    """
+    k = h.shape[1]
+    if k > 20:
+        raise ValueError(f"exhaustive decoding of k = {k} bits would take too long")
+    every_x = ((np.arange(1 << k)[:, None] >> np.arange(k - 1, -1, -1)) & 1).astype(np.uint8)
+    fits = np.all(syndrome(h, every_x) == z, axis=1) if len(h) else np.ones(1 << k, bool)
+    xs = every_x[fits]
+    if not len(xs):
+        return None, 0.0, 0
+    vals = q.from_bits(xs)  # (N, 3)
+    err = vals - est
+    if period:
+        err = err - period * np.floor(err / period + 0.5)
+    d = err / sigma
+    logp = -0.5 * d**2 if nu <= 0 else -0.5 * (nu + 1) * np.log1p(d**2 / nu)
+    score = logp.sum(axis=1)
+    best = int(np.argmax(score))
+    post = float(1.0 / np.exp(score - score[best]).sum())
+    return xs[best], post, len(xs)
 
 
 # --- quantiser LLRs ------------------------------------------------------------------------

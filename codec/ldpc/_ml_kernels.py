@@ -1,0 +1,378 @@
+"""Numba kernels of the joint ML syndrome decoder. Private: arrays and scalars in, results
+written into the ``*_out`` arrays. :class:`codec.ldpc.ml.MlDecoder` checks the inputs.
+
+Per set of slices (a bit mask; every set is solved once, when the code is built, by
+:func:`_build_tables`): a map from the stacked syndromes to one key that has them (``G``),
+the stacked rows' rank, and a basis of their null space (``N``). Per key: the key ``x0`` of
+its syndromes, a check that ``x0`` has them all (else they contradict each other), then,
+if bits stay free, the coset ``x0 + span(N)`` is searched: ``N`` is reduced on the bits the
+estimate is surest of (so those are the coset's free coordinates), the candidate that agrees
+with the estimate's hard decision on them is the start, and every set of them flipped whose
+prior cost (the sum of their ``|llr|``) is at most ``cost_max`` is a candidate, each scored by
+the log-likelihood of its three decoded values under the estimate (Gaussian, or Student-t
+with ``nu`` degrees of freedom). The best candidate's posterior is its likelihood over the
+sum over the candidates enumerated.
+
+Rows and keys are bit-packed: bit ``j`` of a key is bit ``j % 64`` of word ``j // 64``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._jit import jit
+
+EXACT = 0  # the slices leave no bit free: the key is exact
+ML = 1  # bits were free; the best candidate's posterior passed the threshold
+AMBIGUOUS = 2  # posterior under the threshold, or more plausible candidates than allowed
+NO_ESTIMATE = 3  # bits are free and there is no estimate to choose among them
+INCONSISTENT = 4  # the syndromes contradict each other (no key has them all)
+IMPLAUSIBLE = 5  # the best candidate lies further than z_max sigmas from the estimate
+
+_ONE = np.uint64(1)
+
+
+@jit
+def _bit(x, j):
+    return (x[j >> 6] >> np.uint64(j & 63)) & _ONE
+
+
+@jit
+def _parity(w):
+    w ^= w >> np.uint64(32)
+    w ^= w >> np.uint64(16)
+    w ^= w >> np.uint64(8)
+    w ^= w >> np.uint64(4)
+    w ^= w >> np.uint64(2)
+    w ^= w >> np.uint64(1)
+    return w & _ONE
+
+
+@jit
+def _log_density(d, nu):
+    if nu <= 0.0:
+        return -0.5 * d * d
+    return -0.5 * (nu + 1.0) * math.log1p(d * d / nu)
+
+
+@jit
+def _score(x, vbits, is_float, est, sig, lo, step, period, nu, buf_u, buf_f):
+    """Log-likelihood of key ``x``'s three values, and the largest ``|error| / sigma``."""
+    total = 0.0
+    worst = 0.0
+    for v in range(3):
+        code = np.uint64(0)
+        for t in range(vbits):
+            code = (code << _ONE) | _bit(x, v * vbits + t)
+        if is_float:
+            e = int((code >> np.uint64(23)) & np.uint64(0xFF))
+            if e == 255:  # NaN or infinity: no value at all
+                return -np.inf, np.inf
+            buf_u[0] = np.uint32(code)
+            d = (float(buf_f[0]) - est[v]) / sig[v]
+            # the probability of a float32 pattern is the density times its ulp
+            total += _log_density(d, nu) + (max(e, 1) - 150) * math.log(2.0) - math.log(sig[v])
+        else:
+            q = code
+            shift = np.uint64(1)
+            while shift < np.uint64(vbits):  # Gray -> binary
+                q ^= q >> shift
+                shift <<= _ONE
+            dd = float(q) - (est[v] - lo) / step
+            if period > 0.0:
+                dd -= period * math.floor(dd / period + 0.5)
+            d = dd * step / sig[v]
+            total += _log_density(d, nu)
+        worst = max(worst, abs(d))
+    return total, worst
+
+
+@jit
+def _popcount(v):
+    n = 0
+    while v:
+        v &= v - 1
+        n += 1
+    return n
+
+
+@jit
+def _build_tables(rows, m, n, max_slices, g_out, rank_out, null_out):
+    """For every set of at most ``max_slices`` slices (mask ``s``): ``g_out[s, r]``, the key
+    bits a 1 in stacked syndrome bit ``r`` contributes to a solution; ``rank_out[s]``; and
+    ``null_out[s, :k - rank]``, a null-space basis of the stacked rows."""
+    k = null_out.shape[1]
+    r_max = g_out.shape[1]
+    tw = (r_max + 63) // 64
+    a = np.zeros((r_max, 2), dtype=np.uint64)
+    tr = np.zeros((r_max, tw), dtype=np.uint64)  # which stacked rows each row combines
+    pivot_col = np.zeros(r_max, dtype=np.int64)
+    is_pivot = np.zeros(k, dtype=np.bool_)
+    for s in range(1, 1 << n):
+        if _popcount(s) > max_slices:
+            continue
+        r = 0
+        for i in range(n):
+            if (s >> i) & 1:
+                for t in range(m):
+                    a[r, 0] = rows[i * m + t, 0]
+                    a[r, 1] = rows[i * m + t, 1]
+                    for q in range(tw):
+                        tr[r, q] = 0
+                    tr[r, r >> 6] = _ONE << np.uint64(r & 63)
+                    r += 1
+        is_pivot[:] = False
+        rank = 0
+        for c in range(k):
+            if rank == r:
+                break
+            w, sh = c >> 6, np.uint64(c & 63)
+            p = -1
+            for i in range(rank, r):
+                if (a[i, w] >> sh) & _ONE:
+                    p = i
+                    break
+            if p < 0:
+                continue
+            for q in range(2):
+                tmp = a[p, q]
+                a[p, q] = a[rank, q]
+                a[rank, q] = tmp
+            for q in range(tw):
+                tmp = tr[p, q]
+                tr[p, q] = tr[rank, q]
+                tr[rank, q] = tmp
+            for i in range(r):
+                if i != rank and (a[i, w] >> sh) & _ONE:
+                    a[i, 0] ^= a[rank, 0]
+                    a[i, 1] ^= a[rank, 1]
+                    for q in range(tw):
+                        tr[i, q] ^= tr[rank, q]
+            pivot_col[rank] = c
+            is_pivot[c] = True
+            rank += 1
+        rank_out[s] = rank
+        # x[pivot_col[i]] = (row combination tr[i]) . z, the free bits at 0
+        for j in range(r):
+            g_out[s, j, 0] = 0
+            g_out[s, j, 1] = 0
+            for i in range(rank):
+                if (tr[i, j >> 6] >> np.uint64(j & 63)) & _ONE:
+                    c = pivot_col[i]
+                    g_out[s, j, c >> 6] |= _ONE << np.uint64(c & 63)
+        f = 0
+        for c in range(k):
+            if is_pivot[c]:
+                continue
+            null_out[s, f, 0] = 0
+            null_out[s, f, 1] = 0
+            null_out[s, f, c >> 6] |= _ONE << np.uint64(c & 63)
+            w, sh = c >> 6, np.uint64(c & 63)
+            for i in range(rank):
+                if (a[i, w] >> sh) & _ONE:
+                    pc = pivot_col[i]
+                    null_out[s, f, pc >> 6] |= _ONE << np.uint64(pc & 63)
+            f += 1
+
+
+@jit
+def _ml_decode_batch(
+    rows,
+    m,
+    g_table,
+    rank_table,
+    null_table,
+    have,
+    z,
+    llr,
+    est,
+    sigma,
+    lo,
+    step,
+    period,
+    vbits,
+    is_float,
+    usable,
+    max_slices,
+    cost_max,
+    max_cand,
+    nu,
+    p_accept,
+    z_max,
+    bits_out,
+    status_out,
+    post_out,
+    free_out,
+    cand_out,
+):
+    """Decode every key ``b`` of the batch from the slices ``have[b]`` marks (``z[b, i]``:
+    slice ``i``'s ``m`` syndrome bits; the first ``max_slices`` of them are used) and its
+    estimate; see the module docstring."""
+    n_keys, n_slices = have.shape
+    k = llr.shape[1]
+    basis = np.zeros((k, 2), dtype=np.uint64)
+    piv = np.zeros(k, dtype=np.int64)
+    cost = np.zeros(k)
+    pick = np.zeros(k + 1, dtype=np.int64)
+    x = np.zeros(2, dtype=np.uint64)
+    best_x = np.zeros(2, dtype=np.uint64)
+    buf_u = np.zeros(1, dtype=np.uint32)
+    buf_f = buf_u.view(np.float32)
+    for b in range(n_keys):
+        mask = 0
+        used = 0
+        for i in range(n_slices):
+            if have[b, i] and used < max_slices:
+                mask |= 1 << i
+                used += 1
+        free_out[b] = k
+        cand_out[b] = 0
+        post_out[b] = 0.0
+        # one key with these syndromes, and whether it has them all
+        x[0] = 0
+        x[1] = 0
+        r = 0
+        for i in range(n_slices):
+            if (mask >> i) & 1:
+                for t in range(m):
+                    if z[b, i, t]:
+                        x[0] ^= g_table[mask, r, 0]
+                        x[1] ^= g_table[mask, r, 1]
+                    r += 1
+        consistent = True
+        for i in range(n_slices):
+            if (mask >> i) & 1:
+                for t in range(m):
+                    row = i * m + t
+                    par = _parity(rows[row, 0] & x[0]) ^ _parity(rows[row, 1] & x[1])
+                    if par != np.uint64(z[b, i, t]):
+                        consistent = False
+        f = k - rank_table[mask] if mask else k
+        free_out[b] = f
+        if not consistent:
+            status_out[b] = INCONSISTENT
+            continue
+        if f == 0:
+            status_out[b] = EXACT
+            post_out[b] = 1.0
+            cand_out[b] = 1
+            for j in range(k):
+                bits_out[b, j] = _bit(x, j)
+            continue
+        if not usable[b]:
+            status_out[b] = NO_ESTIMATE
+            continue
+        # the null space reduced on the most reliable bits: those become its coordinates
+        for t in range(f):
+            if mask:
+                basis[t, 0] = null_table[mask, t, 0]
+                basis[t, 1] = null_table[mask, t, 1]
+            else:
+                basis[t, 0] = 0
+                basis[t, 1] = 0
+                basis[t, t >> 6] = _ONE << np.uint64(t & 63)
+        order = np.argsort(-np.abs(llr[b]))
+        rank = 0
+        for oi in range(k):
+            if rank == f:
+                break
+            c = order[oi]
+            w, sh = c >> 6, np.uint64(c & 63)
+            p = -1
+            for i in range(rank, f):
+                if (basis[i, w] >> sh) & _ONE:
+                    p = i
+                    break
+            if p < 0:
+                continue
+            for q in range(2):
+                tmp = basis[p, q]
+                basis[p, q] = basis[rank, q]
+                basis[rank, q] = tmp
+            for i in range(f):
+                if i != rank and (basis[i, w] >> sh) & _ONE:
+                    basis[i, 0] ^= basis[rank, 0]
+                    basis[i, 1] ^= basis[rank, 1]
+            piv[rank] = c
+            cost[rank] = abs(llr[b, c])
+            rank += 1
+        # start where the coordinates agree with the estimate's hard decision
+        for t in range(f):
+            c = piv[t]
+            want = _ONE if llr[b, c] < 0.0 else np.uint64(0)
+            if _bit(x, c) != want:
+                x[0] ^= basis[t, 0]
+                x[1] ^= basis[t, 1]
+        # coordinates sorted by cost (the rows are reduced, so any order of flips works)
+        srt = np.argsort(cost[:f])
+        sorted_cost = cost[:f][srt]
+        # depth-first over the sets of coordinates to flip, cheapest first, cost <= cost_max
+        s, worst = _score(
+            x, vbits, is_float, est[b], sigma[b], lo[b], step[b], period[b], nu, buf_u, buf_f
+        )
+        best, best_worst, lse, count = s, worst, s, 1
+        best_x[0] = x[0]
+        best_x[1] = x[1]
+        depth = 0
+        start = 0
+        acc = 0.0
+        overflow = False
+        while True:
+            if start < f and acc + sorted_cost[start] <= cost_max:
+                j = srt[start]
+                pick[depth] = start
+                depth += 1
+                acc += sorted_cost[start]
+                x[0] ^= basis[j, 0]
+                x[1] ^= basis[j, 1]
+                start += 1
+                s, worst = _score(
+                    x,
+                    vbits,
+                    is_float,
+                    est[b],
+                    sigma[b],
+                    lo[b],
+                    step[b],
+                    period[b],
+                    nu,
+                    buf_u,
+                    buf_f,
+                )
+                count += 1
+                if s > best:
+                    best, best_worst = s, worst
+                    best_x[0] = x[0]
+                    best_x[1] = x[1]
+                if s > -np.inf:
+                    hi = max(lse, s)
+                    lse = hi + math.log(math.exp(lse - hi) + math.exp(s - hi))
+                if count > max_cand:
+                    overflow = True
+                    break
+                continue
+            if depth == 0:
+                break
+            depth -= 1
+            back = pick[depth]
+            acc -= sorted_cost[back]
+            j = srt[back]
+            x[0] ^= basis[j, 0]
+            x[1] ^= basis[j, 1]
+            start = back + 1
+        cand_out[b] = count
+        for j in range(k):
+            bits_out[b, j] = _bit(best_x, j)
+        if overflow or best == -np.inf:
+            status_out[b] = AMBIGUOUS
+            continue
+        post = math.exp(best - lse)
+        post_out[b] = post
+        if post < p_accept:
+            status_out[b] = AMBIGUOUS
+        elif best_worst > z_max:
+            status_out[b] = IMPLAUSIBLE
+        else:
+            status_out[b] = ML

@@ -1,0 +1,179 @@
+"""Joint ML decoding of a key from every syndrome slice of it that arrived (typed wrapper
+around :mod:`codec.ldpc._ml_kernels`).
+
+The slices of a :class:`~codec.ldpc.mother.RateCompatibleCode` that arrived are stacked and
+solved over GF(2). When they leave no bit free the key is exact. Otherwise the coset (every
+key with those syndromes) is enumerated where the estimate makes it small, each candidate
+scored by the likelihood of its three values under the estimate, and the best one kept if
+its posterior reaches ``p_accept`` (the 6-sigma rule it replaces passed anything on a flat
+prior). With free bits and no estimate the key is rejected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+from . import _ml_kernels as kernels
+from .mother import RateCompatibleCode
+
+EXACT, ML, AMBIGUOUS = kernels.EXACT, kernels.ML, kernels.AMBIGUOUS
+NO_ESTIMATE, INCONSISTENT, IMPLAUSIBLE = (
+    kernels.NO_ESTIMATE,
+    kernels.INCONSISTENT,
+    kernels.IMPLAUSIBLE,
+)
+
+
+@dataclass(frozen=True)
+class MlParams:
+    """How far the decoder searches and what it accepts.
+
+    Parameters
+    ----------
+    cost_max : enumerate free-bit flips whose prior cost (sum of ``|llr|``) is at most this
+        (nats: candidates beyond it carry under ``e^-cost_max`` of the prior's weight)
+    max_candidates : more candidates than this within ``cost_max``: ambiguous, rejected
+    nu : Student-t degrees of freedom of the value likelihood (0: Gaussian); heavy tails
+        keep the posterior honest when the estimate's error model is off
+    p_accept : least posterior of the best candidate
+    z_max : the best candidate may lie at most this many sigmas from the estimate
+    """
+
+    cost_max: float = 30.0
+    max_candidates: int = 1024
+    nu: float = 4.0
+    p_accept: float = 0.99
+    z_max: float = 12.0
+
+
+@dataclass
+class MlResult:
+    bits: NDArray[np.uint8]  # (B, k) the decoded keys (the best candidate where rejected)
+    status: NDArray[np.int8]  # (B,) EXACT, ML, AMBIGUOUS, NO_ESTIMATE, INCONSISTENT, ...
+    posterior: NDArray[np.float64]  # (B,)
+    free: NDArray[np.int32]  # (B,) bits the slices left free
+    candidates: NDArray[np.int32]  # (B,) candidates scored
+
+    @property
+    def ok(self) -> NDArray[np.bool_]:
+        return np.asarray(self.status <= ML)
+
+
+def decode_ml(
+    code: RateCompatibleCode,
+    have: NDArray[np.bool_],
+    z: NDArray[np.uint8],
+    llr: NDArray[np.float64],
+    est: NDArray[np.float64],
+    sigma: NDArray[np.float64],
+    quant: NDArray[np.float64],
+    usable: NDArray[np.bool_],
+    value_bits: int,
+    is_float: bool,
+    params: MlParams = MlParams(),
+) -> MlResult:
+    """Decode ``B`` keys jointly from the slices that arrived.
+
+    Parameters
+    ----------
+    code : the mother code
+    have : ``(B, n)`` bool, which slices of each key arrived
+    z : ``(B, n, m)`` uint8 0/1 syndromes (read where ``have`` is set)
+    llr : ``(B, k)`` finite bit LLRs of the estimate (pivot order and the search's costs)
+    est, sigma : ``(B, 3)`` the estimate and its expected error, in the values' unit
+    quant : ``(B, 3)`` per key ``lo``, ``step`` and ``period`` of its fixed-point quantiser
+        (in the values' unit; ``period`` 0 for values that do not wrap; ignored for float32)
+    usable : ``(B,)`` bool, whether the key has an estimate at all
+    value_bits : bits per value (``k / 3``)
+    is_float : the values are float32 patterns, not Gray-coded fixed point
+    """
+    b = have.shape[0] if np.ndim(have) == 2 else -1
+    k, m, n = code.k, code.m, code.n
+    shapes = {
+        "have": (np.shape(have), (b, n)),
+        "z": (np.shape(z), (b, n, m)),
+        "llr": (np.shape(llr), (b, k)),
+        "est": (np.shape(est), (b, 3)),
+        "sigma": (np.shape(sigma), (b, 3)),
+        "quant": (np.shape(quant), (b, 3)),
+        "usable": (np.shape(usable), (b,)),
+    }
+    for name, (got, want) in shapes.items():
+        if got != want:
+            raise InputError(f"{name} must have shape {want}, got {got}")
+    if 3 * value_bits != k:
+        raise InputError(f"3 values of {value_bits} bits are not the code's k = {k}")
+    llr_a = np.ascontiguousarray(llr, dtype=np.float64)
+    est_a = np.ascontiguousarray(est, dtype=np.float64)
+    sig_a = np.ascontiguousarray(sigma, dtype=np.float64)
+    q = np.ascontiguousarray(quant, dtype=np.float64)
+    finite = np.isfinite(llr_a).all() and np.isfinite(est_a[usable]).all()
+    if not finite or not (np.isfinite(sig_a[usable]).all() and (sig_a[usable] > 0).all()):
+        raise InputError("llr, est and sigma must be finite (sigma > 0) where usable")
+    # keys without an estimate get harmless numbers (the kernel rejects them when bits stay
+    # free, and never scores them otherwise)
+    est_a = np.where(usable[:, None], est_a, 0.0)
+    sig_a = np.where(usable[:, None], sig_a, 1.0)
+    bits = np.zeros((b, k), dtype=np.uint8)
+    status = np.zeros(b, dtype=np.int8)
+    post = np.zeros(b)
+    free = np.zeros(b, dtype=np.int32)
+    cand = np.zeros(b, dtype=np.int32)
+    period = np.where(q[:, 1] > 0, q[:, 2] / np.where(q[:, 1] > 0, q[:, 1], 1.0), 0.0)
+    kernels._ml_decode_batch(
+        code.rows,
+        m,
+        code.g_table,
+        code.rank_table,
+        code.null_table,
+        np.ascontiguousarray(have, dtype=np.bool_),
+        np.ascontiguousarray(z, dtype=np.uint8),
+        llr_a,
+        est_a,
+        sig_a,
+        np.ascontiguousarray(q[:, 0]),
+        np.ascontiguousarray(np.where(q[:, 1] > 0, q[:, 1], 1.0)),
+        np.ascontiguousarray(period),
+        value_bits,
+        bool(is_float),
+        np.ascontiguousarray(usable, dtype=np.bool_),
+        code.max_slices,
+        float(params.cost_max),
+        int(params.max_candidates),
+        float(params.nu),
+        float(params.p_accept),
+        float(params.z_max),
+        bits,
+        status,
+        post,
+        free,
+        cand,
+    )
+    return MlResult(bits, status, post, free, cand)
+
+
+def warm_up(code: RateCompatibleCode, value_bits: int, is_float: bool) -> None:
+    """Compile (or load from cache) the kernel, so the first real frame pays nothing."""
+    x = np.zeros((2, code.k), dtype=np.uint8)
+    z = np.stack([code.syndrome(i, x) for i in range(code.n)], axis=1)
+    have = np.zeros((2, code.n), dtype=bool)
+    have[:, 0] = True
+    llr = np.full((2, code.k), 5.0)
+    est = np.zeros((2, 3))
+    quant = np.tile([0.0, 1.0, 0.0], (2, 1))
+    decode_ml(
+        code,
+        have,
+        z,
+        llr,
+        est,
+        np.ones((2, 3)),
+        quant,
+        np.ones(2, dtype=bool),
+        value_bits,
+        is_float,
+    )
