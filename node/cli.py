@@ -14,7 +14,7 @@ from typing import NoReturn
 from codec.errors import CodecError
 from transports.errors import TransportError
 
-from . import bench, demo, motion_tools, receiver, relay, sender, simulate
+from . import bench, config_cmd, demo, motion_tools, receiver, relay, sender, simulate
 
 EXIT_USAGE = 2
 
@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     motion_tools.add_info(sub)
     motion_tools.add_convert(sub)
-    for command in (bench, simulate, sender, receiver, relay, demo):
+    for command in (bench, simulate, sender, receiver, relay, demo, config_cmd):
         command.add_command(sub)
     return parser
 

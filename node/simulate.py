@@ -11,7 +11,7 @@ from pathlib import Path
 
 from codec.errors import ConfigError
 from codec.stream import PRESETS
-from sim.channel import ChannelSpecError, GilbertElliott
+from sim.channel import ChannelSpecError, parse_loss
 
 from .sources import load_motion
 
@@ -43,10 +43,32 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--strategies",
         default="simple,interleaved,paper,duplicate,default",
-        help=f"comma-separated presets ({', '.join(PRESETS)})",
+        help=f"comma-separated presets ({', '.join(PRESETS)}) or TOML config files "
+        "(FILE.toml, see `mocap-node config`; reported by their file name)",
+    )
+    p.add_argument(
+        "--config",
+        action="append",
+        default=[],
+        metavar="FILE.toml",
+        help="a custom stream config (repeatable): run it beside --strategies",
     )
     p.add_argument("--loss", type=_floats, default=[0.74], help="stationary loss, or a list")
     p.add_argument("--burst", type=_floats, default=[35.0], help="mean burst (packets), or a list")
+    p.add_argument(
+        "--burst-ms",
+        type=_floats,
+        metavar="B[,B..]",
+        help="mean burst in milliseconds instead of packets (Gilbert-Elliott in time, "
+        "ge-ms), so presets sending different numbers of packets per frame meet the same "
+        "channel; replaces --burst, and results carry burst_ms",
+    )
+    p.add_argument(
+        "--no-genie",
+        action="store_true",
+        help="skip the genie bound (genie_mpjpe_mm_mean: a key restored whenever any packet "
+        "carrying it or its redundancy arrived), which costs a second stream per run",
+    )
     p.add_argument("--seeds", type=int, default=10, help="seeds per setting (default 10)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate clips are resampled to")
     p.add_argument("--workers", type=int, default=None, help="processes (default: 2)")
@@ -65,46 +87,79 @@ def _progress(i: int, n: int) -> None:
 def run(args: argparse.Namespace) -> int:
     from sim.experiment import Experiment, summarise
 
-    strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
-    bad = [s for s in strategies if s not in PRESETS]
-    if bad:
-        raise ConfigError(f"unknown strategy {bad[0]!r}; expected one of {', '.join(PRESETS)}")
+    from . import config_file
+
+    names = [s.strip() for s in args.strategies.split(",") if s.strip()] + args.config
+    strategies: list[str] = []
+    overrides: dict[str, object] = {}
+    for s in names:
+        if s.endswith(".toml"):
+            cf = config_file.load(s)
+            if cf.fields["fps"] != args.fps:
+                raise ConfigError(f"{s}: fps {cf.fields['fps']:g} differs from --fps {args.fps:g}")
+            s = cf.label
+            if s in PRESETS or s in overrides:
+                raise ConfigError(f"config file name {s!r} is taken: rename the file")
+            overrides[s] = {"custom": True, **cf.fields}
+        elif s not in PRESETS:
+            raise ConfigError(
+                f"unknown strategy {s!r}; expected one of {', '.join(PRESETS)} or a FILE.toml"
+            )
+        strategies.append(s)
+    in_ms = args.burst_ms is not None
+    bursts = args.burst_ms if in_ms else args.burst
+    if in_ms and args.figure:
+        raise ConfigError("--figure draws bursts in packets: drop --burst-ms or --figure")
     if args.seeds < 1:
         raise ConfigError(f"--seeds must be at least 1, got {args.seeds}")
     settings = []
     for lo in args.loss:
         if not 0.0 <= lo < 1.0:
             raise ConfigError(f"--loss must be in [0, 1), got {lo:g}")
-        for b in args.burst:
+        for b in bursts:
             try:
                 if lo > 0:
-                    GilbertElliott.from_loss_burst(lo, b)
+                    parse_loss(f"{'ge-ms' if in_ms else 'ge'}:{lo},{b}")
                 settings.append((lo, b))
             except ChannelSpecError as e:
-                if len(args.loss) == 1 and len(args.burst) == 1:
-                    raise ConfigError(f"--loss {lo:g} --burst {b:g}: {e}") from e
+                if len(args.loss) == 1 and len(bursts) == 1:
+                    flag = "--burst-ms" if in_ms else "--burst"
+                    raise ConfigError(f"--loss {lo:g} {flag} {b:g}: {e}") from e
                 print(f"skipping loss {lo:g} with burst {b:g}: {e}", file=sys.stderr)
     t0 = time.perf_counter()
     motions = {
         Path(c).name if not c.startswith("builtin:") else c: load_motion(c, args.skeleton, args.fps)
         for c in args.clip
     }
-    ex = Experiment(motions, strategies, args.loss, args.burst, args.seeds, settings=settings)
+    ex = Experiment(
+        motions,
+        strategies,
+        args.loss,
+        bursts,
+        args.seeds,
+        overrides,
+        settings=settings,
+        burst_ms=in_ms,
+        genie=not args.no_genie,
+    )
     results = ex.run(workers=args.workers, progress=_progress)
     print(file=sys.stderr)
     rows = summarise(results)
     elapsed = time.perf_counter() - t0
     hdr = (
         f"{'clip':22} {'strategy':12} {'loss':>5} {'burst':>5} {'MPJPE mm':>14} {'p95':>7} "
-        f"{'max':>7} {'vel mm':>7} {'exact':>6} {'B/frame':>7} {'delay s':>7}"
+        f"{'max':>7} {'vel mm':>7} {'exact':>6} {'wrong':>6} {'genie':>6} {'B/frame':>7} "
+        f"{'delay s':>7}"
     )
     print(hdr)
     for r in rows:
         print(
-            f"{str(r['clip'])[:22]:22} {r['strategy']:12} {r['loss']:>5.2f} {r['burst']:>5g} "
+            f"{str(r['clip'])[:22]:22} {r['strategy']:12} {r['loss']:>5.2f} "
+            f"{r['burst'] if r['burst'] is not None else str(r['burst_ms']) + 'ms':>5} "
             f"{r['mpjpe_mm_mean']:>7.1f} ±{r['mpjpe_mm_std']:>5.1f} {r['mpjpe_mm_p95']:>7.1f} "
             f"{r['mpjpe_mm_max']:>7.0f} {r['velocity_err_mm_mean']:>7.2f} "
-            f"{r['exact_share']:>6.3f} {r['bytes_per_frame']:>7} {r['delay_s']:>7.2f}"
+            f"{r['exact_share']:>6.3f} {r['wrong_share']:>6.3f} "
+            f"{r['genie_mpjpe_mm_mean']:>6.1f} {r['bytes_per_frame']:>7} {r['delay_s']:>7.2f}"
         )
     print(f"elapsed {elapsed:.1f} s for {len(results)} runs", file=sys.stderr)
     if args.json:
