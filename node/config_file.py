@@ -47,15 +47,16 @@ else:  # pragma: no cover - the 3.10 install pulls tomli (pyproject.toml)
 #: a full config file is ~0.5 kB; 64 KiB bounds what a wrong path (a log, a device) costs
 MAX_CONFIG_FILE_BYTES = 64 << 10
 
-# one joint with a full set of channels: enough for every check that needs a skeleton
+# a root with three children spanning space (so positions fix its orientation and no
+# ROTATION key is needed, as on most capture rigs): enough for every check that needs a
+# skeleton; the real one may still refuse a config (its packet size, its keys), named then
+_ROT = ["Zrotation", "Xrotation", "Yrotation"]
 _STAND_IN = Skeleton.from_dict(
     {
-        "names": ["root"],
-        "parents": [-1],
-        "offsets": [[0.0, 0.0, 0.0]],
-        "channels": [
-            ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"]
-        ],
+        "names": ["root", "a", "b", "c"],
+        "parents": [-1, 0, 0, 0],
+        "offsets": [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]],
+        "channels": [["Xposition", "Yposition", "Zposition", *_ROT], _ROT, _ROT, _ROT],
     }
 )
 

@@ -7,6 +7,7 @@ import sys
 import time
 
 from codec.auth import SIGNED_OVERHEAD, Signer, load_key
+from codec.errors import ConfigError
 from codec.stream import PRESETS, StreamEncoder
 from transports import TransportTimeout, open_transport
 
@@ -39,6 +40,12 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--preset", default="default", choices=PRESETS, help="stream preset (default: default)"
     )
+    p.add_argument(
+        "--config",
+        metavar="FILE.toml",
+        help="a custom stream config instead of --preset (see `mocap-node config show`); its "
+        "fps sets the stream rate; motion files only",
+    )
     p.add_argument("--loop", action="store_true", help="repeat the motion until interrupted")
     p.add_argument("--fast", action="store_true", help="send as fast as the link allows")
     p.add_argument(
@@ -59,12 +66,25 @@ def add_command(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    cfile = None
+    if args.config:
+        from .config_file import load
+
+        cfile = load(args.config)
+        args.fps = cfile.fields["fps"]  # the motion is resampled to the config's rate
     motion = load_stream_motion(args)
     signer = Signer(load_key(args.key), clock=time.time) if args.key else None
     link = open_transport(args.link, "send")
     try:
         room = link.max_packet_size - (SIGNED_OVERHEAD if signer else 0)
-        config = config_for(args.preset, motion, room)
+        config = (
+            config_for(args.preset, motion, room) if cfile is None else cfile.build(motion.skeleton)
+        )
+        if config.max_packet_size > room:
+            raise ConfigError(
+                f"{args.config}: max_packet_size {config.max_packet_size} exceeds what "
+                f"{args.link} carries ({room} bytes)"
+            )
         if args.carousel is None:
             slow = link.rate_hint is not None and link.rate_hint < 20_000
             args.carousel = 2.0 if slow else 0.5
