@@ -36,84 +36,123 @@ def _unwrap(ref, v, period):
 def _interp(
     have, values, center, cols, wrap, floor, scale_c, sa, sb, sd, se, tiny, est, sigma, held
 ):
-    """Per lost key ``cols[i]``: the Bezier estimate at row ``center`` and its sigma."""
-    w_rows = have.shape[0]
-    tmp = np.empty((4, 3))  # p0, p3, pm, pn of the current key
+    """Per lost key ``cols[i]``: the Bezier estimate at row ``center`` of a window of frames
+    and its sigma (the window is a ring whose rows are its frames in order)."""
+    frame_of = np.arange(have.shape[0])
+    tmp = np.empty((4, 3))
+    for i in range(cols.shape[0]):
+        _interp_key(
+            have, values, frame_of, 0, have.shape[0], center, cols[i], wrap[i], floor[i],
+            scale_c, sa, sb, sd, se, tiny, est, sigma, held, i, tmp,
+        )  # fmt: skip
+
+
+@jit
+def _interp_ring(
+    have, values, frame_of, t, back, ahead, cols, wrap, floor,
+    scale_c, sa, sb, sd, se, tiny, est, sigma, held,
+):  # fmt: skip
+    """:func:`_interp` for frame ``t`` straight from a decoder's ring (row ``f % R`` holds
+    frame ``f`` when ``frame_of[f % R] == f``), over frames ``t - back .. t + ahead``,
+    without copying that window; ``wrap`` and ``floor`` are per key."""
+    tmp = np.empty((4, 3))
     for i in range(cols.shape[0]):
         c = cols[i]
-        # nearest two known keys before and after
-        p1 = p2 = n1 = n2 = 0
-        hp1 = hp2 = hn1 = hn2 = False
-        for r in range(center - 1, -1, -1):
-            if have[r, c]:
-                if not hp1:
-                    p1, hp1 = r - center, True
-                else:
-                    p2, hp2 = r - center, True
-                    break
-        for r in range(center + 1, w_rows):
-            if have[r, c]:
-                if not hn1:
-                    n1, hn1 = r - center, True
-                else:
-                    n2, hn2 = r - center, True
-                    break
-        fl = floor[i]
-        held[i] = (hp1 and not hn1) or (hn1 and not hp1)
-        if not hp1 and not hn1:
-            for a in range(3):
-                est[i, a] = np.nan
-                sigma[i, a] = 1.0
-            continue
-        both = hp1 and hn1
-        h = float(n1 - p1) if both else 1.0
-        speed2 = 0.0
-        for a in range(3):
-            v0 = values[center + p1, c, a] if hp1 else np.nan
-            v3 = values[center + n1, c, a] if hn1 else np.nan
-            vm = values[center + p2, c, a] if hp2 else np.nan
-            vn = values[center + n2, c, a] if hn2 else np.nan
-            if wrap[i] and hp1:
-                v3 = _unwrap(v0, v3, 360.0)
-                vm = _unwrap(v0, vm, 360.0)
-                vn = _unwrap(v3, vn, 360.0)
-            tmp[0, a], tmp[1, a], tmp[2, a], tmp[3, a] = v0, v3, vm, vn
-            speed2 += (v3 - v0) ** 2
-        speed = math.sqrt(speed2) / h
-        near = float(min(-p1, n1))
-        for a in range(3):
-            v0, v3, vm, vn = tmp[0, a], tmp[1, a], tmp[2, a], tmp[3, a]
-            if hp1 and not hn1:
-                est[i, a] = v0
-                sp = abs(v0 - vm) / max(p1 - p2, 1) if hp2 else 0.0
-                if sp != sp:
-                    sp = 0.0
-                sigma[i, a] = fl + sp * (-p1)
-            elif hn1 and not hp1:
-                est[i, a] = v3
-                sigma[i, a] = fl + abs(n1) * 0.01
+        _interp_key(
+            have, values, frame_of, t - back, back + ahead + 1, back, c, wrap[c], floor[c],
+            scale_c, sa, sb, sd, se, tiny, est, sigma, held, i, tmp,
+        )  # fmt: skip
+
+
+@jit
+def _known(have, frame_of, t0, r, c):
+    """Whether window row ``r`` (frame ``t0 + r``) holds key ``c``."""
+    f = t0 + r
+    s = f % have.shape[0]
+    return frame_of[s] == f and have[s, c]
+
+
+@jit
+def _interp_key(
+    have, values, frame_of, t0, w_rows, center, c, wrap_c, fl,
+    scale_c, sa, sb, sd, se, tiny, est, sigma, held, i, tmp,
+):  # fmt: skip
+    """Key ``c`` at window row ``center`` into row ``i`` of ``est``, ``sigma``, ``held``;
+    window row ``r`` is ring row ``(t0 + r) % R``; ``tmp`` is (4, 3) scratch."""
+    n_rows = have.shape[0]
+    # nearest two known keys before and after
+    p1 = p2 = n1 = n2 = 0
+    hp1 = hp2 = hn1 = hn2 = False
+    for r in range(center - 1, -1, -1):
+        if _known(have, frame_of, t0, r, c):
+            if not hp1:
+                p1, hp1 = r - center, True
             else:
-                chord = (v3 - v0) / h
-                m0 = (v3 - vm) / max(n1 - p2, 1) if hp2 else chord
-                m1 = (vn - v0) / max(n2 - p1, 1) if hn2 else chord
-                u = -p1 / h
-                b1 = v0 + m0 * h / 3.0
-                b2 = v3 - m1 * h / 3.0
-                est[i, a] = (
-                    (1 - u) ** 3 * v0
-                    + 3 * (1 - u) ** 2 * u * b1
-                    + 3 * (1 - u) * u * u * b2
-                    + u**3 * v3
-                )
-                bend = abs(m1 - m0) * ((-p1) * n1 / h)
-                model = (
-                    scale_c
-                    * max(bend + 0.5 * fl, tiny) ** sa
-                    * h**sb
-                    * near**sd
-                    * max(speed, tiny) ** se
-                )
-                s = fl + model
-                sigma[i, a] = 1.0 if s != s else s
-            if wrap[i]:
-                est[i, a] = ((est[i, a] + 180.0) % 360.0) - 180.0
+                p2, hp2 = r - center, True
+                break
+    for r in range(center + 1, w_rows):
+        if _known(have, frame_of, t0, r, c):
+            if not hn1:
+                n1, hn1 = r - center, True
+            else:
+                n2, hn2 = r - center, True
+                break
+    held[i] = (hp1 and not hn1) or (hn1 and not hp1)
+    if not hp1 and not hn1:
+        for a in range(3):
+            est[i, a] = np.nan
+            sigma[i, a] = 1.0
+        return
+    both = hp1 and hn1
+    h = float(n1 - p1) if both else 1.0
+    sp1 = (t0 + center + p1) % n_rows
+    sn1 = (t0 + center + n1) % n_rows
+    sp2 = (t0 + center + p2) % n_rows
+    sn2 = (t0 + center + n2) % n_rows
+    speed2 = 0.0
+    for a in range(3):
+        v0 = values[sp1, c, a] if hp1 else np.nan
+        v3 = values[sn1, c, a] if hn1 else np.nan
+        vm = values[sp2, c, a] if hp2 else np.nan
+        vn = values[sn2, c, a] if hn2 else np.nan
+        if wrap_c and hp1:
+            v3 = _unwrap(v0, v3, 360.0)
+            vm = _unwrap(v0, vm, 360.0)
+            vn = _unwrap(v3, vn, 360.0)
+        tmp[0, a], tmp[1, a], tmp[2, a], tmp[3, a] = v0, v3, vm, vn  # p0, p3, pm, pn
+        speed2 += (v3 - v0) ** 2
+    speed = math.sqrt(speed2) / h
+    near = float(min(-p1, n1))
+    for a in range(3):
+        v0, v3, vm, vn = tmp[0, a], tmp[1, a], tmp[2, a], tmp[3, a]
+        if hp1 and not hn1:
+            est[i, a] = v0
+            sp = abs(v0 - vm) / max(p1 - p2, 1) if hp2 else 0.0
+            if sp != sp:
+                sp = 0.0
+            sigma[i, a] = fl + sp * (-p1)
+        elif hn1 and not hp1:
+            est[i, a] = v3
+            sigma[i, a] = fl + abs(n1) * 0.01
+        else:
+            chord = (v3 - v0) / h
+            m0 = (v3 - vm) / max(n1 - p2, 1) if hp2 else chord
+            m1 = (vn - v0) / max(n2 - p1, 1) if hn2 else chord
+            u = -p1 / h
+            b1 = v0 + m0 * h / 3.0
+            b2 = v3 - m1 * h / 3.0
+            est[i, a] = (
+                (1 - u) ** 3 * v0 + 3 * (1 - u) ** 2 * u * b1 + 3 * (1 - u) * u * u * b2 + u**3 * v3
+            )
+            bend = abs(m1 - m0) * ((-p1) * n1 / h)
+            model = (
+                scale_c
+                * max(bend + 0.5 * fl, tiny) ** sa
+                * h**sb
+                * near**sd
+                * max(speed, tiny) ** se
+            )
+            s = fl + model
+            sigma[i, a] = 1.0 if s != s else s
+        if wrap_c:
+            est[i, a] = ((est[i, a] + 180.0) % 360.0) - 180.0

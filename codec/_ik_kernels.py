@@ -141,3 +141,92 @@ def _ik(pos, parents, rotates, planar, tgt_ptr, tgt_idx, tgt_off, root_rot, use_
                 _matmul(glob[p], loc, glob[j])
             else:
                 glob[j] = loc
+
+
+@jit
+def _axis_matrix(axis, angle_deg, out):
+    """Rotation by ``angle_deg`` degrees about principal axis ``axis`` (0, 1, 2 = X, Y, Z)."""
+    a = np.radians(angle_deg)
+    c, s = np.cos(a), np.sin(a)
+    out[:, :] = 0.0
+    j, k = (axis + 1) % 3, (axis + 2) % 3
+    out[axis, axis] = 1.0
+    out[j, j] = c
+    out[k, k] = c
+    out[j, k] = -s
+    out[k, j] = s
+
+
+@jit
+def _euler_matrix(angles_deg, order, out, r0, r1, r01):
+    """``R0 @ R1 @ R2`` for the three angles (degrees) about the axes ``order`` (ints)."""
+    _axis_matrix(order[0], angles_deg[0], r0)
+    _axis_matrix(order[1], angles_deg[1], r1)
+    _matmul(r0, r1, r01)
+    _axis_matrix(order[2], angles_deg[2], r0)
+    _matmul(r01, r0, out)
+
+
+@jit
+def _all_finite(a):
+    for v in a.ravel():
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+@jit
+def _pose_from_positions(
+    keys, tj, tk, redundant, rot_key, parents, rotates, planar, tgt_ptr, tgt_idx, tgt_off,
+    offsets, gpos, root_rot, local, trans, pos, glob,
+):  # fmt: skip
+    """Frames of position keys ``(F, K, 3)`` -> local rotations by IK, then global positions
+    by FK (bone lengths from the skeleton), in one pass. Joints ``tj`` take keys ``tk``;
+    ``redundant`` joints sit on their parents; ``rot_key >= 0`` is the root's ZXY Euler key.
+    Returns False (and leaves the outputs undefined) if the keys are not all finite."""
+    f_count = keys.shape[0]
+    zxy = np.array([2, 0, 1])
+    r0 = np.empty((3, 3))
+    r1 = np.empty((3, 3))
+    r01 = np.empty((3, 3))
+    for f in range(f_count):
+        for i in range(tj.shape[0]):
+            for a in range(3):
+                gpos[f, tj[i], a] = keys[f, tk[i], a]
+        for j in redundant:
+            gpos[f, j] = gpos[f, parents[j]]
+        if rot_key >= 0:
+            _euler_matrix(keys[f, rot_key], zxy, root_rot[f], r0, r1, r01)
+    if not _all_finite(gpos) or not _all_finite(root_rot):
+        return False
+    _ik(gpos, parents, rotates, planar, tgt_ptr, tgt_idx, tgt_off, root_rot, rot_key >= 0, local)
+    for f in range(f_count):
+        trans[f] = offsets
+        trans[f, 0] = gpos[f, 0]
+    _fk(local, trans, parents, pos, glob)
+    return True
+
+
+@jit
+def _pose_from_euler(keys, key_joint, key_rot, orders, parents, offsets, local, trans, pos, glob):
+    """Frames of hierarchical keys ``(F, K, 3)`` (the root's translation, Euler angles in
+    degrees about each joint's ``orders`` axes) -> local transforms, then FK. Returns False
+    if the keys are not all finite."""
+    if not _all_finite(keys):
+        return False
+    r0 = np.empty((3, 3))
+    r1 = np.empty((3, 3))
+    r01 = np.empty((3, 3))
+    for f in range(keys.shape[0]):
+        trans[f] = offsets
+        local[f] = 0.0
+        for j in range(local.shape[1]):
+            local[f, j, 0, 0] = local[f, j, 1, 1] = local[f, j, 2, 2] = 1.0
+        for i in range(keys.shape[1]):
+            j = key_joint[i]
+            if key_rot[i]:
+                _euler_matrix(keys[f, i], orders[j], local[f, j], r0, r1, r01)
+            else:
+                trans[f, 0] = keys[f, i]
+    _fk(local, trans, parents, pos, glob)
+    return True

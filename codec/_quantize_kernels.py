@@ -297,3 +297,73 @@ def _float32_llrs(x_hat, sigma, clip, out):
             _side_bit_masses(max(-hi, 0.0), -lo, -1.0, mu, s, p0, p1, run_mass)
         for j in range(31):
             out[i, 31 - j] = _llr(p0[j], p1[j], clip)
+
+
+@jit
+def _code_of(v, is_float32, lo, hi, step, f32):
+    """The integer code of value ``v`` (Gray code of fixed point, or the float32 pattern);
+    ``f32`` is a 1-element float32 scratch array. Matches ``Quantizer.to_codes``."""
+    if is_float32:
+        f32[0] = v
+        return np.uint32(f32.view(np.uint32)[0])
+    if v != v:  # NaN (only a forged packet's): code 0, as numpy's cast gives
+        return np.uint32(0)
+    q = np.uint32(np.rint((min(max(v, lo), hi) - lo) / step))
+    return q ^ (q >> np.uint32(1))
+
+
+@jit
+def _value_of(code, is_float32, n_bits, lo, step, u32):
+    """Inverse of :func:`_code_of` (``u32``: a 1-element uint32 scratch array). Matches
+    ``Quantizer.from_codes``."""
+    if is_float32:
+        u32[0] = code
+        return np.float64(u32.view(np.float32)[0])
+    q = np.uint32(code)
+    shift = 1
+    while shift < n_bits:  # Gray -> binary: prefix XOR
+        q ^= q >> np.uint32(shift)
+        shift <<= 1
+    return lo + np.float64(q) * step
+
+
+@jit
+def _pack_values(keys, is_rot, quant, raw, bits):
+    """Key values ``(K, 3)`` -> wire bytes ``raw (K, B)`` (each value's bits MSB first, the
+    three values back to back, zero padded) and the first ``bits.shape[1]`` of those bits.
+    ``quant`` rows (translation, rotation): is_float32, n_bits, lo, hi, step."""
+    f32 = np.empty(1, dtype=np.float32)
+    n_key = bits.shape[1]
+    for i in range(keys.shape[0]):
+        qi = 1 if is_rot[i] else 0
+        is_f, nb = quant[qi, 0] != 0.0, int(quant[qi, 1])
+        lo, hi, step = quant[qi, 2], quant[qi, 3], quant[qi, 4]
+        raw[i] = 0
+        bits[i] = 0
+        for a in range(3):
+            code = _code_of(keys[i, a], is_f, lo, hi, step, f32)
+            for b in range(nb):
+                p = a * nb + b
+                bit = (code >> np.uint32(nb - 1 - b)) & np.uint32(1)
+                if bit:
+                    raw[i, p >> 3] |= np.uint8(0x80 >> (p & 7))
+                    if p < n_key:
+                        bits[i, p] = 1
+
+
+@jit
+def _unpack_values(raw, is_rot, quant, out):
+    """Inverse of :func:`_pack_values`: wire bytes ``raw (N, B)`` of keys whose kinds are
+    ``is_rot (N,)`` -> values ``out (N, 3)``."""
+    u32 = np.empty(1, dtype=np.uint32)
+    for i in range(raw.shape[0]):
+        qi = 1 if is_rot[i] else 0
+        is_f, nb = quant[qi, 0] != 0.0, int(quant[qi, 1])
+        lo, step = quant[qi, 2], quant[qi, 4]
+        for a in range(3):
+            code = np.uint32(0)
+            for b in range(nb):
+                p = a * nb + b
+                bit = (raw[i, p >> 3] >> (7 - (p & 7))) & 1
+                code = (code << np.uint32(1)) | np.uint32(bit)
+            out[i, a] = _value_of(code, is_f, nb, lo, step, u32)

@@ -18,7 +18,9 @@ Where only one side has a key the value is held and ``sigma`` grows with the dis
 the last known speed.
 
 The numba kernel is ``codec._curve_kernels._interp``; ``tests/naive.py`` holds the numpy
-version (``find_neighbours`` then ``interpolate``) it is tested against.
+version (``find_neighbours`` then ``interpolate``) it is tested against. :class:`RingCurves`
+runs the same kernel straight on a decoder's ring of recent frames (no window copied per
+frame), with its arrays checked once when it is built.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ._curve_kernels import _bad_keys, _interp
+from ._curve_kernels import _bad_keys, _interp, _interp_ring
 from .errors import InputError
 
 FloatArray = NDArray[np.float64]
@@ -35,6 +37,9 @@ IntArray = NDArray[np.int64]
 SIGMA_A, SIGMA_B, SIGMA_D, SIGMA_E, SIGMA_C = 0.421, 0.817, 0.361, 0.551, -1.797
 SIGMA_SCALE = 1.5
 _TINY = 1e-9
+_SCALE_C = SIGMA_SCALE * np.exp(SIGMA_C)
+_NO_COLS = np.zeros(0, dtype=np.int64)
+_NO_FLOOR = np.zeros(0)
 
 
 def estimate_lost(
@@ -86,7 +91,7 @@ def estimate_lost(
         cols_a,
         wrap_a,
         floor_a,
-        SIGMA_SCALE * np.exp(SIGMA_C),
+        _SCALE_C,
         SIGMA_A,
         SIGMA_B,
         SIGMA_D,
@@ -97,6 +102,91 @@ def estimate_lost(
         held,
     )
     return est, sigma, held
+
+
+class RingCurves:
+    """:func:`estimate_lost` on a ring of recent frames, as the stream decoder keeps them.
+
+    Row ``f % R`` of the ring holds frame ``f`` when ``frame_of[f % R] == f``. The arrays
+    are the caller's (read at every call, never copied) and are checked once, here; each
+    call checks only its frame and columns.
+
+    Parameters
+    ----------
+    have : ``(R, K)`` bool, which keys of each row are known
+    values : ``(R, K, 3)`` float64 key values
+    frame_of : ``(R,)`` int64, the frame each row holds
+    wrap : ``(K,)`` bool, angle keys (degrees) to unwrap across the turn
+    floor : ``(K,)`` finite float sigma floor per key, ``>= 0``
+    """
+
+    def __init__(
+        self,
+        have: NDArray[np.bool_],
+        values: FloatArray,
+        frame_of: IntArray,
+        wrap: NDArray[np.bool_],
+        floor: FloatArray,
+    ) -> None:
+        r = frame_of.shape[0] if frame_of.ndim == 1 else -1
+        if frame_of.dtype != np.int64 or r < 1:
+            raise InputError(f"frame_of must be an (R,) int64 array, got {frame_of.dtype}")
+        k = have.shape[1] if have.ndim == 2 else -1
+        ok = have.dtype == np.bool_ and have.shape == (r, k)
+        ok = ok and values.dtype == np.float64 and values.shape == (r, k, 3)
+        ok = ok and wrap.dtype == np.bool_ and wrap.shape == (k,)
+        ok = ok and floor.dtype == np.float64 and floor.shape == (k,)
+        if not ok:
+            raise InputError(
+                f"ring arrays must be have (R, K) bool, values (R, K, 3) float64, wrap (K,) "
+                f"bool and floor (K,) float64 with R = {r}; got {have.shape}, {values.shape}, "
+                f"{wrap.shape}, {floor.shape}"
+            )
+        for a in (have, values, frame_of, wrap, floor):
+            if not a.flags.c_contiguous:
+                raise InputError("ring arrays must be C-contiguous")
+        if _bad_keys(_NO_COLS, k, floor) == 2:
+            raise InputError("floor must be finite and >= 0")
+        self._arrays = (have, values, frame_of)
+        self._wrap, self._floor, self.n_keys = wrap, floor, k
+
+    def estimate(
+        self, t: int, back: int, ahead: int, cols: IntArray
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+        """Keys ``cols`` of frame ``t`` from frames ``t - back .. t + ahead`` of the ring
+        (the result is :func:`estimate_lost`'s on that window, with ``center = back``)."""
+        if cols.dtype != np.int64 or cols.ndim != 1 or _bad_keys(cols, self.n_keys, _NO_FLOOR):
+            raise InputError(
+                f"cols must be an (N,) int64 array of key indices in [0, {self.n_keys})"
+            )
+        if back < 0 or ahead < 0:
+            raise InputError(f"back and ahead must be >= 0, got {back} and {ahead}")
+        n = cols.shape[0]
+        est = np.empty((n, 3))
+        sigma = np.empty((n, 3))
+        held = np.empty(n, dtype=np.bool_)
+        have, values, frame_of = self._arrays
+        _interp_ring(
+            have,
+            values,
+            frame_of,
+            int(t),
+            int(back),
+            int(ahead),
+            cols,
+            self._wrap,
+            self._floor,
+            _SCALE_C,
+            SIGMA_A,
+            SIGMA_B,
+            SIGMA_D,
+            SIGMA_E,
+            _TINY,
+            est,
+            sigma,
+            held,
+        )
+        return est, sigma, held
 
 
 def _check_estimate_inputs(

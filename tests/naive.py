@@ -12,7 +12,10 @@ Oracle -> kernel (and the wrapper that calls it):
 * :func:`coset_ml` -> ``codec.ldpc._ml_kernels._ml_decode_batch`` (``codec.ldpc.ml.decode_ml``)
 * :func:`gray_llrs`, :func:`float32_llrs` -> ``codec._quantize_kernels`` (``Quantizer.llrs``)
 * :func:`find_neighbours` then :func:`interpolate` -> ``codec._curve_kernels._interp``
-  (``codec.curves.estimate_lost``)
+  (``codec.curves.estimate_lost``); the same on a ring: :func:`ring_window` ->
+  ``codec._curve_kernels._interp_ring`` (``codec.curves.RingCurves``)
+* :func:`pack_values`, :func:`unpack_values` -> ``codec._quantize_kernels`` (``codec.stream.
+  encoder``); :func:`finish_frame` -> ``codec.stream._frame_kernels._finish_frame``
 * :func:`forward_kinematics` -> ``codec._ik_kernels._fk`` (``codec.skeleton``)
 * :func:`rotation_between` -> ``codec._ik_kernels._swing``; :func:`kabsch` -> the Procrustes
   step of ``codec._ik_kernels._ik``; :func:`inverse_kinematics` -> ``_ik`` itself
@@ -375,3 +378,73 @@ def inverse_kinematics(
         local[:, j] = loc
         glob[:, j] = loc if p < 0 else glob[:, p] @ loc
     return local
+
+
+# --- the stream's per-frame bookkeeping (codec.stream) -------------------------------------
+def ring_window(
+    have: NDArray[np.bool_], values: FloatArray, frame_of: IntArray, t: int, back: int, ahead: int
+) -> tuple[NDArray[np.bool_], FloatArray]:
+    """The window of frames ``t - back .. t + ahead`` copied out of a decoder's ring (row
+    ``f % R`` holds frame ``f`` when ``frame_of[f % R] == f``), as :func:`find_neighbours`
+    takes it. Stands for the ring addressing of ``codec._curve_kernels._interp_ring``
+    (``codec.curves.RingCurves``)."""
+    frames = np.arange(t - back, t + ahead + 1)
+    slots = frames % len(frame_of)
+    valid = frame_of[slots] == frames
+    return have[slots] & valid[:, None], values[slots]
+
+
+def pack_values(
+    keys: FloatArray, rot: NDArray[np.bool_], tq: Quantizer, aq: Quantizer, n_bytes: int, k: int
+) -> tuple[BitArray, BitArray]:
+    """Key values ``(K, 3)`` -> wire bytes ``(K, n_bytes)`` and the first ``k`` data bits;
+    ROTATION keys (``rot``) with ``aq``. Stands for ``codec._quantize_kernels._pack_values``
+    (``codec.stream.encoder.pack_values``)."""
+    bits = np.zeros((keys.shape[0], n_bytes * 8), dtype=np.uint8)
+    for mask, q in ((~rot, tq), (rot, aq)):
+        if mask.any():
+            b = q.to_bits(keys[mask])
+            bits[mask, : b.shape[1]] = b
+    return np.packbits(bits, axis=1), bits[:, :k]
+
+
+def unpack_values(
+    raw: BitArray, rot: NDArray[np.bool_], tq: Quantizer, aq: Quantizer
+) -> FloatArray:
+    """Inverse of :func:`pack_values`. Stands for ``codec._quantize_kernels._unpack_values``
+    (``codec.stream.encoder.unpack_values``)."""
+    bits = np.unpackbits(raw, axis=1)
+    out = np.empty((raw.shape[0], 3))
+    for mask, q in ((~rot, tq), (rot, aq)):
+        if mask.any():
+            out[mask] = q.from_bits(bits[mask, : 3 * q.bits])
+    return out
+
+
+def finish_frame(
+    vals: FloatArray,
+    status: NDArray[np.int8],
+    have: NDArray[np.bool_],
+    lost: IntArray,
+    est: FloatArray,
+    held: NDArray[np.bool_],
+    fallback: FloatArray,
+    key_joint: IntArray,
+    parents: tuple[int, ...],
+) -> tuple[FloatArray, NDArray[np.int8], NDArray[np.int8]]:
+    """A frame's output keys, key status and joint status (JointStatus values: 2
+    interpolated, 3 held). Stands for ``codec.stream._frame_kernels._finish_frame``."""
+    keys = vals.copy()
+    st = status.copy()
+    still = ~have[lost]
+    cols, e, h = lost[still], est[still].copy(), held[still]
+    none = np.isnan(e).any(axis=1)
+    e[none] = fallback[cols[none]]
+    keys[cols] = e
+    st[cols] = np.where(h | none, 3, 2)
+    joint = np.full(len(parents), -1, dtype=np.int8)
+    np.maximum.at(joint, key_joint, st)
+    for j, p in enumerate(parents):
+        if joint[j] < 0:
+            joint[j] = joint[p] if p >= 0 else 3
+    return keys, st, joint

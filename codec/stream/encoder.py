@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import secrets
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .._quantize_kernels import _pack_values, _unpack_values
 from ..errors import ConfigError
 from ..wire import ConfigSegment, FecShare, Fragments, Packet, PacketHeader, PacketType
 from .config import StreamConfig
@@ -21,33 +23,41 @@ def pack_values(
     """Key values ``(K, 3)`` -> (wire bytes ``(K, value_bytes)``, data bits ``(K, k)``).
 
     TRANSLATION keys use ``config.quantizer``; ROTATION keys ``config.angle_quantizer``.
+    One kernel call (``tests/naive.py`` holds the numpy version, ``pack_values``).
     """
-    rot = config.layout.is_rotation()
-    vb = config.value_bytes
-    nbits = vb * 8
-    bits = np.zeros((keys.shape[0], nbits), dtype=np.uint8)
-    tq, aq = config.quantizer, config.angle_quantizer
-    if (~rot).any():
-        b = tq.to_bits(keys[~rot])
-        bits[~rot, : b.shape[1]] = b
-    if rot.any():
-        b = aq.to_bits(keys[rot])
-        bits[rot, : b.shape[1]] = b
-    return np.packbits(bits, axis=1), bits[:, : config.key_bits]
+    v = np.ascontiguousarray(keys, dtype=np.float64)
+    if v.shape != (config.n_keys, 3):
+        raise ConfigError(f"a frame has {config.n_keys} keys of 3 values, got shape {v.shape}")
+    raw = np.empty((v.shape[0], config.value_bytes), dtype=np.uint8)
+    bits = np.empty((v.shape[0], config.key_bits), dtype=np.uint8)
+    _pack_values(v, config.layout.is_rotation(), _quant_table(config), raw, bits)
+    return raw, bits
 
 
 def unpack_values(
     config: StreamConfig, key_ids: NDArray[np.int64], raw: NDArray[np.uint8]
 ) -> FloatArray:
-    """Inverse of :func:`pack_values` for fragments of keys ``key_ids``."""
-    bits = np.unpackbits(raw, axis=1)
-    rot = config.layout.is_rotation()[key_ids]
+    """Inverse of :func:`pack_values` for fragments of keys ``key_ids`` (in range: the
+    fragment parser checks them); raw ``(N, value_bytes)``."""
+    r = np.ascontiguousarray(raw, dtype=np.uint8)
+    if r.ndim != 2 or r.shape[1] < config.value_bytes or len(key_ids) != len(r):
+        raise ConfigError(f"raw values of shape {r.shape} do not fit {len(key_ids)} keys")
     out = np.empty((len(key_ids), 3))
-    tq, aq = config.quantizer, config.angle_quantizer
-    if (~rot).any():
-        out[~rot] = tq.from_bits(bits[~rot, : 3 * tq.bits])
-    if rot.any():
-        out[rot] = aq.from_bits(bits[rot, : 3 * aq.bits])
+    rot = np.ascontiguousarray(config.layout.is_rotation()[key_ids])
+    _unpack_values(r, rot, _quant_table(config), out)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _quant_table(config: StreamConfig) -> NDArray[np.float64]:
+    """The pack kernels' view of the two quantisers (rows translation, rotation):
+    is_float32, bits, lo, hi, step."""
+    rows = [
+        (float(q.kind == "float32"), float(q.bits), q.lo, q.hi, q.step)
+        for q in (config.quantizer, config.angle_quantizer)
+    ]
+    out = np.array(rows, dtype=np.float64)
+    out.setflags(write=False)
     return out
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..rotations import euler_to_matrix, matrix_to_euler
 from ..skeleton import IkPlan, Motion, Skeleton, forward_kinematics, ik_plan, inverse_kinematics
 
@@ -88,7 +88,13 @@ class KeyLayout:
         return len(self.joints)
 
     def is_rotation(self) -> NDArray[np.bool_]:
-        return np.array([t == KeyType.ROTATION for t in self.types], dtype=bool)
+        """Which keys are ROTATION keys (``(K,)`` bool; built once, read only)."""
+        cached = self.__dict__.get("_rot")
+        if cached is None:
+            cached = np.array([t == KeyType.ROTATION for t in self.types], dtype=bool)
+            cached.setflags(write=False)
+            object.__setattr__(self, "_rot", cached)
+        return cached
 
     # -- motion -> keys ---------------------------------------------------------------------
     def keys_from_motion(self, motion: Motion) -> FloatArray:
@@ -133,6 +139,86 @@ class KeyLayout:
             else:
                 rot[:, j] = euler_to_matrix(keys[:, i], sk.rotation_order(j))
         return Motion(sk, fps, rot, trans, None, "stream")
+
+    def poses_from_keys(
+        self, keys: FloatArray, plan: IkPlan | None = None
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Global joint positions ``(F, J, 3)``, local rotations ``(F, J, 3, 3)`` and root
+        translations ``(F, 3)`` of key values ``(F, K, 3)``: what :meth:`frames_from_keys`
+        and :func:`~codec.skeleton.forward_kinematics` give together, in one kernel call
+        (the receive path's per-frame pose; those two are its test oracle).
+
+        Raises
+        ------
+        InputError
+            when ``keys`` has the wrong shape or holds non-finite values, or ``plan`` was
+            made for another skeleton.
+        """
+        from .._ik_kernels import _pose_from_euler, _pose_from_positions
+
+        sk = self.skeleton
+        k = np.asarray(keys)
+        if k.dtype != np.float64 or k.ndim != 3 or k.shape[1:] != (self.n_keys, 3):
+            raise InputError(
+                f"keys must be an (F, {self.n_keys}, 3) float64 array, got {k.dtype} {k.shape}"
+            )
+        k = np.ascontiguousarray(k)
+        f, j_count = k.shape[0], sk.n_joints
+        local = np.empty((f, j_count, 3, 3))
+        trans = np.empty((f, j_count, 3))
+        pos = np.empty((f, j_count, 3))
+        glob = np.empty((f, j_count, 3, 3))
+        if self.representation == "positions":
+            if plan is None:
+                plan = self.__dict__.get("_plan") or self.plan()
+                object.__setattr__(self, "_plan", plan)
+            elif plan.skeleton is not sk and not plan.skeleton.same_as(sk):
+                raise InputError("plan was made for another skeleton: build it with ik_plan()")
+            tj, tk, _, rot_key = self._position_maps()
+            parents, rotates, planar, t_ptr, t_idx, t_off = plan.arrays
+            ok = _pose_from_positions(
+                k, tj, tk, self._kernel_maps()[0], rot_key, parents, rotates, planar, t_ptr,
+                t_idx, t_off, sk.offsets, np.empty((f, j_count, 3)), np.zeros((f, 3, 3)),
+                local, trans, pos, glob,
+            )  # fmt: skip
+        else:
+            _, key_rot, orders = self._kernel_maps()
+            ok = _pose_from_euler(
+                k, self._joints_array, key_rot, orders, sk.parents_array, sk.offsets,
+                local, trans, pos, glob,
+            )  # fmt: skip
+        if not ok:
+            raise InputError("keys must be finite")
+        return pos, local, trans[:, 0]
+
+    @property
+    def _joints_array(self) -> NDArray[np.int64]:
+        cached = self.__dict__.get("_ja")
+        if cached is None:
+            cached = np.array(self.joints, dtype=np.int64)
+            cached.setflags(write=False)
+            object.__setattr__(self, "_ja", cached)
+        return cached
+
+    def _kernel_maps(
+        self,
+    ) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]:
+        """For the pose kernels, computed once: the redundant joints (array), which keys are
+        ROTATION keys, and each joint's rotation axes as ints (X, Y, Z = 0, 1, 2)."""
+        cached = self.__dict__.get("_km")
+        if cached is None:
+            sk = self.skeleton
+            redundant = np.array(self._position_maps()[2], dtype=np.int64)
+            orders = np.zeros((sk.n_joints, 3), dtype=np.int64)
+            for j in range(sk.n_joints):
+                order = sk.rotation_order(j)
+                if len(order) == 3:
+                    orders[j] = ["XYZ".index(a) for a in order]
+            cached = (redundant, self.is_rotation(), orders)
+            for a in cached:
+                a.setflags(write=False)
+            object.__setattr__(self, "_km", cached)
+        return cached
 
     def _position_maps(self) -> tuple[NDArray[np.int64], NDArray[np.int64], list[int], int]:
         """Joints with a TRANSLATION key and those keys, the redundant joints, the root

@@ -1,0 +1,62 @@
+"""Numba kernels of the stream decoder's per-frame bookkeeping (private; arrays only).
+
+One call per frame instead of a dozen small numpy calls, whose fixed overhead dominated the
+receive path on small rigs. ``tests/naive.py`` holds the numpy version each is tested
+against (``finish_frame``).
+"""
+
+from __future__ import annotations
+
+from .._jit import jit
+
+# JointStatus values (codec.stream.keys), as plain ints for the kernel
+_INTERPOLATED = 2
+_HELD = 3
+
+
+@jit
+def _finish_frame(
+    vals, status, have, lost, est, held, fallback, key_joint, parents, keys_out, status_out,
+    joint_out,
+):  # fmt: skip
+    """A frame's output keys, key status and joint status.
+
+    ``vals (K, 3)``, ``status (K,)`` and ``have (K,)`` are the frame's ring row after
+    recovery; ``lost (L,)`` the keys that were lost before it, with their interpolation
+    ``est (L, 3)`` (NaN: no neighbour) and ``held (L,)``. A lost key still missing takes
+    its estimate (INTERPOLATED, or HELD if only one side was known), or, without one, its
+    ``fallback`` value (HELD). A joint's status is the worst of its keys', a joint without
+    keys takes its parent's (the root's: HELD). Returns (held, interpolated) counts.
+    """
+    keys_out[:] = vals
+    status_out[:] = status
+    n_held = 0
+    n_interp = 0
+    for i in range(lost.shape[0]):
+        c = lost[i]
+        if have[c]:
+            continue
+        none = False
+        for a in range(3):
+            if est[i, a] != est[i, a]:
+                none = True
+        if none:
+            keys_out[c] = fallback[c]
+        else:
+            keys_out[c] = est[i]
+        if held[i] or none:
+            status_out[c] = _HELD
+            n_held += 1
+        else:
+            status_out[c] = _INTERPOLATED
+            n_interp += 1
+    joint_out[:] = -1
+    for i in range(key_joint.shape[0]):
+        j = key_joint[i]
+        if status_out[i] > joint_out[j]:
+            joint_out[j] = status_out[i]
+    for j in range(joint_out.shape[0]):
+        if joint_out[j] < 0:
+            p = parents[j]
+            joint_out[j] = joint_out[p] if p >= 0 else _HELD
+    return n_held, n_interp
