@@ -27,6 +27,8 @@ from sim.experiment import evaluate, simulate_stream
 
 DATA = "/work/shared/data/cmu/"
 TUNING_CLIPS = ("003_01.bvh", "003_02.bvh", "03_03.bvh", "135_06-martialArts.amc")
+# the byte budget must hold on the evaluation clips' skeletons too (their motion is not used)
+ALL_CLIPS = (*TUNING_CLIPS, "07_05-walk.amc", "131_04-dance.amc", "85_14-neo.bvh")
 POINTS = ((0.74, 35.0), (0.5, 10.0), (0.3, 5.0))
 CLASS_FRAMES = {"default": 300, "interactive": 30}  # the class's delay limit at 30 fps
 
@@ -49,6 +51,54 @@ def _copy_candidates(target: str) -> list[dict[str, Any]]:
     return out
 
 
+def _fec_candidates(target: str) -> list[dict[str, Any]]:
+    """The fec block is the interleaving window, so the class fixes it (2 D_I - 1 frames of
+    delay at least the syndrome preset's); the packet size sets the share granularity; the
+    parity is the least that gives every clip's skeleton (tuning and evaluation clips alike)
+    at least the syndrome preset's bytes per frame. Candidates more than 10 % over those
+    bytes on any clip are left out (more bytes would flatter the baseline)."""
+    from codec.errors import ConfigError
+
+    limit = CLASS_FRAMES[target]
+    ref_lat = _reference_latency(target)
+    w = (limit + 1) // 2
+    while 2 * (w - 1) - 1 >= ref_lat and 2 * w - 1 > limit:
+        w -= 1
+    skeletons = [load_motion(DATA + c, None, 30.0).skeleton for c in ALL_CLIPS]
+    out = []
+    for mps in (1200, 600, 300, 200):
+        pct = None
+        for p in range(1, 400):
+            try:
+                cfgs = [
+                    StreamConfig(
+                        skeleton=sk,
+                        strategy="fec",
+                        representation="positions",
+                        quantizer=FIXED16,
+                        window=w,
+                        offsets=(),
+                        fec_parity=p,
+                        max_packet_size=mps,
+                    )
+                    for sk in skeletons
+                ]
+            except ConfigError:
+                break
+            refs = [preset(target, sk).bytes_per_frame for sk in skeletons]
+            if all(c.bytes_per_frame >= r for c, r in zip(cfgs, refs)):
+                if all(c.bytes_per_frame <= 1.1 * r for c, r in zip(cfgs, refs)):
+                    pct = p
+                break
+        if pct is None:
+            continue
+        for il in ("spread", "random", "none"):
+            out.append(
+                {"window": w, "max_packet_size": mps, "fec_parity": pct, "interleaver": il}
+            )
+    return out
+
+
 def _reference_latency(target: str) -> int:
     from codec.skeleton import Skeleton
 
@@ -58,23 +108,28 @@ def _reference_latency(target: str) -> int:
     return preset(target, sk).latency_frames
 
 
-def _base(target: str) -> dict[str, Any]:
+def _base(kind: str) -> dict[str, Any]:
     return {
-        "strategy": "duplicate",
+        "strategy": "duplicate" if kind == "copy" else "fec",
         "representation": "positions",
         "quantizer": FIXED16,
+        **({"offsets": ()} if kind == "fec" else {}),
     }
 
 
 def run(args: argparse.Namespace) -> int:
     kind, target = args.family.split("-", 1)
     motions = {c: load_motion(DATA + c, None, 30.0) for c in TUNING_CLIPS}
-    if kind == "copy":
+    if args.candidates:
+        with open(args.candidates) as fh:
+            cands = json.load(fh)
+        for c in cands:
+            if "offsets" in c:
+                c["offsets"] = tuple(c["offsets"])
+    elif kind == "copy":
         cands = _copy_candidates(target)
     else:
-        from scripts_fec_candidates import fec_candidates  # type: ignore[import-not-found]
-
-        cands = fec_candidates(target)
+        cands = _fec_candidates(target)
     if args.only:
         cands = [c for c in cands if all(str(c.get(k)) == v for k, v in args.only)]
     if args.coarse:
@@ -89,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
         for motion in motions.values():
             ref_cfg = preset(target, motion.skeleton, fps=30.0)
             cfg = StreamConfig(
-                skeleton=motion.skeleton, fps=30.0, name=args.family, **{**_base(target), **cand}
+                skeleton=motion.skeleton, fps=30.0, name=args.family, **{**_base(kind), **cand}
             )
             if cfg.bytes_per_frame < ref_cfg.bytes_per_frame:
                 break
@@ -129,6 +184,7 @@ def main() -> int:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--json", metavar="FILE")
     p.add_argument("--coarse", type=int, default=0, help="only windows divisible by this")
+    p.add_argument("--candidates", metavar="FILE.json", help="a list of field dicts to try")
     p.add_argument(
         "--only", nargs=2, action="append", metavar=("FIELD", "VALUE"), help="filter candidates"
     )

@@ -404,12 +404,52 @@ def _presets() -> dict[str, dict[str, Any]]:
     }
 
 
-PRESETS = tuple(_presets())
+# -- baselines (issue 12): each syndrome class's preset against plain copies of the keys
+# (`-copy`, the duplicate strategy at other offsets) and against packet-level erasure coding
+# (`-fec`), on the same quantisers, at >= its bytes per frame and >= its delay, within its
+# latency class. Offsets, window, interleaver (and the fec parity) come from a measured sweep
+# (scripts/tune_baselines.py) on clips 003_01, 003_02, 03_03 and 135_06, never the evaluation
+# clips 07_05, 131_04, 85_14-neo: see README "Baselines".
+_BASELINES: dict[str, tuple[str, dict[str, Any]]] = {
+    "default-copy": (
+        "default",
+        {"strategy": "duplicate", "interleaver": "random", "window": 140, "offsets": (2, 21)},
+    ),
+    "default-fec": (
+        "default",
+        {"strategy": "fec", "interleaver": "spread", "window": 150, "fec_parity": 133},
+    ),
+    "interactive-copy": (
+        "interactive",
+        {"strategy": "duplicate", "interleaver": "random", "window": 11, "offsets": (1, 9)},
+    ),
+    "interactive-fec": (
+        "interactive",
+        {"strategy": "fec", "interleaver": "spread", "window": 15, "fec_parity": 127},
+    ),
+}
+
+
+def _baselines(table: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    out = {}
+    for name, (of, fields) in _BASELINES.items():
+        if of in table:
+            same = ("representation", "quantizer", "angle_quantizer")
+            out[name] = {**{k: table[of][k] for k in same if k in table[of]}, **fields}
+    return out
+
+
+def _all_presets() -> dict[str, dict[str, Any]]:
+    table = _presets()
+    return {**table, **_baselines(table)}
+
+
+PRESETS = tuple(_all_presets())
 
 
 def preset(name: str, skeleton: Skeleton, **overrides: Any) -> StreamConfig:
     """A named preset on ``skeleton``; keyword overrides replace fields."""
-    table = _presets()
+    table = _all_presets()
     if name not in table:
         raise ConfigError(f"unknown preset {name!r}; expected one of {', '.join(table)}")
     kw = {**table[name], **overrides}

@@ -496,6 +496,9 @@ class StreamDecoder:
 
     def _decode_frame(self, t: int) -> OutputFrame:
         t0 = _time.perf_counter()
+        if self._fec is not None and self.session_id is not None:
+            # a fec group whose last shares were lost is rebuilt when its block is due
+            self._push_rebuilt(self._fec.due(t, self.session_id, self.generation or 0))
         c = self.config
         slot = self._slot(t)
         have_t = self._have[slot].copy()

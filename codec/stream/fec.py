@@ -129,6 +129,21 @@ class FecLayout:
         q = index - self.n_data
         return q % g, self.group_k(q % g) + q // g
 
+    @cached_property
+    def positions(self) -> NDArray[np.int64]:
+        """The send position within the block of every share (data first, then parity)."""
+        pos = np.empty(self.n_data + self.n_parity, dtype=np.int64)
+        pos[: self.n_data] = np.arange(self.n_data) // self.packets_per_frame
+        for p in range(self.window):
+            pos[self.n_data + np.array(self.parity_at(p), dtype=np.int64)] = p
+        return pos
+
+    @cached_property
+    def last_position(self) -> NDArray[np.int64]:
+        """Per group, the send position of its last share."""
+        g = np.array([self.share_of(j)[0] for j in range(len(self.positions))])
+        return np.array([self.positions[g == i].max() for i in range(self.groups)])
+
     def pad(self, payload: bytes) -> bytes:
         return payload + bytes(self.share_size - len(payload))
 
@@ -170,7 +185,9 @@ class FecBlocks:
 
     def add(self, block_start: int, index: int, share: bytes) -> list[tuple[int, bytes]]:
         """Add share ``index`` of the block starting at frame ``block_start``; returns the
-        (data share index, padded payload) of every DATA packet it lets the block rebuild."""
+        (data share index, padded payload) of every DATA packet it lets the block rebuild:
+        once the group's last share is due (a group is not decoded while its own data may
+        still arrive), with at least ``k`` of its shares and some of its data missing."""
         lay = self.layout
         blk = self._blocks.get(block_start)
         if blk is None:
@@ -178,6 +195,14 @@ class FecBlocks:
             while len(self._blocks) > MAX_BLOCKS_KEPT:
                 del self._blocks[min(self._blocks)]
         return blk.add(index, share, self)
+
+    def due(self, block_start: int) -> list[tuple[int, bytes]]:
+        """What the block can rebuild now that its first frame is due (its last shares may
+        have been lost, so :meth:`add` never saw a group complete)."""
+        blk = self._blocks.get(block_start)
+        if blk is None or blk.done.all():
+            return []
+        return [r for g in range(self.layout.groups) for r in blk.decode(g, self)]
 
     def forget_before(self, frame: int) -> None:
         """Drop blocks that end before ``frame`` (already played)."""
@@ -201,6 +226,12 @@ class _Block:
         g, _ = lay.share_of(index)
         self.have[index] = True
         self.shares[index] = share
+        if lay.positions[index] < lay.last_position[g]:
+            return []  # more of the group is still to come
+        return self.decode(g, owner)
+
+    def decode(self, g: int, owner: FecBlocks) -> list[tuple[int, bytes]]:
+        lay = self.layout
         if self.done[g]:
             return []
         members = self._members(g)
@@ -263,6 +294,12 @@ class FecReceiver:
             raise FragmentError("fec block outside the playout window")
         self.blocks.forget_before(next_out)
         return self._rebuilt(b0, self.blocks.add(b0, lay.n_data + share.index, share.data), pkt)
+
+    def due(self, t: int, session: int, generation: int) -> list[tuple[int, Packet]]:
+        """Frame ``t`` is about to play: what its block can rebuild."""
+        b0 = t - t % self.layout.window
+        head = PacketHeader(PacketType.DATA, session, 0, generation, 0, 0)
+        return self._rebuilt(b0, self.blocks.due(b0), Packet(head, b""))
 
     def data(self, t: int, first_key: int, pkt: Packet) -> list[tuple[int, Packet]]:
         """A DATA packet of frame ``t`` the decoder accepted."""
