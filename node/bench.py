@@ -134,11 +134,17 @@ def run(args: argparse.Namespace) -> int:
             "frame p50",
             "frame p99",
             "worst ms",
-            "FER",
+            "exact",
             "ldpc pkg us",
             "pkg exact",
+            "ratio",
+            "ns/edge/it",
+            "floor ns",
         )
-        print("{:16} {:>3} {:>3} {:>9} {:>10} {:>9} {:>9} {:>8} {:>6} {:>11} {:>9}".format(*hdr))
+        print(
+            "{:16} {:>3} {:>3} {:>9} {:>10} {:>9} {:>9} {:>8} {:>6} {:>11} {:>9} {:>6} "
+            "{:>10} {:>8}".format(*hdr)
+        )
         cases: list[dict[str, Any]] = out["cases"]  # type: ignore[assignment]
         for c in cases:
             pkg = c["ldpc_pkg_us_per_block_p50"]
@@ -146,8 +152,10 @@ def run(args: argparse.Namespace) -> int:
             print(
                 f"{c['name']:16} {c['k']:>3} {c['m']:>3} {c['us_per_block_p50']:>9.1f} "
                 f"{c['us_single_block_p50']:>10.1f} {c['frame_ms_p50']:>9.3f} "
-                f"{c['frame_ms_p99']:>9.3f} {c['frame_ms_worst']:>8.3f} {c['fer']:>6.3f} "
-                f"{_opt(pkg, '.1f'):>11} {_opt(pe, '.3f'):>9}"
+                f"{c['frame_ms_p99']:>9.3f} {c['frame_ms_worst']:>8.3f} {c['exact_share']:>6.3f} "
+                f"{_opt(pkg, '.1f'):>11} {_opt(pe, '.3f'):>9} "
+                f"{_opt(c['speedup_vs_ldpc_pkg'], '.1f'):>6} "
+                f"{c['bp_ns_per_edge_iter']:>10.2f} {c['floor_ns_per_edge_iter']:>8.2f}"
             )
         return 0
     rows = bench_ldpc.trade_off_table(n_blocks=args.blocks or 10_000, progress=_progress)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from codec._jit import jit
 from codec.ldpc import LdpcCode, LdpcParams, Status
 from codec.quantize import Quantizer
 
@@ -161,19 +162,118 @@ def _ldpc_pkg_decoder(code: LdpcCode, max_iter: int) -> Any:
     )
 
 
+class _PkgProblem:
+    """The same blocks as the ``ldpc`` package sees them: it decodes an error pattern ``e``
+    from its syndrome, so the prior's hard decision is the reference and ``x = hard ^ e``."""
+
+    def __init__(self, code: LdpcCode, pkg: Any, llr: np.ndarray, z: np.ndarray) -> None:
+        self.pkg = pkg
+        self.hard = (llr < 0).astype(np.uint8)
+        ms = code.params.m_sparse
+        self.zs = z[:, :ms] ^ code.syndrome(self.hard)[:, :ms]  # the error pattern's syndrome
+        self.probs = np.clip(1.0 / (1.0 + np.exp(np.abs(llr))), 1e-12, 0.5 - 1e-9)
+
+    def decode(self, i: int) -> np.ndarray:
+        self.pkg.update_channel_probs(self.probs[i])
+        return self.hard[i] ^ self.pkg.decode(self.zs[i]).astype(np.uint8)
+
+    def decode_frame(self, lo: int, hi: int) -> None:
+        for i in range(lo, hi):
+            self.pkg.update_channel_probs(self.probs[i])
+            self.pkg.decode(self.zs[i])
+
+
+@jit
+def _floor_loop(chk_ptr, chk_var, post, c2v, q, n_iter):  # pragma: no cover - timing only
+    """The scalar floor of a layered decoder on this graph: per check, read every edge's
+    posterior and message, then write both back, with one add per edge and no min, sign or
+    stop logic. Any check-serial BP does at least this memory traffic."""
+    m = chk_ptr.shape[0] - 1
+    for _ in range(n_iter):
+        for c in range(m):
+            start, stop = chk_ptr[c], chk_ptr[c + 1]
+            acc = 0.0
+            for e in range(start, stop):
+                qe = post[chk_var[e]] - c2v[e]
+                q[e] = qe
+                acc += qe
+            for e in range(start, stop):
+                r = 1e-3 * (acc - q[e])
+                c2v[e] = r
+                post[chk_var[e]] = q[e] + r
+    return post[0]
+
+
+def _floor_ns_per_edge_iter(code: LdpcCode, reps: int = 2000) -> float:
+    """:func:`_floor_loop` timed on the code's graph (uint32 indices, as the decoder uses)."""
+    ptr, var = code._chk_ptr_u, code._chk_var_u
+    n_edges = var.shape[0]
+    post = np.random.default_rng(0).normal(size=code.k)
+    c2v, q = np.zeros(n_edges), np.zeros(n_edges)
+    _floor_loop(ptr, var, post, c2v, q, 1)
+    n_iter = 20
+    t = _median_us(lambda: _floor_loop(ptr, var, post, c2v, q, n_iter * reps), 5)
+    return t * 1e3 / (reps * n_iter * n_edges)
+
+
+def _bp_ns_per_edge_iter(case: BenchCase, z: np.ndarray, max_iter: int) -> tuple[float, int]:
+    """Our BP alone (no OSD, no stall exit) on a prior that tells nothing, so every block runs
+    to the cap: time per edge and iteration, block set-up included."""
+    code = LdpcCode(case.params, max_iter=max_iter, patience=0, osd=False, osd_first_margin=-1)
+    code.warm_up()
+    llr = np.random.default_rng(5).normal(0, 1, (z.shape[0], code.k))
+    res = code.decode(llr, z)
+    t = _median_us(lambda: code.decode(llr, z), 5)
+    its = int(res.iterations.sum())
+    return t * 1e3 / (its * code._chk_var_u.shape[0]), int(res.iterations.min())
+
+
 def run_ldpc_bench(
-    n_blocks: int = 2000, frames: int = 200, blocks_per_frame: int = 31, max_iter: int = 20
+    n_blocks: int = 2000,
+    frames: int = 200,
+    blocks_per_frame: int = 31,
+    max_iter: int = 20,
+    rounds: int = 3,
 ) -> dict[str, object]:
+    """Per case: our decoder and the ``ldpc`` package on the same H, blocks and iteration cap.
+
+    The side-by-side timing walks the blocks in frames of ``blocks_per_frame``; each frame is
+    decoded by us (one batched call, our typical load) and by the package (one call per block,
+    as its API takes one syndrome), in alternating order, ``rounds`` times over the blocks, so
+    both see the same machine load. Both decode every block once more for their success
+    rates. ``frames`` is the number of frames of the frame-time percentiles.
+    """
     cases = []
     for case in bench_cases():
         code = LdpcCode(case.params, max_iter=max_iter)
         code.warm_up()
         bits, llr = case.make(n_blocks, 11)
         z = code.syndrome(bits)
-        # typical load: the lost keys of a frame decoded in one batched call
+        n_edges = int(code._chk_var_u.shape[0])
+        pkg = _ldpc_pkg_decoder(code, max_iter)
+        prob = _PkgProblem(code, pkg, llr, z) if pkg is not None else None
+        # side by side, frame by frame
+        ours_us: list[float] = []
+        pkg_us: list[float] = []
+        n_frames = max(1, n_blocks // blocks_per_frame)
+        for r in range(rounds):
+            for f in range(n_frames):
+                lo, hi = f * blocks_per_frame, min(n_blocks, (f + 1) * blocks_per_frame)
+                lb, zb = llr[lo:hi], z[lo:hi]
+                for who in (0, 1) if (f + r) % 2 == 0 else (1, 0):
+                    if who == 1 and prob is None:
+                        continue
+                    t0 = time.perf_counter()
+                    if who == 0:
+                        code.decode(lb, zb)
+                    else:
+                        prob.decode_frame(lo, hi)  # type: ignore[union-attr]
+                    dt = (time.perf_counter() - t0) * 1e6 / (hi - lo)
+                    (ours_us if who == 0 else pkg_us).append(dt)
+        # frame-time percentiles (the decoder's frame budget)
         fr_ms = []
         for f in range(frames):
-            lo = (f * blocks_per_frame) % (n_blocks - blocks_per_frame)
+            lo = (f * blocks_per_frame) % max(1, n_blocks - blocks_per_frame)
             lb, zb = llr[lo : lo + blocks_per_frame], z[lo : lo + blocks_per_frame]
             t0 = time.perf_counter()
             code.decode(lb, zb)
@@ -195,48 +295,48 @@ def run_ldpc_bench(
             res = capped.decode(bad_llr, z[:blocks_per_frame])
             worst.append((time.perf_counter() - t0) * 1e3)
         full = code.decode(llr, z)
-        fer = float(np.mean(~(np.all(full.bits == bits, axis=1) & full.ok)))
-        pkg = _ldpc_pkg_decoder(code, max_iter)
-        pkg_us = None
-        pkg_exact = None
-        if pkg is not None:
-            hard = (llr < 0).astype(np.uint8)
-            hs = code.syndrome(hard)[:, : code.params.m_sparse]
-            zs = z[:, : code.params.m_sparse] ^ hs  # the error pattern's syndrome
-            probs = 1.0 / (1.0 + np.exp(np.abs(llr)))
-            probs = np.clip(probs, 1e-12, 0.5 - 1e-9)
-
-            def run_pkg(
-                i: int, pkg: Any = pkg, probs: np.ndarray = probs, zs: np.ndarray = zs
-            ) -> None:
-                pkg.update_channel_probs(probs[i])
-                pkg.decode(zs[i])
-
-            pkg_us = float(
-                np.median([_median_us(partial(run_pkg, i), 1) for i in range(min(n_blocks, 1000))])
-            )
-            # sanity: the package solves the same problems (its answers, back in x terms)
+        exact = np.all(full.bits == bits, axis=1) & full.ok
+        pkg_exact = pkg_iters = None
+        if prob is not None:
             pkg_ok = 0
-            for i in range(min(n_blocks, 200)):
-                run_pkg(i)
-                pkg_ok += bool(np.array_equal(hard[i] ^ pkg.decoding.astype(np.uint8), bits[i]))
-            pkg_exact = pkg_ok / min(n_blocks, 200)
+            its = 0
+            for i in range(n_blocks):
+                pkg_ok += bool(np.array_equal(prob.decode(i), bits[i]))
+                its += int(pkg.iter)
+            pkg_exact = pkg_ok / n_blocks
+            pkg_iters = its / n_blocks
+        ns_edge_iter, capped_min_iters = _bp_ns_per_edge_iter(case, z[:500], max_iter)
+        floor = _floor_ns_per_edge_iter(code)
+        ours = float(np.median(ours_us))
+        theirs = float(np.median(pkg_us)) if pkg_us else None
+        mean_iters = float(full.iterations.mean())
         cases.append(
             {
                 "name": case.name,
                 "k": case.params.k,
                 "m": case.params.m,
                 "check_bits": case.params.check_bits,
-                "us_per_block_p50": float(np.median(fr_ms)) * 1e3 / blocks_per_frame,
+                "edges": n_edges,
+                "us_per_block_p50": ours,
                 "us_single_block_p50": float(np.median(single)),
                 "frame_ms_p50": float(np.median(fr_ms)),
                 "frame_ms_p99": float(np.percentile(fr_ms, 99)),
                 "frame_ms_worst": float(np.max(worst)),
                 "worst_status": {s.name: int(np.sum(res.status == s)) for s in Status},
                 "worst_iterations_min": int(res.iterations.min()),
-                "fer": fer,
-                "ldpc_pkg_us_per_block_p50": pkg_us,
+                "fer": float(1.0 - exact.mean()),
+                "exact_share": float(exact.mean()),
+                "status": {s.name: int(np.sum(full.status == s)) for s in Status},
+                "mean_iterations": mean_iters,
+                "ldpc_pkg_us_per_block_p50": theirs,
                 "ldpc_pkg_exact_share": pkg_exact,
+                "ldpc_pkg_mean_iterations": pkg_iters,
+                "speedup_vs_ldpc_pkg": theirs / ours if theirs else None,
+                "bp_ns_per_edge_iter": ns_edge_iter,
+                "bp_capped_iterations_min": capped_min_iters,
+                "floor_ns_per_edge_iter": floor,
+                "floor_us_per_block": floor * n_edges * mean_iters * 1e-3,
+                "frames_side_by_side": len(ours_us),
                 "max_iter": max_iter,
             }
         )

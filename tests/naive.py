@@ -9,6 +9,8 @@ Oracle -> kernel (and the wrapper that calls it):
 * :func:`syndrome` -> ``codec.ldpc._kernels._syndrome`` (``LdpcCode.syndrome``)
 * :func:`ml_decode` -> ``codec.ldpc._kernels._decode_batch`` (``LdpcCode.decode``)
 * :func:`gf2_rank` -> ``codec.ldpc.code.gf2_rank`` (``LdpcCode.rank``)
+* :func:`bp_min_sum` -> ``codec.ldpc._kernels._bp_block`` (``LdpcCode.decode`` with OSD off)
+* :func:`osd0` -> ``codec.ldpc._kernels._osd0`` and ``_osd0_w1`` (``LdpcCode.decode``'s OSD)
 * :func:`coset_ml` -> ``codec.ldpc._ml_kernels._ml_decode_batch`` (``codec.ldpc.ml.decode_ml``)
 * :func:`gray_llrs`, :func:`float32_llrs` -> ``codec._quantize_kernels`` (``Quantizer.llrs``)
 * :func:`find_neighbours` then :func:`interpolate` -> ``codec._curve_kernels._interp``
@@ -109,6 +111,106 @@ def coset_ml(
     best = int(np.argmax(score))
     post = float(1.0 / np.exp(score - score[best]).sum())
     return xs[best], post, len(xs)
+
+
+def bp_min_sum(
+    h: BitArray,
+    llr: FloatArray,
+    z: BitArray,
+    max_iter: int,
+    param: float = 0.75,
+    offset: bool = False,
+    patience: int = 0,
+) -> tuple[BitArray, int, bool]:
+    """Layered min-sum with the syndrome in the check signs, one block, written from the rule.
+
+    Checks in row order; each check ``c`` sends every variable ``v`` the product of the signs
+    of the other variables' messages (negated when ``z[c] = 1``; a message of exactly 0
+    counts as positive) times their smallest magnitude, scaled by ``param`` (or less the
+    offset ``param``, floored at 0); the posterior of ``v`` becomes its incoming message plus
+    that. The block stops after the first check update whose hard decision satisfies ``z``
+    (the prior's is tested first: 0 iterations), or after ``patience`` iterations without
+    fewer unsatisfied checks. Returns ``(bits, iterations, ok)``.
+    """
+    m = h.shape[0]
+    post = np.array(llr, dtype=np.float64)
+    c2v = np.zeros(h.shape)
+
+    def unsatisfied() -> int:
+        return int(np.sum(syndrome(h, (post < 0).astype(np.uint8)[None])[0] != z))
+
+    best = unsatisfied()
+    since = 0
+    it = 0
+    while best and it < max_iter:
+        it += 1
+        for c in range(m):
+            vs = np.nonzero(h[c])[0]
+            q = post[vs] - c2v[c, vs]
+            for i, v in enumerate(vs):
+                others = np.delete(q, i)
+                smallest = float(np.min(np.abs(others))) if others.size else 1e300
+                mag = max(0.0, smallest - param) if offset else smallest * param
+                negative = (int(z[c]) + int(np.sum(others < 0))) % 2 == 1
+                c2v[c, v] = -mag if negative else mag
+                post[v] = q[i] + c2v[c, v]
+            if unsatisfied() == 0:
+                return (post < 0).astype(np.uint8), it, True
+        n_bad = unsatisfied()
+        if n_bad < best:
+            best, since = n_bad, 0
+        else:
+            since += 1
+            if patience and since >= patience:
+                break
+    return (post < 0).astype(np.uint8), it, best == 0
+
+
+def osd0(h: BitArray, llr: FloatArray, z: BitArray) -> BitArray | None:
+    """Ordered-statistics decoding of order 0 by plain Gaussian elimination.
+
+    The columns in order of increasing ``|llr|`` (stable: ties by column index); the first
+    ones that are linearly independent over GF(2) are the pivots. Every other bit keeps its
+    hard decision and the pivot bits are solved so that ``H x = z``. None when no solution.
+    """
+    m, k = h.shape
+    hard = (np.asarray(llr) < 0).astype(np.uint8)
+    order = np.argsort(np.abs(llr), kind="stable")
+    pivots: list[int] = []
+    for j in order:
+        trial = pivots + [int(j)]
+        if _rank(h[:, trial]) == len(trial):
+            pivots = trial
+        if len(pivots) == m:
+            break
+    rest = np.setdiff1d(np.arange(k), pivots)
+    target = (z.astype(np.int64) + h[:, rest].astype(np.int64) @ hard[rest]) % 2
+    sub = h[:, pivots]
+    for xp in (np.arange(1 << len(pivots))[:, None] >> np.arange(len(pivots))) & 1:
+        if np.array_equal(sub.astype(np.int64) @ xp % 2, target):
+            x = hard.copy()
+            x[pivots] = xp
+            return x
+    return None
+
+
+def _rank(a: BitArray) -> int:
+    """GF(2) rank by elimination on a copy."""
+    a = np.array(a, dtype=np.uint8) % 2
+    rank = 0
+    for col in range(a.shape[1]):
+        rows = np.nonzero(a[rank:, col])[0]
+        if rows.size == 0:
+            continue
+        r = rank + int(rows[0])
+        a[[rank, r]] = a[[r, rank]]
+        for i in range(a.shape[0]):
+            if i != rank and a[i, col]:
+                a[i] ^= a[rank]
+        rank += 1
+        if rank == a.shape[0]:
+            break
+    return rank
 
 
 # --- quantiser LLRs ------------------------------------------------------------------------

@@ -188,6 +188,11 @@ class LdpcCode:
         self.var_ptr = np.zeros(params.k + 1, dtype=np.int32)
         np.cumsum(np.bincount(cols, minlength=params.k), out=self.var_ptr[1:])
         self.var_edge = order.astype(np.int32)
+        # the decoder's copies: uint32 indices spare numba the negative-index test (_kernels)
+        self._chk_ptr_u = self.chk_ptr.astype(np.uint32)
+        self._chk_var_u = self.chk_var.astype(np.uint32)
+        self._var_ptr_u = self.var_ptr.astype(np.uint32)
+        self._var_chk_u = rows[order].astype(np.uint32)
         # columns bit-packed for OSD: check c is bit c % 64 of word c // 64
         n_words = (params.m_sparse + 63) // 64
         self.cols = np.zeros((params.k, n_words), dtype=np.uint64)
@@ -214,8 +219,11 @@ class LdpcCode:
     def m(self) -> int:
         return self.params.m
 
-    def _bits2d(self, bits: NDArray[np.uint8], width: int, what: str) -> NDArray[np.uint8]:
-        """``bits`` as a C-contiguous ``(B, width)`` uint8 array of 0/1, or an InputError."""
+    def _bits2d(
+        self, bits: NDArray[np.uint8], width: int, what: str, check_values: bool = True
+    ) -> NDArray[np.uint8]:
+        """``bits`` as a C-contiguous ``(B, width)`` uint8 array of 0/1, or an InputError
+        (``check_values=False``: the caller checks the values are 0/1)."""
         a = np.asarray(bits)
         if a.dtype != np.uint8:
             raise InputError(f"{what} must be uint8 0/1 bits, got dtype {a.dtype}")
@@ -223,7 +231,7 @@ class LdpcCode:
             a = a[None, :]
         if a.ndim != 2 or a.shape[1] != width:
             raise InputError(f"{what} must have shape (B, {width}), got {np.shape(bits)}")
-        if a.size and a.max() > 1:
+        if check_values and a.size and a.max() > 1:
             raise InputError(f"{what} must hold only 0 and 1, got a {int(a.max())}")
         return np.ascontiguousarray(a)
 
@@ -271,23 +279,21 @@ class LdpcCode:
         a = np.asarray(llr_k)
         if a.dtype.kind not in "fiu":
             raise InputError(f"llr_k must hold real numbers, got dtype {a.dtype}")
-        llr = np.ascontiguousarray(np.atleast_2d(a), dtype=np.float64)
+        llr = np.ascontiguousarray(a if a.ndim == 2 else np.atleast_2d(a), dtype=np.float64)
         if llr.ndim != 2 or llr.shape[1] != self.k:
             raise InputError(f"llr_k must have shape (B, {self.k}), got {np.shape(llr_k)}")
-        z = self._bits2d(z_m, self.m, "z_m")
+        z = self._bits2d(z_m, self.m, "z_m", check_values=False)  # values: in the kernel
         if z.shape[0] != llr.shape[0]:
             raise InputError(f"llr_k has {llr.shape[0]} blocks, z_m has {z.shape[0]}")
-        if not np.isfinite(llr).all():
-            raise InputError("llr_k must be finite")
         b = llr.shape[0]
-        bits = np.zeros((b, self.k), dtype=np.uint8)
-        status = np.zeros(b, dtype=np.int8)
-        iters = np.zeros(b, dtype=np.int32)
-        kernels._decode_batch(
-            self.chk_ptr,
-            self.chk_var,
-            self.var_ptr,
-            self.var_edge,
+        bits = np.empty((b, self.k), dtype=np.uint8)
+        status = np.empty(b, dtype=np.int8)
+        iters = np.empty(b, dtype=np.int32)
+        err = kernels._decode_batch(
+            self._chk_ptr_u,
+            self._chk_var_u,
+            self._var_ptr_u,
+            self._var_chk_u,
             self.cols,
             self.dense_ptr,
             self.dense_var,
@@ -303,6 +309,10 @@ class LdpcCode:
             status,
             iters,
         )
+        if err == kernels.BAD_SYNDROME:
+            raise InputError(f"z_m must hold only 0 and 1, got a {int(z.max())}")
+        if err == kernels.BAD_LLR:
+            raise InputError("llr_k must be finite")
         return DecodeResult(bits, status, iters)
 
     def warm_up(self) -> None:

@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 from codec.errors import ConfigError, InputError
 from codec.ldpc import LdpcCode, LdpcParams, Status
+from codec.ldpc import _kernels as kernels
 from codec.ldpc.code import build_parity_check, gf2_rank
 from tests import naive
 
@@ -184,3 +185,88 @@ def test_bad_decoder_settings() -> None:
         LdpcCode(LdpcParams(48, 24), method="magic")
     with pytest.raises(ConfigError):
         LdpcCode(LdpcParams(48, 24), max_iter=0)
+
+
+@pytest.mark.parametrize("method", ["min-sum", "offset-min-sum"])
+@pytest.mark.parametrize("patience", [0, 3])
+@pytest.mark.parametrize("k, m", [(16, 8), (24, 12), (48, 18), (96, 96)])
+def test_bp_matches_the_layered_min_sum_oracle(method: str, patience: int, k: int, m: int) -> None:
+    """Bits, iteration count and success agree exactly with naive.bp_min_sum, stalls included."""
+    rng = np.random.default_rng(k + m + patience)
+    code = LdpcCode(
+        LdpcParams(k, m, seed=2),
+        method=method,
+        max_iter=12,
+        osd=False,
+        patience=patience,
+        osd_first_margin=-1,
+    )
+    n = 6 if k == 96 else 25
+    x = rng.integers(0, 2, size=(n, k), dtype=np.uint8)
+    llr = (1 - 2 * x.astype(np.float64)) * rng.uniform(0.3, 4.0, (n, k))
+    llr[rng.random((n, k)) < 0.08] *= -1  # some wrong signs: BP has work to do
+    llr[0] = 0.0  # a prior that says nothing: stalls or runs to the cap
+    z = code.syndrome(x)
+    res = code.decode(llr, z)
+    converged = 0
+    for b in range(n):
+        bits, its, ok = naive.bp_min_sum(
+            code.h, llr[b], z[b], 12, code.method_param, method == "offset-min-sum", patience
+        )
+        assert res.iterations[b] == its, b
+        assert bool(res.status[b] == Status.BP) == ok, b
+        np.testing.assert_array_equal(res.bits[b], bits)
+        converged += ok
+    assert converged < n  # the hopeless block 0 at least fails
+    if method == "min-sum":
+        assert converged > 0
+
+
+@pytest.mark.parametrize("k, m", [(16, 8), (20, 12), (24, 10)])
+def test_osd_matches_the_elimination_oracle(k: int, m: int) -> None:
+    rng = np.random.default_rng(k * m)
+    code = LdpcCode(LdpcParams(k, m, seed=3))
+    ws_words, ws_idx = kernels._osd_workspace(m, k, code.cols.shape[1])
+    for _ in range(40):
+        x = rng.integers(0, 2, k, dtype=np.uint8)
+        llr = (1 - 2 * x.astype(np.float64)) * rng.choice([0.0, 0.5, 3.0, 30.0], k)
+        llr[rng.random(k) < 0.1] *= -1
+        z = code.syndrome(x)[0]
+        rel, hard = np.abs(llr), (llr < 0).astype(np.uint8)
+        want = naive.osd0(code.h, llr, z)
+        one_word = np.zeros(k, dtype=np.uint8)
+        ok1 = kernels._osd0_w1(
+            code._chk_ptr_u,
+            code.cols[:, 0].copy(),
+            rel,
+            hard,
+            z,
+            one_word,
+            ws_words[0, :, 0],
+            ws_words[1, :, 0],
+            ws_idx[0],
+            ws_idx[1],
+            ws_idx[3:],
+        )
+        general = np.zeros(k, dtype=np.uint8)
+        ok2 = kernels._osd0(
+            code._chk_ptr_u, code._chk_var_u, code.cols, rel, hard, z, general, ws_words, ws_idx
+        )
+        assert ok1 == ok2 == (want is not None)
+        if want is not None:
+            np.testing.assert_array_equal(one_word, want)
+            np.testing.assert_array_equal(general, want)
+
+
+def test_stable_order_is_a_stable_argsort() -> None:
+    rng = np.random.default_rng(4)
+    bounds = np.zeros((2, kernels._ORDER_BUCKETS + 1), dtype=np.int64)
+    for _ in range(200):
+        k = int(rng.integers(1, 120))
+        rel = np.abs(
+            rng.choice([0.0, 0.25, 1.0, 30.0, 80.0], k) + rng.normal(0, rng.choice([0, 1, 10]), k)
+        )
+        rel[rng.random(k) < 0.3] = 0.0
+        order = np.empty(k, dtype=np.int64)
+        kernels._stable_order(rel, order, bounds)
+        np.testing.assert_array_equal(order, np.argsort(rel, kind="stable"))
