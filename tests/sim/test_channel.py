@@ -11,6 +11,7 @@ from sim.channel import (
     Bernoulli,
     ChannelSpecError,
     GilbertElliott,
+    GilbertElliottTime,
     Impairments,
     LinkModel,
     TraceReplay,
@@ -147,3 +148,74 @@ def test_trace_files_are_bounded_regular_files(tmp_path: Path) -> None:
         f.write(b"1")
     with pytest.raises(ChannelSpecError, match="larger than"):
         parse_loss(f"trace:{full}")
+
+
+# -- ge-ms: Gilbert-Elliott in time ---------------------------------------------------------
+def test_ge_ms_loss_and_burst_in_milliseconds() -> None:
+    """Sampled densely (1 kHz), the loss is LOSS and a Bad period lasts BURST_MS."""
+    ge = parse_loss("ge-ms:0.3,100", seed=1)
+    assert isinstance(ge, GilbertElliottTime) and ge.expected_loss == 0.3
+    t = np.arange(600_000) / 1000.0
+    s = loss_stats(ge.pattern_at(t))
+    assert s.loss_rate == pytest.approx(0.3, abs=0.02)
+    assert s.mean_burst == pytest.approx(100, rel=0.06)  # packets 1 ms apart
+
+
+def test_ge_ms_is_the_same_channel_whatever_the_packet_rate() -> None:
+    """At 30 and at 300 packets/s the same share of time is lost, and a burst costs the
+    faster stream ten times the packets (the point of giving bursts in ms)."""
+    slow = loss_stats(parse_loss("ge-ms:0.5,200", seed=2).pattern_at(np.arange(60_000) / 30))
+    fast = loss_stats(parse_loss("ge-ms:0.5,200", seed=3).pattern_at(np.arange(600_000) / 300))
+    assert slow.loss_rate == pytest.approx(0.5, abs=0.03)
+    assert fast.loss_rate == pytest.approx(0.5, abs=0.03)
+    # a run of losses sampled every dt lasts about burst / dt + 1 packets
+    assert fast.mean_burst / slow.mean_burst == pytest.approx(61 / 7, rel=0.15)
+
+
+def test_ge_ms_packets_at_one_instant_share_the_state() -> None:
+    ge = parse_loss("ge-ms:0.4,50", seed=4)
+    t = np.repeat(np.arange(2000) / 30, 6)  # six packets a frame, sent back to back
+    lost = ge.pattern_at(t).reshape(-1, 6)
+    assert (lost.all(axis=1) | ~lost.any(axis=1)).all() and lost.any()
+    # reordered (earlier) times do not go back in time: they share the last state
+    ge2 = parse_loss("ge-ms:0.4,50", seed=4)
+    first = ge2.lost_at(10.0)
+    assert all(ge2.lost_at(9.0) == first for _ in range(20))
+
+
+def test_ge_ms_is_seeded_and_needs_times() -> None:
+    t = np.arange(500) / 30
+    a = parse_loss("ge-ms:0.3,100", seed=5).pattern_at(t)
+    b = parse_loss("ge-ms:0.3,100", seed=5).pattern_at(t)
+    c = parse_loss("ge-ms:0.3,100", seed=6).pattern_at(t)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    with pytest.raises(ChannelSpecError, match="ge-ms loss needs each packet's send time"):
+        parse_loss("ge-ms:0.3,100").lost()
+    # the packet-counted models ignore the time they are given
+    ge, ge_t = parse_loss("ge:0.3,5", seed=7), parse_loss("ge:0.3,5", seed=7)
+    assert [ge.lost() for _ in range(300)] == [ge_t.lost_at(99.0) for _ in range(300)]
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ("ge-ms:1.0,10", r"loss must be in \[0, 1\)"),
+        ("ge-ms:nan,10", r"loss must be in \[0, 1\)"),
+        ("ge-ms:0.3,0", r"mean burst must be in \(0, 60000\] ms"),
+        ("ge-ms:0.3,1e9", r"mean burst must be in"),
+        ("ge-ms:0.3,inf", r"mean burst must be in"),
+        ("ge-ms:0.3", r"expected none, bernoulli:P, .* ge-ms:LOSS,BURST_MS"),
+        ("ge-ms:a,b", r"expected numbers after 'ge-ms:'"),
+    ],
+)
+def test_ge_ms_bad_specs(spec: str, message: str) -> None:
+    with pytest.raises(ChannelSpecError, match=message):
+        parse_loss(spec)
+
+
+def test_link_model_loses_by_send_time() -> None:
+    """The relay's and the virtual link's model: packets of one instant share a fate."""
+    link = LinkModel(parse_loss("ge-ms:0.5,100", seed=8))
+    fates = [[bool(link.apply(b"x", t / 30)) for _ in range(4)] for t in range(900)]
+    assert all(len(set(f)) == 1 for f in fates)
+    assert 0.35 < link.dropped / (link.dropped + link.passed) < 0.65
