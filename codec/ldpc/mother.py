@@ -259,3 +259,9 @@ class SyndromeSlice:
 
     def syndrome(self, x_k: NDArray[np.uint8]) -> NDArray[np.uint8]:
         return self.code.syndrome(self.index, x_k)
+
+    def warm_up(self) -> None:
+        """Compile (or load from cache) the ML kernel, so the first real frame pays nothing."""
+        from .ml import warm_up  # ml builds on this module
+
+        warm_up(self.code, self.k // 3, self.k == 96)

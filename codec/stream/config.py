@@ -12,6 +12,8 @@ from typing import Any
 from ..errors import ConfigError, FragmentError
 from ..interleave import KINDS, Schedule
 from ..ldpc import LdpcCode, LdpcParams
+from ..ldpc.mother import MAX_K as MAX_RC_BITS
+from ..ldpc.mother import RateCompatibleCode, SyndromeSlice
 from ..quantize import Quantizer
 from ..skeleton import Skeleton
 from ..wire import (
@@ -33,6 +35,7 @@ from .schema import (
     MAX_SEED,
     MAX_WINDOW,
     MIN_FPS,
+    SYNDROME_CODES,
     check_config_dict,
 )
 
@@ -54,7 +57,12 @@ class StreamConfig:
     interleaver, window : kind and length ``D_I`` (frames) of the interleaver
     offsets : the ``D_L`` of each redundancy stream, each <= max(window, 1)... see ``validate``
     syndrome_bits : ``m``, syndrome bits per key and offset (``ildpc``), check bits included
-    check_bits : dense verification rows inside ``m``
+    check_bits : dense verification rows inside ``m`` (``ldpc`` code only)
+    syndrome_code : ``ildpc``: ``ldpc`` (the paper's: one regular LDPC matrix per offset,
+        each syndrome decoded alone by BP + OSD) or ``rc`` (rate-compatible: the offsets'
+        syndromes are row slices of one mother matrix that stack to full rank, and all that
+        arrived for a key are decoded together by ML: :mod:`codec.ldpc.mother`); left out
+        of the wire form when ``ldpc``
     quantizer : values of TRANSLATION keys (metres); ``angle_quantizer``: ROTATION keys (degrees)
     code_seed, column_weight : the LDPC construction
     max_packet_size : largest packet the transport carries (64 for CAN FD, ~1200 for UDP)
@@ -83,6 +91,7 @@ class StreamConfig:
     name: str = "custom"
     performer: str = ""
     fec_parity: int = 0
+    syndrome_code: str = "ldpc"
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -131,10 +140,28 @@ class StreamConfig:
             raise ConfigError(
                 f"the skeleton needs {self.n_keys} keys; a stream carries at most {MAX_KEYS}"
             )
+        if self.syndrome_code not in SYNDROME_CODES:
+            raise ConfigError(
+                f"unknown syndrome_code {self.syndrome_code!r}; expected one of "
+                f"{', '.join(SYNDROME_CODES)}"
+            )
+        if self.strategy != "ildpc" and self.syndrome_code != "ldpc":
+            raise ConfigError(f"syndrome_code applies to strategy ildpc only, got {self.strategy}")
         if self.strategy == "ildpc":
             k = self.key_bits
             if not 1 <= self.syndrome_bits <= k:
                 raise ConfigError(f"syndrome_bits must be in [1, {k}] (the key's data bits)")
+            if self.layout.is_rotation().any() and self.angle_quantizer.bits != (k // 3):
+                # a syndrome covers k bits: a rotation key of more bits would be protected
+                # only in part (and decoded with the wrong quantiser)
+                raise ConfigError(
+                    f"the skeleton has a ROTATION key: ildpc needs angle_quantizer.bits = "
+                    f"quantizer.bits ({k // 3}), got {self.angle_quantizer.bits}"
+                )
+            if self.syndrome_code == "rc" and self.check_bits:
+                raise ConfigError("check_bits apply to syndrome_code ldpc only (rc has none)")
+            if self.syndrome_code == "rc" and k > MAX_RC_BITS:
+                raise ConfigError(f"syndrome_code rc takes keys of at most {MAX_RC_BITS} bits")
             if not 0 <= self.check_bits < self.syndrome_bits:
                 raise ConfigError(
                     f"check_bits must be in [0, syndrome_bits={self.syndrome_bits}), "
@@ -245,10 +272,22 @@ class StreamConfig:
         return self.latency_frames / self.fps
 
     @cached_property
-    def codes(self) -> tuple[LdpcCode, ...]:
-        """One LDPC code per offset (different seeds, so two syndromes add up)."""
+    def mother(self) -> RateCompatibleCode:
+        """``rc``: the mother code whose row slices are the offsets' syndromes."""
+        if self.strategy != "ildpc" or self.syndrome_code != "rc":
+            raise ConfigError("only syndrome_code rc has a mother code")
+        return RateCompatibleCode(
+            self.key_bits, self.syndrome_bits, len(self.offsets), self.code_seed
+        )
+
+    @cached_property
+    def codes(self) -> tuple[LdpcCode, ...] | tuple[SyndromeSlice, ...]:
+        """Per offset, what computes its syndrome: an LDPC code (``ldpc``: different seeds,
+        so two syndromes add up) or a slice of the mother code (``rc``)."""
         if self.strategy != "ildpc":
             return ()
+        if self.syndrome_code == "rc":
+            return self.mother.slices
         return tuple(
             LdpcCode(
                 LdpcParams(
@@ -281,6 +320,8 @@ class StreamConfig:
             del d["performer"]  # optional on the wire: see the class docstring
         if not self.fec_parity:
             del d["fec_parity"]
+        if self.syndrome_code == "ldpc":
+            del d["syndrome_code"]
         return d
 
     @classmethod

@@ -32,6 +32,8 @@ MAX_WINDOW = 600
 # per block grows steeply past that (k = m = 96: 9 us at 3, 32 us at 4, 79 us at 8), and
 # the decoder's per-frame budget (codec.stream.decoder.recover_budget) models up to 4.
 MAX_COLUMN_WEIGHT = 4
+# Syndrome codes of the ildpc strategy (codec.stream.config.StreamConfig.syndrome_code).
+SYNDROME_CODES = ("ldpc", "rc")
 # Seeds are numpy SeedSequence entropy: non-negative, and 32 bits is plenty.
 MAX_SEED = 2**32 - 1
 # Packets: at least a header, a CRC and one small fragment; at most a UDP datagram.
@@ -59,9 +61,10 @@ _TOP: dict[str, type] = {
     "max_packet_size": int,
     "name": str,
 }
-# optional: a stream without a performer name, or with no fec parity, leaves the field out
+# optional: a stream without a performer name, with no fec parity or with the ldpc syndrome
+# code leaves the field out
 # (see StreamConfig)
-_OPTIONAL: dict[str, type] = {"performer": str, "fec_parity": int}
+_OPTIONAL: dict[str, type] = {"performer": str, "fec_parity": int, "syndrome_code": str}
 _SKELETON: dict[str, type] = {"names": list, "parents": list, "offsets": list, "channels": list}
 _QUANTIZER: dict[str, type] = {"kind": str, "bits": int, "lo": float, "hi": float}
 _CHANNELS = frozenset(f"{axis}{kind}" for axis in "XYZ" for kind in ("position", "rotation"))
@@ -73,6 +76,11 @@ def check_config_dict(d: Any) -> None:
     _fields("config", d, {**_TOP, **given})
     _depth(d, 0)
     _range("fps", d["fps"], MIN_FPS, MAX_FPS)
+    if "syndrome_code" in d and d["syndrome_code"] not in SYNDROME_CODES:
+        raise ConfigError(
+            f"syndrome_code: expected one of {', '.join(SYNDROME_CODES)}, "
+            f"got {d['syndrome_code']!r}"[:160]
+        )
     for name in ("strategy", "representation", "interleaver", "name"):
         _chars(name, d[name])
     if "performer" in d:

@@ -1,0 +1,205 @@
+"""The ``ildpc`` step of the decoder: lost keys back from the syndromes that arrived for them.
+
+:class:`SyndromeDecoder` takes a frame's lost keys that have redundancy, their interpolated
+estimate and its expected error, and returns the keys it could recover and their values.
+Two codes (``StreamConfig.syndrome_code``):
+
+* ``ldpc`` (the paper's): each offset's syndrome is decoded alone by BP + OSD on its own
+  regular LDPC matrix; where the matrix leaves bits free, a decode is kept only within
+  PLAUSIBLE_SIGMAS of the estimate.
+* ``rc`` (rate-compatible): every syndrome of a key that arrived is decoded together by the
+  ML decoder of :mod:`codec.ldpc.ml`: exact once the slices cover the key, otherwise the
+  most likely key of the coset if its posterior reaches ``ML_PARAMS.p_accept``; a key with
+  free bits and no estimate is rejected.
+
+ROTATION keys (a root rotation the skeleton's positions cannot fix) are values of the angle
+quantiser, with as many bits as a position (the config checks it), decoded with that
+quantiser; their error wraps at a full turn when its range is one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..ldpc.ml import MlParams, decode_ml
+from .config import StreamConfig
+
+FloatArray = NDArray[np.float64]
+
+# A syndrome decode (ldpc) that leaves free bits is kept only within this many sigmas of the
+# interpolated estimate (a right decode lands outside it with probability ~2e-9 per value).
+PLAUSIBLE_SIGMAS = 6.0
+# The rc decoder's search and acceptance (see MlParams; fitted on clips other than the
+# evaluation clips: README "Coding gain").
+ML_PARAMS = MlParams(cost_max=30.0, max_candidates=256, nu=4.0, p_accept=0.99, z_max=12.0)
+# The expected error of the interpolation is scaled by this for the ML likelihood.
+ML_SIGMA_SCALE = 1.0
+# Modelled time to decode one key with rc (decoder.recover_budget): the stacked solve, and
+# at worst max_candidates candidates scored (~0.25 us each), on the reference machine.
+KEY_US_RC = 4.0 + 0.25 * ML_PARAMS.max_candidates
+
+
+@dataclass
+class Recovered:
+    ok: NDArray[np.bool_]  # (L,) which keys were recovered
+    values: FloatArray  # (L, 3) their values (rows where ok)
+    attempts: int  # decodes run
+    failures: int  # decodes that gave nothing
+
+
+class SyndromeDecoder:
+    """Decodes lost keys of ``config`` (``ildpc``) from their syndromes."""
+
+    def __init__(self, config: StreamConfig) -> None:
+        self.config = c = config
+        self.rot = c.layout.is_rotation()
+        tq, aq = c.quantizer, c.angle_quantizer
+        self.is_float = tq.kind == "float32"
+        # per key: lo, step and wrap period of its quantiser (period: angles over a full turn)
+        quant = np.empty((c.n_keys, 3))
+        quant[:] = [tq.lo, tq.step, 0.0]
+        turn = aq.kind == "fixed" and abs((aq.hi - aq.lo) - 360.0) < 1e-9
+        quant[self.rot] = [aq.lo, aq.step, 360.0 if turn else 0.0]
+        self.quant = quant
+        self.turn = turn
+
+    def decode(
+        self,
+        keys: NDArray[np.int64],
+        red: NDArray[np.uint8],
+        have: NDArray[np.bool_],
+        est: FloatArray,
+        sigma: FloatArray,
+    ) -> Recovered:
+        """Recover keys ``keys (L,)`` from ``red (n_off, L, bytes)``, the syndromes of each
+        offset (read where ``have (n_off, L)`` is set), and the estimate ``est (L, 3)`` (NaN
+        rows: none) with its expected error ``sigma (L, 3)`` (floors applied)."""
+        ok_est: NDArray[np.bool_] = np.asarray(~np.isnan(est).any(axis=1))
+        est = np.where(ok_est[:, None], est, 0.0)
+        sigma = np.where(ok_est[:, None], sigma, 1.0)
+        rot = self.rot[keys]
+        if self.turn and rot.any():
+            # an angle estimate may be unwrapped past the range: bring it back in
+            est[rot] = (est[rot] + 180.0) % 360.0 - 180.0
+        llr = np.empty((len(keys), self.config.key_bits))
+        tq, aq = self.config.quantizer, self.config.angle_quantizer
+        if (~rot).any():
+            llr[~rot] = tq.llrs(est[~rot], sigma[~rot])
+        if rot.any():
+            llr[rot] = aq.llrs(est[rot], sigma[rot])
+        # no neighbour at all: the prior is flat over the range, every bit is 50/50 (LLR 0)
+        llr[~ok_est] = 0.0
+        if self.config.syndrome_code == "rc":
+            return self._decode_rc(keys, red, have, est, sigma, llr, ok_est)
+        return self._decode_ldpc(keys, red, have, est, sigma, llr)
+
+    def decode_exact(
+        self, keys: NDArray[np.int64], red: NDArray[np.uint8], have: NDArray[np.bool_]
+    ) -> Recovered:
+        """``rc``: the keys whose syndromes leave no bit free, needing no estimate (the others
+        come back not ok)."""
+        n = len(keys)
+        code = self.config.mother
+        z = np.unpackbits(red, axis=2)[:, :, : code.m].transpose(1, 0, 2)
+        res = decode_ml(
+            code,
+            np.ascontiguousarray(have.T),
+            np.ascontiguousarray(z),
+            np.zeros((n, code.k)),
+            np.zeros((n, 3)),
+            np.ones((n, 3)),
+            self.quant[keys],
+            np.zeros(n, dtype=bool),
+            self.config.key_bits // 3,
+            self.is_float,
+            ML_PARAMS,
+        )
+        vals = self._values(keys, res.bits)
+        good = res.ok & np.isfinite(vals).all(axis=1)
+        return Recovered(good, vals, n, int((~good).sum()))
+
+    def _values(self, keys: NDArray[np.int64], bits: NDArray[np.uint8]) -> FloatArray:
+        rot = self.rot[keys]
+        out = np.empty((len(keys), 3))
+        tq, aq = self.config.quantizer, self.config.angle_quantizer
+        with np.errstate(invalid="ignore", over="ignore"):
+            if (~rot).any():
+                out[~rot] = tq.from_bits(bits[~rot])
+            if rot.any():
+                out[rot] = aq.from_bits(bits[rot])
+        return out
+
+    def _decode_rc(
+        self,
+        keys: NDArray[np.int64],
+        red: NDArray[np.uint8],
+        have: NDArray[np.bool_],
+        est: FloatArray,
+        sigma: FloatArray,
+        llr: FloatArray,
+        ok_est: NDArray[np.bool_],
+    ) -> Recovered:
+        code = self.config.mother
+        sel = have.any(axis=0)
+        rows = np.flatnonzero(sel)
+        ok = np.zeros(len(keys), dtype=bool)
+        values = np.zeros((len(keys), 3))
+        if not len(rows):
+            return Recovered(ok, values, 0, 0)
+        z = np.unpackbits(red[:, rows], axis=2)[:, :, : code.m].transpose(1, 0, 2)
+        res = decode_ml(
+            code,
+            np.ascontiguousarray(have[:, rows].T),
+            np.ascontiguousarray(z),
+            llr[rows],
+            est[rows],
+            sigma[rows] * ML_SIGMA_SCALE,
+            self.quant[keys[rows]],
+            ok_est[rows],
+            self.config.key_bits // 3,
+            self.is_float,
+            ML_PARAMS,
+        )
+        vals = self._values(keys[rows], res.bits)
+        good = res.ok & np.isfinite(vals).all(axis=1)
+        ok[rows] = good
+        values[rows] = vals
+        return Recovered(ok, values, len(rows), int((~good).sum()))
+
+    def _decode_ldpc(
+        self,
+        keys: NDArray[np.int64],
+        red: NDArray[np.uint8],
+        have: NDArray[np.bool_],
+        est: FloatArray,
+        sigma: FloatArray,
+        llr: FloatArray,
+    ) -> Recovered:
+        ok = np.zeros(len(keys), dtype=bool)
+        values = np.zeros((len(keys), 3))
+        attempts = failures = 0
+        step = np.where(self.rot[keys], self.config.angle_quantizer.step, self.quant[keys, 1])
+        for i, code in enumerate(self.config.codes):
+            sel = have[i] & ~ok
+            if not sel.any():
+                continue
+            rows = np.flatnonzero(sel)
+            z = np.unpackbits(red[i, rows], axis=1)[:, : code.m]
+            res = code.decode(llr[rows], z)  # type: ignore[union-attr]
+            attempts += len(rows)
+            good = np.asarray(res.ok, dtype=bool).copy()
+            decoded = self._values(keys[rows], res.bits)
+            good &= np.isfinite(decoded).all(axis=1)
+            if code.rank < code.k:  # type: ignore[union-attr]
+                # the syndrome leaves k - rank bits free: a wrong solution is possible, and it
+                # lands far from the estimate far more often than the right one does
+                err = np.abs(decoded - est[rows])
+                lim = PLAUSIBLE_SIGMAS * sigma[rows] + 2 * step[rows, None]
+                good &= np.all(err <= lim, axis=1)
+            failures += int((~good).sum())
+            ok[rows[good]] = True
+            values[rows[good]] = decoded[good]
+        return Recovered(ok, values, attempts, failures)

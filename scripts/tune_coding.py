@@ -1,0 +1,142 @@
+"""Measure syndrome-coding candidates (issue 12's codec levers) on the TUNING clips.
+
+The evaluation clips (07_05, 131_04, 85_14-neo) are never used here: candidates run on
+003_01, 003_02, 03_03 and 135_06 (CMU trials in shared/data/cmu) at 30 fps, at the given
+channel points, over seeds 1..N, and each prints its MPJPE per point (mean over clips and
+seeds), its ratio to the first candidate (the reference, e.g. the copy scheme with the same
+schedule and bytes), the share of recovered keys that were wrong (accepted, not exact),
+bytes per frame and delay.
+
+    python scripts/tune_coding.py --seeds 3 --points 0.74/35,0.5/10 \
+        'copy=duplicate:window=120,offsets=20/60' \
+        'rc3x32=default:window=120,offsets=20/60/100,syndrome_bits=32,syndrome_code=rc'
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from codec.quantize import Quantizer
+from codec.stream import JointStatus
+from codec.stream.config import preset
+from node.sources import load_motion
+from sim.channel import parse_loss
+from sim.experiment import evaluate, simulate_stream
+
+DATA = "/work/shared/data/cmu/"
+TUNING_CLIPS = ("003_01.bvh", "003_02.bvh", "03_03.bvh", "135_06-martialArts.amc")
+_MOTIONS: dict[str, Any] = {}
+
+
+def parse_candidate(text: str) -> tuple[str, str, dict[str, Any]]:
+    """``name=preset:field=value,...`` (tuples as ``a/b/c``)."""
+    name, rest = text.split("=", 1)
+    base, _, fields = rest.partition(":")
+    over: dict[str, Any] = {}
+    for item in filter(None, fields.split(",")):
+        k, v = item.split("=", 1)
+        if "/" in v:
+            over[k] = tuple(int(x) for x in v.split("/"))
+        elif k in ("quantizer", "angle_quantizer"):
+            kind, bits, lo, hi = v.split(";")
+            over[k] = Quantizer(kind, int(bits), float(lo), float(hi))
+        else:
+            try:
+                over[k] = int(v)
+            except ValueError:
+                over[k] = v
+    if "offsets" in over and isinstance(over["offsets"], int):
+        over["offsets"] = (over["offsets"],)
+    return name, base, over
+
+
+def _motion(clip: str) -> Any:
+    if clip not in _MOTIONS:
+        skel = None
+        if clip.endswith(".amc"):
+            skel = DATA + {"135": "135-martialArts.asf"}[clip.split("_")[0]]
+        _MOTIONS[clip] = load_motion(DATA + clip, skeleton=skel, fps=30.0)
+    return _MOTIONS[clip]
+
+
+def run_one(args: tuple[str, str, dict[str, Any], str, float, float, int]) -> dict[str, Any]:
+    name, base, over, clip, loss, burst, seed = args
+    m = _motion(clip)
+    cfg = preset(base, m.skeleton, fps=m.fps, **over)
+    run = simulate_stream(m, cfg, parse_loss(f"ge:{loss},{burst}", seed))
+    met = evaluate(run, m)
+    truth = cfg.layout.keys_from_motion(m)[run.frame_index]
+    rot = cfg.layout.is_rotation()
+    exp = truth.copy()
+    exp[:, ~rot] = cfg.quantizer.round_trip(truth[:, ~rot])
+    if rot.any():
+        exp[:, rot] = cfg.angle_quantizer.round_trip(truth[:, rot])
+    rec = run.key_status == JointStatus.RECOVERED
+    exact = np.all(run.keys == exp, axis=-1)
+    return {
+        "name": name,
+        "clip": clip,
+        "loss": loss,
+        "burst": burst,
+        "seed": seed,
+        "mpjpe": met.mpjpe_mm,
+        "recovered": int(rec.sum()),
+        "wrong": int((rec & ~exact).sum()),
+        "bytes": cfg.bytes_per_frame,
+        "delay": cfg.latency_s,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("candidates", nargs="+")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--points", default="0.74/35,0.5/10,0.3/5")
+    ap.add_argument("--clips", default=",".join(TUNING_CLIPS))
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    cands = [parse_candidate(c) for c in a.candidates]
+    points = [tuple(float(x) for x in p.split("/")) for p in a.points.split(",")]
+    clips = a.clips.split(",")
+    jobs = [
+        (n, b, o, clip, lo, bu, s)
+        for n, b, o in cands
+        for clip in clips
+        for lo, bu in points
+        for s in range(1, a.seeds + 1)
+    ]
+    with ProcessPoolExecutor(a.workers) as ex:
+        rows = list(ex.map(run_one, jobs, chunksize=1))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(rows, f)
+    ref = cands[0][0]
+
+    def mean(name: str, lo: float, bu: float) -> float:
+        v = [r["mpjpe"] for r in rows if r["name"] == name and (r["loss"], r["burst"]) == (lo, bu)]
+        return float(np.mean(v))
+
+    for n, _, _ in cands:
+        mine = [r for r in rows if r["name"] == n]
+        rec = sum(r["recovered"] for r in mine)
+        wrong = sum(r["wrong"] for r in mine)
+        cells = []
+        for lo, bu in points:
+            mm = mean(n, lo, bu)
+            cells.append(f"{lo:g}/{bu:g}: {mm:6.2f} mm ({mm / mean(ref, lo, bu):.3f}x)")
+        print(
+            f"{n:>14}  {'  '.join(cells)}  wrong {wrong}/{rec} = {wrong / max(rec, 1):.4f}  "
+            f"{mine[0]['bytes']} B/frame (first clip)  {mine[0]['delay']:.2f} s"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
