@@ -27,10 +27,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from ..curves import estimate_lost
+from ..curves import RingCurves
 from ..errors import FragmentError
-from ..skeleton import forward_kinematics
 from ..wire import Fragments, Packet, PacketType, extend_frame
+from ._frame_kernels import _finish_frame
 from .config import StreamConfig
 from .encoder import unpack_values
 from .fec import FecReceiver
@@ -66,6 +66,13 @@ MAX_MISFITS_HELD = 4096
 # Overdue frames played at once after a stall (a suspended laptop, a clock set again): the
 # last this many seconds of them; older ones are skipped, not played as a burst of minutes.
 MAX_CATCH_UP_S = 1.0
+
+
+# The receive path's stages, as `stage_s` sums them: a DATA packet's fragments parsed and
+# checked, its keys and redundancy written into the ring; at a frame's deadline its lost keys
+# interpolated, their LLRs, their syndrome decoding (or copies) with its plausibility check,
+# the pose (IK and FK), and the frame's key and joint status.
+STAGES = ("parse", "ring", "interpolate", "llr", "decode", "ik", "status")
 
 
 @dataclass
@@ -189,13 +196,20 @@ class StreamDecoder:
         # simulator), else the start of the block of the first packet seen (a late join)
         self.next_out: int | None = start_frame
         self.start_frame = start_frame
-        self._last_out = np.zeros((k, 3))
-        self._have_last_out = False
         self._wrap = c.layout.is_rotation()
         q = c.quantizer
         self._floor = np.where(self._wrap, 0.05, q.step if q.kind == "fixed" else 1e-4)
         self._plan = c.layout.plan()
-        self._key_joint = np.array(c.layout.joints)
+        self._key_joint = np.array(c.layout.joints, dtype=np.int64)
+        self._parents = c.skeleton.parents_array
+        # a key never seen at all (start of a stream) takes its rest-pose value, later the
+        # frame before's output
+        self._last_out = self._rest_keys()
+        self._curves = RingCurves(self._have, self._vals, self._frame_of, self._wrap, self._floor)
+        # seconds spent per stage of the receive path, summed over the session (for `bench
+        # decode`; a perf_counter per stage costs well under a microsecond)
+        self.stage_s = dict.fromkeys(STAGES, 0.0)
+        self._lap_t = 0.0
         self.recover_budget = recover_budget(c)
         self.max_early_s = min(MAX_EARLY_S, max(MIN_EARLY_S, EARLY_SHARE_OF_MARGIN * margin_s))
         self._fec = FecReceiver(c) if c.strategy == "fec" else None
@@ -210,17 +224,15 @@ class StreamDecoder:
             code.warm_up()
         if c.strategy == "ildpc":
             c.quantizer.llrs(np.zeros((1, 3)), 0.01)
-        have = np.zeros((3, 1), dtype=bool)
-        have[0] = have[2] = True
-        estimate_lost(
-            have,
-            np.zeros((3, 1, 3)),
-            1,
-            np.zeros(1, dtype=np.int64),
-            np.zeros(1, dtype=bool),
-            np.full(1, 1e-3),
-        )
-        c.layout.frames_from_keys(self._rest_keys()[None], c.fps, self._plan)
+        self._curves.estimate(0, self.back, self.ahead, np.zeros(1, dtype=np.int64))
+        c.layout.poses_from_keys(self._last_out[None], self._plan)
+        no = np.zeros(0, dtype=np.int64)
+        _finish_frame(
+            self._vals[0], self._status[0], self._have[0], no, np.zeros((0, 3)),
+            np.zeros(0, dtype=bool), self._last_out, self._key_joint, self._parents,
+            np.empty((self.k, 3)), np.empty(self.k, dtype=np.int8),
+            np.empty(c.skeleton.n_joints, dtype=np.int8),
+        )  # fmt: skip
 
     # -- input --------------------------------------------------------------------------------
     def push(self, data: bytes, arrival: float) -> bool:
@@ -234,6 +246,7 @@ class StreamDecoder:
 
     def push_packet(self, pkt: Packet, arrival: float) -> bool:
         """:meth:`push` for a packet already parsed (the receive session parses each once)."""
+        t_in = _time.perf_counter()
         fec = pkt.kind == PacketType.FEC and self._fec is not None
         if pkt.kind != PacketType.DATA and not fec:
             return False
@@ -301,6 +314,8 @@ class StreamDecoder:
             self.next_out = max(0, t - t % c.schedule.window, first_due)
         if not anchored and self._misfit(t, send_t, arrival) is not None:
             return self._count_misfit("late" if t < self.next_out else "too far")
+        t_ring = _time.perf_counter()
+        self.stage_s["parse"] += t_ring - t_in
         slot = self._slot(t)
         new = ~self._have[slot, key_ids]
         self.stats.duplicates += int((~new).sum())
@@ -321,6 +336,7 @@ class StreamDecoder:
             s2 = self._slot(tgt)
             self._red[s2, i, key_ids] = frags.redundancy[i]
             self._red_have[s2, i, key_ids] = True
+        self.stage_s["ring"] += _time.perf_counter() - t_ring
         if self._fec is not None:
             self._fec_data(t, int(key_ids[0]), pkt)
         return True
@@ -487,54 +503,41 @@ class StreamDecoder:
             self.next_out += 1
         return out
 
-    def _window(self, t: int) -> tuple[NDArray[np.bool_], FloatArray, int]:
-        frames = np.arange(t - self.back, t + self.ahead + 1)
-        slots = frames % self.ring
-        valid = self._frame_of[slots] == frames
-        have = self._have[slots] & valid[:, None]
-        return have, self._vals[slots], self.back
+    def _lap(self, stage: str) -> None:
+        """Add the time since the last lap to ``stage``."""
+        now = _time.perf_counter()
+        self.stage_s[stage] += now - self._lap_t
+        self._lap_t = now
 
     def _decode_frame(self, t: int) -> OutputFrame:
-        t0 = _time.perf_counter()
-        if self._fec is not None and self.session_id is not None:
-            # a fec group whose last shares were lost is rebuilt when its block is due
-            self._push_rebuilt(self._fec.due(t, self.session_id, self.generation or 0))
+        t0 = self._lap_t = _time.perf_counter()
         c = self.config
         slot = self._slot(t)
-        have_t = self._have[slot].copy()
-        lost = np.flatnonzero(~have_t)
+        lost = np.flatnonzero(~self._have[slot])
         self.stats.frames += 1
         self.stats.keys_lost += len(lost)
+        # every lost key's interpolation, once: recovering a key of this frame changes no
+        # other key's curve, so the keys left to interpolation keep these estimates
+        est, sigma, held = self._curves.estimate(t, self.back, self.ahead, lost)
+        self._lap("interpolate")
         if len(lost) and c.offsets:
-            self._recover(t, slot, lost)
-            have_t = self._have[slot].copy()
-            lost = np.flatnonzero(~have_t)
-        keys = self._vals[slot].copy()
-        status = self._status[slot].copy()
-        if len(lost):
-            have, vals, center = self._window(t)
-            est, _, held = estimate_lost(
-                have, vals, center, lost, self._wrap[lost], self._floor[lost]
-            )
-            none = np.isnan(est).any(axis=1)
-            if none.any():
-                est[none] = self._last_out[lost[none]] if self._have_last_out else 0.0
-                if not self._have_last_out:
-                    est[none] = self._rest_keys()[lost[none]]
-            keys[lost] = est
-            st = np.where(held | none, JointStatus.HELD, JointStatus.INTERPOLATED)
-            status[lost] = st
-            self.stats.keys_held += int((held | none).sum())
-            self.stats.keys_interpolated += int((~(held | none)).sum())
+            self._recover(t, slot, lost, est, sigma)
+            self._lap("decode")
+        keys = np.empty((self.k, 3))
+        status = np.empty(self.k, dtype=np.int8)
+        jstat = np.empty(c.skeleton.n_joints, dtype=np.int8)
+        n_held, n_interp = _finish_frame(
+            self._vals[slot], self._status[slot], self._have[slot], lost, est, held,
+            self._last_out, self._key_joint, self._parents, keys, status, jstat,
+        )  # fmt: skip
+        self.stats.keys_held += n_held
+        self.stats.keys_interpolated += n_interp
         self._last_out = keys
-        self._have_last_out = True
-        motion = c.layout.frames_from_keys(keys[None], c.fps, self._plan)
-        pos, _ = forward_kinematics(motion)
-        jstat = self._joint_status(status)
-        ms = (_time.perf_counter() - t0) * 1e3
-        return OutputFrame(
-            t, pos[0], motion.rotations[0], motion.translations[0, 0], status, jstat, keys, ms
-        )
+        self._lap("status")
+        pos, rot, root = c.layout.poses_from_keys(keys[None], self._plan)
+        self._lap("ik")
+        ms = (self._lap_t - t0) * 1e3
+        return OutputFrame(t, pos[0], rot[0], root[0], status, jstat, keys, ms)
 
     def _rest_keys(self) -> FloatArray:
         """Key values of the rest pose, for keys never seen at all (start of a stream)."""
@@ -550,27 +553,22 @@ class StreamDecoder:
         )
         return self.config.layout.keys_from_motion(rest)[0]
 
-    def _joint_status(self, key_status: NDArray[np.int8]) -> NDArray[np.int8]:
-        sk = self.config.skeleton
-        out = np.full(sk.n_joints, -1, dtype=np.int8)
-        np.maximum.at(out, self._key_joint, key_status)
-        for j, p in enumerate(sk.parents):
-            if out[j] < 0:
-                out[j] = out[p] if p >= 0 else JointStatus.HELD
-        return out
-
-    def _recover(self, t: int, slot: int, lost: NDArray[np.int64]) -> None:
+    def _recover(
+        self, t: int, slot: int, lost: NDArray[np.int64], est_lost: FloatArray, sd_lost: FloatArray
+    ) -> None:
+        """Recover the ``lost`` keys of frame ``t`` whose redundancy arrived (``est_lost``,
+        ``sd_lost``: their interpolation and its expected error)."""
         c = self.config
         red_have = self._red_have[slot][:, lost]  # (n_off, L)
-        usable = red_have.any(axis=0)
-        if not usable.any():
+        usable = np.flatnonzero(red_have.any(axis=0))
+        if not len(usable):
             return
-        cand = lost[usable]
-        if c.strategy == "ildpc" and len(cand) > self.recover_budget:
+        if c.strategy == "ildpc" and len(usable) > self.recover_budget:
             # a frame's decoding is bounded whatever the config asks: the keys past the
             # budget (in key order: root and trunk first) are interpolated instead
-            self.stats.keys_over_budget += len(cand) - self.recover_budget
-            cand = cand[: self.recover_budget]
+            self.stats.keys_over_budget += len(usable) - self.recover_budget
+            usable = usable[: self.recover_budget]
+        cand = lost[usable]
         if c.strategy == "duplicate":
             for i in range(len(c.offsets)):
                 rows = cand[self._red_have[slot, i, cand] & ~self._have[slot, cand]]
@@ -580,13 +578,13 @@ class StreamDecoder:
                     self.stats.decode_failures += int((~ok).sum())
                     self._accept(slot, rows[ok], vals[ok])
             return
-        have, vals, center = self._window(t)
-        est, sigma, _ = estimate_lost(have, vals, center, cand, self._wrap[cand], self._floor[cand])
+        est, sigma = est_lost[usable], sd_lost[usable]
         ok_est: NDArray[np.bool_] = np.asarray(~np.isnan(est).any(axis=1))
         q = c.quantizer
         est = np.where(ok_est[:, None], est, 0.0)
         sigma = np.maximum(np.where(ok_est[:, None], sigma, 1.0), self._floor[cand][:, None])
         llr = q.llrs(est, sigma)
+        self._lap("llr")
         # no neighbour at all: the prior is flat over the range, every bit is 50/50 (LLR 0);
         # a syndrome as long as the data still pins the key down
         llr[~ok_est] = 0.0
