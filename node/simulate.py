@@ -71,7 +71,27 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seeds", type=int, default=10, help="seeds per setting (default 10)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate clips are resampled to")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: 2)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local processes (default: 2; not with --scheduler)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the sweep's jobs on a Dask distributed cluster instead of local processes: "
+        "the scheduler's address, e.g. tcp://HOST:8786 (started with `dask scheduler`; each "
+        "worker machine runs `dask worker tcp://HOST:8786` with mocap-node[cluster] installed). "
+        "Same jobs, same seeds, same results as a local run",
+    )
+    p.add_argument(
+        "--scheduler-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for the scheduler to answer and for its first worker (default 10)",
+    )
     p.add_argument("--json", metavar="FILE", help="write {results, elapsed_s}")
     p.add_argument("--csv", metavar="FILE", help="write the results as CSV")
     p.add_argument("--figure", metavar="FILE.png", help="MPJPE-vs-loss figure (needs matplotlib)")
@@ -112,6 +132,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--figure draws bursts in packets: drop --burst-ms or --figure")
     if args.seeds < 1:
         raise ConfigError(f"--seeds must be at least 1, got {args.seeds}")
+    if args.scheduler and args.workers is not None:
+        raise ConfigError("--workers sets local processes: the cluster of --scheduler has its own")
+    if not args.scheduler_timeout > 0:
+        raise ConfigError(f"--scheduler-timeout must be positive, got {args.scheduler_timeout:g}")
     settings = []
     for lo in args.loss:
         if not 0.0 <= lo < 1.0:
@@ -142,7 +166,12 @@ def run(args: argparse.Namespace) -> int:
         burst_ms=in_ms,
         genie=not args.no_genie,
     )
-    results = ex.run(workers=args.workers, progress=_progress)
+    if args.scheduler:
+        from sim.cluster import run_on_cluster
+
+        results = run_on_cluster(ex, args.scheduler, _progress, args.scheduler_timeout)
+    else:
+        results = ex.run(workers=args.workers, progress=_progress)
     print(file=sys.stderr)
     rows = summarise(results)
     elapsed = time.perf_counter() - t0
