@@ -30,16 +30,19 @@ TUNING_CLIPS = ("003_01.bvh", "003_02.bvh", "03_03.bvh", "135_06-martialArts.amc
 # the byte budget must hold on the evaluation clips' skeletons too (their motion is not used)
 ALL_CLIPS = (*TUNING_CLIPS, "07_05-walk.amc", "131_04-dance.amc", "85_14-neo.bvh")
 POINTS = ((0.74, 35.0), (0.5, 10.0), (0.3, 5.0))
-CLASS_FRAMES = {"default": 300, "interactive": 30}  # the class's delay limit at 30 fps
+# live is judged at 10 % loss in 100 ms bursts (ge-ms) and at 30 %/5 packets
+LIVE_POINTS = ((0.1, "100ms"), (0.3, 5.0))
+CLASS_FRAMES = {"default": 300, "interactive": 30, "live": 4}  # delay limits at 30 fps
 
 
 def _copy_candidates(target: str) -> list[dict[str, Any]]:
     limit = CLASS_FRAMES[target]
     ref_lat = _reference_latency(target)
+    mps = _reference_field(target, "max_packet_size")
     out = []
-    for w in range(2, 151):
+    for w in range(1, 151):
         # the longest lead the class allows (D_L <= D_I): as much delay as it may have
-        lead = min(w, limit - 2 * w + 1)
+        lead = min(w if w > 1 else 255, limit - 2 * w + 1)
         if lead < 2 or not ref_lat <= 2 * w + lead - 1 <= limit:
             continue
         # two copies (the syndrome preset's bytes): the largest offset is the lead, the
@@ -47,7 +50,14 @@ def _copy_candidates(target: str) -> list[dict[str, Any]]:
         step = max(1, lead // 8)
         for d1 in range(step, lead, step):
             for il in ("spread", "random"):
-                out.append({"window": w, "offsets": (d1, lead), "interleaver": il})
+                out.append(
+                    {
+                        "window": w,
+                        "offsets": (d1, lead),
+                        "interleaver": il,
+                        "max_packet_size": mps,
+                    }
+                )
     return out
 
 
@@ -61,12 +71,12 @@ def _fec_candidates(target: str) -> list[dict[str, Any]]:
 
     limit = CLASS_FRAMES[target]
     ref_lat = _reference_latency(target)
-    w = (limit + 1) // 2
-    while 2 * (w - 1) - 1 >= ref_lat and 2 * w - 1 > limit:
-        w -= 1
+    w = (limit + 1) // 2  # the longest block the class allows (2 D_I - 1 <= limit)
+    if 2 * w - 1 < ref_lat:
+        print(f"fec: no block reaches {target}'s delay within the class", file=sys.stderr)
     skeletons = [load_motion(DATA + c, None, 30.0).skeleton for c in ALL_CLIPS]
     out = []
-    for mps in (1200, 600, 300, 200):
+    for mps in sorted({1200, 600, 300, 200, _reference_field(target, "max_packet_size")}):
         pct = None
         for p in range(1, 400):
             try:
@@ -93,10 +103,14 @@ def _fec_candidates(target: str) -> list[dict[str, Any]]:
         if pct is None:
             continue
         for il in ("spread", "random", "none"):
-            out.append(
-                {"window": w, "max_packet_size": mps, "fec_parity": pct, "interleaver": il}
-            )
+            out.append({"window": w, "max_packet_size": mps, "fec_parity": pct, "interleaver": il})
     return out
+
+
+def _reference_field(target: str, name: str) -> Any:
+    from codec.stream.config import _all_presets
+
+    return _all_presets()[target].get(name, 1200)
 
 
 def _reference_latency(target: str) -> int:
@@ -149,12 +163,13 @@ def run(args: argparse.Namespace) -> int:
             if cfg.bytes_per_frame < ref_cfg.bytes_per_frame:
                 break
             bpf, lat = cfg.bytes_per_frame, cfg.latency_frames
-            for lo, b in POINTS:
+            for lo, b in LIVE_POINTS if target == "live" else POINTS:
+                spec = f"ge-ms:{lo},{b[:-2]}" if isinstance(b, str) else f"ge:{lo},{b}"
                 for seed in range(1, args.seeds + 1):
-                    run_ = simulate_stream(motion, cfg, parse_loss(f"ge:{lo},{b}", seed))
+                    run_ = simulate_stream(motion, cfg, parse_loss(spec, seed))
                     mp = evaluate(run_, motion).mpjpe_mm
                     logs.append(math.log(max(mp, 1e-3)))
-                    per_point.setdefault(f"{lo}/{b:g}", []).append(mp)
+                    per_point.setdefault(f"{lo}/{b}", []).append(mp)
         else:
             row = {
                 **{k: (list(v) if isinstance(v, tuple) else v) for k, v in cand.items()},

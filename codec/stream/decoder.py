@@ -327,6 +327,9 @@ class StreamDecoder:
         # a packet a fec group rebuilt holds recovered keys, not received ones
         got = JointStatus.RECOVERED if self._rebuilding else JointStatus.RECEIVED
         self._status[slot, key_ids[new]] = got
+        if self._rebuilding:  # lost on the link, recovered by the erasure code
+            self.stats.keys_lost += int(new.sum())
+            self.stats.keys_recovered += int(new.sum())
         for i, d in enumerate(self.config.offsets):
             if pkt.header.absent >> i & 1:
                 continue

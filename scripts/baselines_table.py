@@ -1,0 +1,86 @@
+"""Markdown tables for README "Baselines" from `mocap-node sim --json` results.
+
+    python scripts/baselines_table.py r1.json r2.json ... > table.md
+
+One table per latency class: per clip and channel point, each strategy's MPJPE (mean over
+seeds), its genie bound and wrong share, bytes per frame and delay; then the ratio of the
+syndrome preset to the better of its two baselines (mean over clips, and the worst clip).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections import defaultdict
+from typing import Any
+
+CLASSES = {
+    "default": ("default", "default-copy", "default-fec"),
+    "interactive": ("interactive", "interactive-copy", "interactive-fec"),
+    "live": ("live", "live-copy", "live-fec"),
+    "paper": ("paper", "duplicate"),
+}
+
+
+def _point(r: dict[str, Any]) -> str:
+    loss = f"{float(r['loss']) * 100:.0f} %"
+    if r.get("burst") is None:
+        return f"{loss}/{float(r['burst_ms']):g} ms"
+    return f"{loss}/{float(r['burst']):g}"
+
+
+def main(paths: list[str]) -> int:
+    rows: list[dict[str, Any]] = []
+    for p in paths:
+        with open(p) as fh:
+            rows += json.load(fh)["results"]
+    by: dict[tuple[str, str, str], dict[str, Any]] = {}
+    for r in rows:
+        by[(str(r["clip"]), _point(r), str(r["strategy"]))] = r
+    clips = sorted({k[0] for k in by})
+    points = list(dict.fromkeys(k[1] for k in by))
+    for cls, names in CLASSES.items():
+        names = tuple(n for n in names if any(k[2] == n for k in by))
+        if not names:
+            continue
+        print(f"\n**{cls}** (MPJPE mm, mean ± std over seeds; genie bound; wrong share)\n")
+        head = "| clip | loss/burst | " + " | ".join(names) + " | genie | ratio |"
+        print(head)
+        print("|" + "---|" * (head.count("|") - 1))
+        ratios: dict[str, list[float]] = defaultdict(list)
+        for point in points:
+            for clip in clips:
+                cells = []
+                got = [by.get((clip, point, n)) for n in names]
+                if got[0] is None:
+                    continue
+                for cell in got:
+                    if cell is None:
+                        cells.append("-")
+                        continue
+                    w = float(cell["wrong_share"])
+                    cells.append(
+                        f"{float(cell['mpjpe_mm_mean']):.1f} ± {float(cell['mpjpe_mm_std']):.1f}"
+                        + (f" (wrong {w:.2%})" if w else "")
+                    )
+                g = float(got[0]["genie_mpjpe_mm_mean"])
+                base = [float(r["mpjpe_mm_mean"]) for r in got[1:] if r is not None]
+                ratio = float(got[0]["mpjpe_mm_mean"]) / min(base) if base else float("nan")
+                ratios[point].append(ratio)
+                print(f"| {clip} | {point} | " + " | ".join(cells) + f" | {g:.1f} | {ratio:.2f} |")
+        print()
+        for point, rs in ratios.items():
+            print(
+                f"- {point}: {names[0]} / best baseline = {sum(rs) / len(rs):.2f} "
+                f"(mean over clips), worst clip {max(rs):.2f}"
+            )
+        sizes = []
+        for n in names:
+            r = next(r for k, r in by.items() if k[2] == n)
+            sizes.append(f"{n} {r['bytes_per_frame']} B/frame, {float(r['delay_s']):.2f} s")
+        print("- bytes (last clip listed) and delay: " + "; ".join(sizes))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
