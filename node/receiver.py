@@ -19,6 +19,7 @@ from transports.errors import TransportError
 
 from .common import StatusLine, add_ready_file_arg, positive, write_ready_file
 from .sinks import FileRecorder, check_writable
+from .vmc_sink import add_vmc_args, open_vmc_sink
 
 # Longest the loop blocks on the link when no frame is due: the status line and the
 # --duration check run at least this often.
@@ -61,6 +62,7 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="accept only packets signed with this pre-shared key (HMAC-SHA256)",
     )
+    add_vmc_args(p)
     p.add_argument("--quiet", action="store_true", help="no status line")
     add_ready_file_arg(p)
     p.set_defaults(func=run)
@@ -105,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
     key = load_key(args.key) if args.key else None
     # outputs are checked for writability before the link opens
     recorder = FileRecorder(args.output, args.positions, limit=args.frames)
+    vmc = open_vmc_sink(args)  # its map file is checked before the link opens
     if args.stats_json:
         check_writable(args.stats_json)
     StreamReceiver.warm_up(builtin_skeleton())
@@ -131,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
                 wait = IDLE_WAIT_S if nd is None else min(IDLE_WAIT_S, max(0.0, nd - now))
                 _read_until(link, rx, now + wait, catch_up_s)
                 frames = rx.poll(time.monotonic())
+                if vmc is not None and frames:
+                    vmc.add(frames, rx.take_of)  # never blocks: see node.vmc_sink
                 if frames and rx.take is not None:
                     recorder.add(frames, rx.take)
                     if first_frame_at is None:
@@ -156,6 +161,8 @@ def run(args: argparse.Namespace) -> int:
     # what the recording holds (--frames may stop it before the session's last frame)
     out["frames"] = recorder.n_frames
     out["malformed_reasons"] = dict(link.stats.malformed)
+    if vmc is not None:
+        out["vmc"] = vmc.close()  # bundles sent, frames dropped, send errors
     out["link"] = link.stats.as_dict()  # packets, bytes, disconnects and reconnects
     out["started_at"] = start  # time.monotonic() values: comparable across processes
     out["first_frame_s"] = None if first_frame_at is None else first_frame_at - start
