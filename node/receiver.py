@@ -8,6 +8,7 @@ import json
 import signal
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ from transports.errors import TransportError
 from .common import StatusLine, add_ready_file_arg, positive, write_ready_file
 from .sinks import FileRecorder, check_writable
 from .vmc_sink import add_vmc_args, open_vmc_sink
+from .view import open_view
 
 # Longest the loop blocks on the link when no frame is due: the status line and the
 # --duration check run at least this often.
@@ -27,6 +29,9 @@ IDLE_WAIT_S = 0.05
 # Reading what is already queued may make a due frame this share of the deadline budget
 # later (a frame counts as a miss only past the whole budget); it bounds the work per turn.
 CATCH_UP_SHARE = 0.5
+# A sender silent this long has stopped (recv --session-timeout): longer than a Wi-Fi fade
+# or a radio's dropout at 74 % loss with bursts of 35 packets (a 5 s burst: 1.4 % of bursts).
+SESSION_TIMEOUT_S = 5.0
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:
@@ -35,11 +40,18 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         help="receive, decode and record a stream (the render-side node)",
         description="Receive a stream: wait for its config (late join works), "
         "decode each frame at its playout deadline, and write BVH and/or joint "
-        "positions. A sender restart starts a new take. Ctrl-C writes what it "
-        "has and exits 0.",
+        "positions. Several senders on one link (performers: send --performer) are "
+        "decoded at once, each in a take of its own; a sender restart starts a new "
+        "take. Ctrl-C writes what it has and exits 0.",
     )
     p.add_argument("--link", required=True, metavar="URL", help="where to listen (see send --help)")
-    p.add_argument("-o", "--output", metavar="OUT.bvh", help="write the decoded motion as BVH")
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="OUT.bvh|FOLDER/",
+        help="write the decoded motion as BVH: OUT.bvh, OUT-take2.bvh, ... by take; or, "
+        "with a folder (a trailing /), FOLDER/<performer>-take<N>.bvh per performer and take",
+    )
     p.add_argument("--positions", metavar="OUT.npz", help="write joint positions (as convert does)")
     stop = p.add_mutually_exclusive_group()
     stop.add_argument("--frames", type=positive(int), metavar="N", help="stop after N frames")
@@ -62,6 +74,23 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="accept only packets signed with this pre-shared key (HMAC-SHA256)",
     )
+    p.add_argument(
+        "--session-timeout",
+        type=positive(),
+        default=SESSION_TIMEOUT_S,
+        metavar="S",
+        help="a sender that sent no data for S seconds has stopped: its take ends (its file "
+        f"is written) and the others play on (default {SESSION_TIMEOUT_S:g}; longer than "
+        "the link's longest outage that should not split a take)",
+    )
+    p.add_argument(
+        "--view",
+        metavar="[HOST:]PORT",
+        help="serve a live 3D view in the browser at http://HOST:PORT/ (default host "
+        "127.0.0.1; needs the view extra: pip install 'mocap-node[view]'): every performer's "
+        "skeleton at the playout clock, each joint coloured by how it arrived, and the "
+        "figures of each take",
+    )
     add_vmc_args(p)
     p.add_argument("--quiet", action="store_true", help="no status line")
     add_ready_file_arg(p)
@@ -74,7 +103,8 @@ def status_text(st: ReceiverStats) -> str:
         f"frames {st.frames}  loss {loss:.1f}%"
         f"  ldpc {100 * st.keys_recovered_share:.1f}%"
         f"  decode p50 {st.frame_ms_p50:.2f} p99 {st.frame_ms_p99:.2f} ms"
-        f"  misses {st.deadline_misses}  takes {st.sessions}  late {st.fragments_late}"
+        f"  misses {st.deadline_misses}  takes {st.sessions}  performers {st.live_sessions}"
+        f"  late {st.fragments_late}"
     )
 
 
@@ -110,13 +140,19 @@ def run(args: argparse.Namespace) -> int:
     vmc = open_vmc_sink(args)  # its map file is checked before the link opens
     if args.stats_json:
         check_writable(args.stats_json)
+    view = open_view(args.view) if args.view else None
     StreamReceiver.warm_up(builtin_skeleton())
     link = open_transport(args.link, "recv")
+    if view is not None:
+        print(f"view: {view.url}", file=sys.stderr)
     write_ready_file(args.ready_file, args.link)
+    builder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="decoder-build")
     rx = StreamReceiver(
         margin_s=args.margin_ms / 1000.0,
         deadline_ms=args.deadline_ms,
         verifier=Verifier(key) if key is not None else None,
+        session_timeout_s=args.session_timeout,
+        builder=builder,  # a newcomer's decoder is built off the loop: the others stay on time
     )
     status = StatusLine(enabled=False if args.quiet else None)
     start = time.monotonic()
@@ -136,10 +172,14 @@ def run(args: argparse.Namespace) -> int:
                 frames = rx.poll(time.monotonic())
                 if vmc is not None and frames:
                     vmc.add(frames, rx.take_of)  # never blocks: see node.vmc_sink
-                if frames and rx.take is not None:
-                    recorder.add(frames, rx.take)
+                if frames:
+                    recorder.add(frames, rx.take_of)
                     if first_frame_at is None:
                         first_frame_at = time.monotonic()
+                for take in rx.pop_ended():
+                    recorder.end_take(take)
+                if view is not None:
+                    view.publish(frames, rx)  # never blocks: the view drops what it is behind
                 if status.due():
                     status.show(status_text(rx.stats()))
         except TransportError as e:
@@ -149,6 +189,9 @@ def run(args: argparse.Namespace) -> int:
         finally:
             link.close()
             status.done()
+            if view is not None:
+                view.close()
+            builder.shutdown(wait=False, cancel_futures=True)
             try:
                 written = recorder.close()
             except (OSError, ValueError) as e:  # a full disk, say: the stats still go out

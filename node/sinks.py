@@ -6,18 +6,25 @@ the final files (renamed into place, so a reader never sees half a file). Each o
 checked for writability when the recorder is made, so an unwritable output is an error at
 start, not a lost recording at exit.
 
-BVH: ``OUT.bvh`` for the first take with frames, ``OUT-take2.bvh`` ... for the next ones.
+BVH: ``OUT.bvh`` for the first take with frames, ``OUT-take2.bvh`` ... for the next ones;
+with a folder (``-o FOLDER/``), one file per performer and take:
+``FOLDER/<performer>-take<N>.bvh`` (``s<session>`` for an unnamed performer; N counts that
+performer's takes). Several takes play at once (several performers), each into its own file.
 npz: joint positions with ``frame_index``, ``take`` and ``session`` per row (the layout
-``mocap-node convert`` writes, plus those columns); a take on another skeleton than the
-first (or at another rate) starts ``OUT-take<N>.npz``.
+``mocap-node convert`` writes, plus those columns) and ``performers``, one name per take
+number (``d["performers"][d["take"]]`` is each row's performer); a take on another
+skeleton (or at another rate) than an open file's goes to ``OUT-take<N>.npz``.
 """
 
 from __future__ import annotations
 
 import os
 import queue
+import re
 import threading
 import zipfile
+from collections import OrderedDict
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
@@ -34,11 +41,28 @@ CHUNK_FRAMES = 64
 # Frames queued for the writer at most (~2 MB for 100 joints): a slow disk makes add() wait
 # rather than grow memory or drop frames.
 QUEUE_FRAMES = 4096
+# npz files open at once (one per skeleton and rate among the takes): beyond it the least
+# recently written is finished, and a later take on its skeleton starts another file.
+MAX_NPZ_OPEN = 8
+# BVH files open at once (takes playing at once): the receive session plays at most 2 x 8.
+MAX_BVH_OPEN = 32
 
 
 def numbered(path: Path, n: int) -> Path:
     """``OUT.ext`` for the first file of a recording, ``OUT-take<n>.ext`` after it."""
     return path if n == 1 else path.with_name(f"{path.stem}-take{n}{path.suffix}")
+
+
+def is_folder(path: str) -> bool:
+    """``-o`` names a folder: it ends with a separator or is one already."""
+    return path.endswith(("/", os.sep)) or Path(path).is_dir()
+
+
+def file_label(performer: str, session: int) -> str:
+    """A file-name-safe label of a take's performer (names come from the link: any
+    printable text, so nothing but letters, digits, ``.``, ``_`` and ``-`` is kept)."""
+    name = re.sub(r"[^A-Za-z0-9._-]+", "_", performer).strip("._")[:64]
+    return name or f"s{session:08x}"
 
 
 def check_writable(path: str | Path) -> None:
@@ -110,7 +134,7 @@ class NpzWriter:
         for col in self._cols.values():
             col.drop()
 
-    def close(self) -> None:
+    def close(self, performers: list[str] | None = None) -> None:
         sk = self.skeleton
         tmp = self.path.with_name(f".{self.path.name}.tmp")
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
@@ -120,12 +144,16 @@ class NpzWriter:
                 ("names", np.array(sk.names)),
                 ("parents", np.array(sk.parents, dtype=np.int32)),
                 ("fps", np.float64(self.fps)),
+                ("performers", np.array(performers or [""], dtype=str)),
             ):
                 with zf.open(f"{name}.npy", "w") as out:
                     np.lib.format.write_array(out, np.asanyarray(value))
         os.replace(tmp, self.path)
         for col in self._cols.values():
             col.drop()
+
+
+_Item = tuple[list[OutputFrame], Take] | Take | None  # frames, a take's end, the end
 
 
 class FileRecorder:
@@ -140,17 +168,21 @@ class FileRecorder:
     def __init__(
         self, bvh: str | None = None, npz: str | None = None, limit: int | None = None
     ) -> None:
-        for p in (bvh, npz):
+        folder = bvh is not None and is_folder(bvh)
+        if bvh and folder:
+            try:
+                Path(bvh).mkdir(exist_ok=True)
+            except OSError as e:
+                raise OSError(f"cannot write {bvh}: {e.strerror}") from e
+            check_writable(Path(bvh) / "probe")
+        for p in (None if folder else bvh, npz):
             if p:
                 check_writable(p)
         self.limit = limit
         self.n_frames = 0
-        self._writer = _TakeWriter(Path(bvh) if bvh else None, Path(npz) if npz else None)
-        self._queue: queue.Queue[tuple[list[OutputFrame], Take] | None] = queue.Queue(
-            maxsize=max(1, QUEUE_FRAMES // CHUNK_FRAMES)
-        )
-        self._pending: list[OutputFrame] = []
-        self._pending_take: Take | None = None
+        self._writer = _TakeWriter(Path(bvh) if bvh else None, Path(npz) if npz else None, folder)
+        self._queue: queue.Queue[_Item] = queue.Queue(maxsize=max(1, QUEUE_FRAMES // CHUNK_FRAMES))
+        self._pending: dict[int, tuple[Take, list[OutputFrame]]] = {}
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="file-recorder", daemon=True)
         self._thread.start()
@@ -159,37 +191,47 @@ class FileRecorder:
     def full(self) -> bool:
         return self.limit is not None and self.n_frames >= self.limit
 
-    def add(self, frames: list[OutputFrame], take: Take) -> None:
-        """Record ``frames``, all of ``take``."""
+    def add(self, frames: list[OutputFrame], take: Take | Callable[[OutputFrame], Take]) -> None:
+        """Record ``frames``: all of ``take``, or of the take ``take(frame)`` names for each
+        (``StreamReceiver.take_of``: several takes at once)."""
         if self.limit is not None:
             frames = frames[: self.limit - self.n_frames]
-        if not frames:
-            return
-        if self._pending_take is not None and take.index != self._pending_take.index:
-            self._hand_over()
-        self._pending_take = take
-        self._pending += frames
+        for f in frames:
+            tk = take if isinstance(take, Take) else take(f)
+            pend = self._pending.get(tk.index)
+            if pend is None:
+                pend = self._pending[tk.index] = (tk, [])
+            pend[1].append(f)
+            if len(pend[1]) >= CHUNK_FRAMES:
+                self._hand_over(tk.index)
         self.n_frames += len(frames)
-        if len(self._pending) >= CHUNK_FRAMES:
-            self._hand_over()
 
-    def _hand_over(self) -> None:
-        if self._pending and self._pending_take is not None:
-            self._queue.put((self._pending, self._pending_take))
-        self._pending = []
+    def end_take(self, take: Take) -> None:
+        """``take`` has ended: its files are finished now (a BVH per take), not at exit."""
+        self._hand_over(take.index)
+        self._queue.put(take)
+
+    def _hand_over(self, index: int) -> None:
+        pend = self._pending.pop(index, None)
+        if pend is not None and pend[1]:
+            self._queue.put((pend[1], pend[0]))
 
     def _run(self) -> None:
         while (item := self._queue.get()) is not None:
             if self._error is None:
                 try:
-                    self._writer.write(*item)
+                    if isinstance(item, Take):
+                        self._writer.end(item)
+                    else:
+                        self._writer.write(*item)
                 except BaseException as e:  # reported by close(), in the caller's thread
                     self._error = e
 
     def close(self) -> list[str]:
         """Finish every file; returns the paths written (none for a recording without
         frames). Raises what the writer thread met (a full disk, say)."""
-        self._hand_over()
+        for index in list(self._pending):
+            self._hand_over(index)
         self._queue.put(None)
         self._thread.join()
         if self._error is None:
@@ -202,64 +244,88 @@ class FileRecorder:
 
 
 class _TakeWriter:
-    """The writer thread's side: one BVH per take, npz files per skeleton."""
+    """The writer thread's side: one BVH per take, npz files per skeleton and rate."""
 
-    def __init__(self, bvh: Path | None, npz: Path | None) -> None:
-        self.bvh, self.npz = bvh, npz
+    def __init__(self, bvh: Path | None, npz: Path | None, folder: bool = False) -> None:
+        self.bvh, self.npz, self.folder = bvh, npz, folder
         self.written: list[str] = []
-        self._take: Take | None = None
-        self._takes_seen = 0
-        self._bvh_writer: BvhWriter | None = None
-        self._npz_writer: NpzWriter | None = None
+        self._takes: dict[int, int] = {}  # take index -> its number in the recording
+        self._performers: list[str] = []  # by take number
+        self._per_label: dict[str, int] = {}  # takes per performer label (folder mode)
+        self._bvh: OrderedDict[int, BvhWriter] = OrderedDict()  # open, by take index
+        self._npz: OrderedDict[int, NpzWriter] = OrderedDict()  # open, by file number
         self._npz_files = 0
 
     def write(self, frames: list[OutputFrame], take: Take) -> None:
-        if self._take is None or take.index != self._take.index:
-            self._open_take(take)
-        if self._bvh_writer is not None:
-            self._bvh_writer.write(take_motion(take, frames))
-        if self._npz_writer is not None:
-            self._npz_writer.write(frames, self._takes_seen - 1, take.session)
+        number = self._takes.get(take.index)
+        if number is None:
+            number = self._open_take(take)
+        bw = self._bvh.get(take.index)
+        if bw is not None:
+            bw.write(take_motion(take, frames))
+        if self.npz:
+            self._npz_for(take).write(frames, number, take.session)
 
-    def _open_take(self, take: Take) -> None:
-        self._close_bvh()
-        self._take = take
-        self._takes_seen += 1
+    def _open_take(self, take: Take) -> int:
+        number = self._takes[take.index] = len(self._takes)
+        self._performers.append(take.config.performer)
         sk, fps = take.config.skeleton, take.config.fps
+        if self.bvh and self.folder:
+            label = file_label(take.config.performer, take.session)
+            n = self._per_label[label] = self._per_label.get(label, 0) + 1
+            path = self.bvh / f"{label}-take{n}.bvh"
+        elif self.bvh:
+            path = numbered(self.bvh, number + 1)
         if self.bvh:
-            self._bvh_writer = BvhWriter(numbered(self.bvh, self._takes_seen), sk, fps)
-        w = self._npz_writer
-        if self.npz and (w is None or not w.skeleton.same_as(sk) or w.fps != fps):
-            self._close_npz()
-            self._npz_files += 1
-            self._npz_writer = NpzWriter(numbered(self.npz, self._npz_files), sk, fps)
+            self._bvh[take.index] = BvhWriter(path, sk, fps)
+            while len(self._bvh) > MAX_BVH_OPEN:
+                self._close_bvh(next(iter(self._bvh)))
+        return number
 
-    def _close_bvh(self) -> None:
-        if self._bvh_writer is not None:
-            self._bvh_writer.close()
-            self.written.append(str(self._bvh_writer.path))
-            self._bvh_writer = None
+    def _npz_for(self, take: Take) -> NpzWriter:
+        assert self.npz is not None
+        sk, fps = take.config.skeleton, take.config.fps
+        for key, w in self._npz.items():
+            if w.skeleton.same_as(sk) and w.fps == fps:
+                self._npz.move_to_end(key)
+                return w
+        self._npz_files += 1
+        w = NpzWriter(numbered(self.npz, self._npz_files), sk, fps)
+        self._npz[self._npz_files] = w
+        while len(self._npz) > MAX_NPZ_OPEN:
+            self._close_npz(next(iter(self._npz)))
+        return w
 
-    def _close_npz(self) -> None:
-        if self._npz_writer is not None:
-            self._npz_writer.close()
-            self.written.append(str(self._npz_writer.path))
-            self._npz_writer = None
+    def end(self, take: Take) -> None:
+        self._close_bvh(take.index)
+
+    def _close_bvh(self, index: int) -> None:
+        w = self._bvh.pop(index, None)
+        if w is not None:
+            w.close()
+            self.written.append(str(w.path))
+
+    def _close_npz(self, key: int) -> None:
+        w = self._npz.pop(key)
+        w.close(self._performers)
+        self.written.append(str(w.path))
 
     def close(self) -> list[str]:
         try:
-            self._close_bvh()
+            for index in list(self._bvh):
+                self._close_bvh(index)
         finally:
-            self._close_npz()  # one writer failing does not cost the other its file
+            for key in list(self._npz):  # one writer failing does not cost another its file
+                self._close_npz(key)
         return self.written
 
     def abort(self) -> None:
-        if self._bvh_writer is not None:
-            self._bvh_writer.abort()
-            self._bvh_writer = None
-        if self._npz_writer is not None:
-            self._npz_writer.abort()
-            self._npz_writer = None
+        for w in self._bvh.values():
+            w.abort()
+        self._bvh.clear()
+        for n in self._npz.values():
+            n.abort()
+        self._npz.clear()
 
 
 def take_motion(take: Take, frames: list[OutputFrame]) -> Motion:
@@ -267,4 +333,5 @@ def take_motion(take: Take, frames: list[OutputFrame]) -> Motion:
     rot = np.array([f.rotations for f in frames])
     trans = np.broadcast_to(sk.offsets, (len(frames), sk.n_joints, 3)).copy()
     trans[:, 0] = np.array([f.root_translation for f in frames])
-    return Motion(sk, take.config.fps, rot, trans, None, f"session {take.session:08x}")
+    who = f"{take.config.performer}, " if take.config.performer else ""
+    return Motion(sk, take.config.fps, rot, trans, None, f"{who}session {take.session:08x}")

@@ -23,6 +23,8 @@ the simulator scores them), so a day-long take costs no memory here.
 from __future__ import annotations
 
 from collections import Counter, OrderedDict
+from collections.abc import Callable
+from concurrent.futures import Executor, Future
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Protocol
 
@@ -263,6 +265,10 @@ class StreamReceiver:
         there and the receiver to have listened from the start (a recording, the
         simulator); ``None`` (a node): the start of the block of the first packet
     session_timeout_s : a session that sent no data for this long ends (``None``: see above)
+    builder : where a new session's decoder is built (its LDPC codes take ~30 ms, which
+        would make the other sessions' frames late): an executor whose thread builds it
+        while the session's data is held, the take opening at the first ``poll`` after;
+        ``None``: at once, in the caller's thread (the simulator: deterministic)
     """
 
     def __init__(
@@ -272,13 +278,18 @@ class StreamReceiver:
         verifier: PacketVerifier | None = None,
         start_frame: int | None = None,
         session_timeout_s: float | None = None,
+        builder: Executor | None = None,
     ) -> None:
         self.margin_s = margin_s
         self.deadline_ms = deadline_ms
         self.start_frame = start_frame
         self.session_timeout_s = session_timeout_s
         self._verifier = verifier
+        self._builder = builder
+        # decoders being built (by session): future, the config's last packet, its load
+        self._building: dict[int, tuple[Future[StreamDecoder], Packet, float]] = {}
         self._assembler = _ConfigAssembler()
+        self._last_now = 0.0  # the latest clock time handed in
         self._live: OrderedDict[int, _Session] = OrderedDict()  # by session id, oldest first
         self._draining: list[_Session] = []  # ended: playing out up to their sender's last
         self._ended: list[Take] = []  # takes done since the last pop_ended
@@ -346,6 +357,7 @@ class StreamReceiver:
     def handle(self, data: bytes, now: float) -> None:
         """Take one packet that arrived at ``now``. Never raises on bad input."""
         st = self._stats
+        self._last_now = now
         st.packets_received += 1
         if self._verifier is not None:
             try:
@@ -401,30 +413,58 @@ class StreamReceiver:
             if cur.take.config.config_hash != config_hash:
                 st.configs_deferred += 1
             return
-        victims = self._victims(cfg.n_keys * cfg.fps, now)
-        if victims is None:  # every slot taken by a session that sends: it waits, held
-            st.configs_deferred += 1
+        if pkt.session in self._building:
+            return  # its decoder is being built (the builder's thread)
+        if self._victims(cfg.n_keys * cfg.fps, now) is None:
+            st.configs_deferred += 1  # every slot taken by a session that sends: it waits, held
             return
-        try:
-            decoder = StreamDecoder(  # first: a config it cannot build on changes nothing
+
+        def build() -> StreamDecoder:
+            return StreamDecoder(
                 cfg,
                 session_id=pkt.session,
                 margin_s=self.margin_s,
                 generation=pkt.generation,
                 start_frame=self.start_frame,
             )
+
+        if self._builder is None:
+            self._opened(pkt, build, now)
+        else:  # off the caller's thread: building a decoder takes ~30 ms (its LDPC codes)
+            self._building[pkt.session] = (self._builder.submit(build), pkt, cfg.n_keys * cfg.fps)
+
+    def _opened(self, pkt: Packet, build: Callable[[], StreamDecoder], now: float) -> None:
+        """Open the take of ``pkt``'s session on the decoder ``build`` returns, if it builds
+        (a config it cannot build on changes nothing) and the limits still allow it."""
+        try:
+            decoder = build()
         except (ValueError, ArithmeticError):  # building its decoder failed: a bad config
-            st.packets_malformed += 1
+            self._stats.packets_malformed += 1
+            return
+        cfg = decoder.config
+        victims = self._victims(cfg.n_keys * cfg.fps, now, building=False)
+        if victims is None:  # taken meanwhile: the carousel tries again
+            self._stats.configs_deferred += 1
             return
         for v in victims:
             self._end(v, now)
         self._open(pkt, decoder, now)
 
-    def _victims(self, load: float, now: float) -> list[_Session] | None:
+    def _open_built(self, now: float) -> None:
+        for session, (future, pkt, _) in list(self._building.items()):
+            if future.done():
+                del self._building[session]
+                self._opened(pkt, future.result, now)
+
+    def _victims(self, load: float, now: float, building: bool = True) -> list[_Session] | None:
         """The sessions to end so a newcomer of ``load`` keys a second fits the limits (those
-        whose last data is oldest, if at least SESSION_IDLE_S old), or ``None``."""
+        whose last data is oldest, if at least SESSION_IDLE_S old), or ``None``; with
+        ``building``, the decoders being built count as live."""
         live = sorted(self._live.values(), key=lambda s: s.last_data)
         n, total = len(live), sum(s.load for s in live) + load
+        if building:
+            n += len(self._building)
+            total += sum(load for _, _, load in self._building.values())
         out: list[_Session] = []
         for s in live:
             if n < MAX_LIVE_SESSIONS and total <= MAX_LIVE_KEYS_PER_S:
@@ -550,6 +590,8 @@ class StreamReceiver:
 
     def poll(self, now: float) -> list[OutputFrame]:
         """Every frame of every take whose deadline has passed, in order within each take."""
+        self._last_now = now
+        self._open_built(now)
         out, self._tail = self._tail, []
         for s in list(self._live.values()):
             frames, s.pending = s.pending + s.decoder.pop(now), []
@@ -570,6 +612,9 @@ class StreamReceiver:
         """Every take's frames regardless of the clock (the end of a recording or a
         simulation: nothing more will arrive): the newest live take's below ``up_to``, the
         others' up to their sender's last."""
+        for future, _, _ in self._building.values():
+            future.exception()  # wait for it: nothing more will arrive
+        self._open_built(self._last_now)
         out, self._tail = self._tail, []
         newest = self.take if self._live else None
         for s in [*self._draining, *self._live.values()]:
