@@ -81,6 +81,7 @@ RESYNC_S = 1.0
 # turn into thousands of lines)
 _TAGS = frozenset("ifdhsTFN")
 _BUNDLE = b"#bundle\x00"
+_REASONS = ("oversized", "bad_type", "bundle_too_deep")
 
 ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 JOINT_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
@@ -194,7 +195,7 @@ class VmcFrames:
         try:
             msgs = split_datagram(dgram)
         except (ValueError, struct.error) as e:
-            self.counts[str(e) if str(e) in ("oversized", "bad_type") else "malformed"] += 1
+            self.counts[str(e) if str(e) in _REASONS else "malformed"] += 1
             return
         for raw in msgs:
             try:
