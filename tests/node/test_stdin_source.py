@@ -19,7 +19,8 @@ from node.jsonl_source import MAX_LINE_BYTES, JsonlSource, parse_header
 from node.sources import load_motion
 from tests.node._procs import CLI, Nodes, free_udp_port
 
-HEADER = {"joints": ["hips", "spine", "head", "lhand", "rhand"], "parents": [-1, 0, 1, 1, 1]}
+JOINTS = ["hips", "spine", "head", "lhand", "rhand"]
+HEADER: dict[str, object] = {"joints": JOINTS, "parents": [-1, 0, 1, 1, 1]}
 REST = [[0, 1, 0], [0, 1.2, 0], [0, 1.5, 0], [0.3, 1.3, 0], [-0.3, 1.3, 0]]
 
 
@@ -79,7 +80,7 @@ def test_bad_frame_lines_are_skipped_with_their_line_number() -> None:
         _line({"positions": (rest * 100 + 1).tolist()}),
     ]
     src, got = _read_all(b"".join(lines))
-    assert src.skeleton is not None and src.skeleton.names == tuple(HEADER["joints"])
+    assert src.skeleton is not None and src.skeleton.names == tuple(JOINTS)
     assert len(got) == 2 and src.bad_lines == 7
     np.testing.assert_allclose(got[0], rest)  # centimetres read as metres
     np.testing.assert_allclose(got[1], rest + 0.01)
