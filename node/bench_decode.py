@@ -3,10 +3,15 @@
 Every 6th frame loses all of its own packets while the packets carrying its redundancy
 arrive, so that frame needs the whole path: parse, deinterleave, interpolate every key,
 LDPC-decode every key, IK. Timed per frame period: the packets that arrive in it plus the
-``poll`` that outputs the frame, through the receive session the render node runs. With
-``performers`` > 1, that many sessions of the same stream are decoded side by side (one
-receive session each, as several render nodes in one process) and a period's time is theirs
-together.
+``poll`` that outputs the frame, through the receive session the render node runs, on the
+wall clock and on the thread's CPU clock (which a busy machine's other processes do not
+inflate), with the time of each stage of the path. With ``performers`` > 1, that many
+sessions of the same stream are decoded by one receive session (one render node with several
+performers, sharing its decode budget) and a period's time is theirs together.
+
+``grow_rig`` widens any clip's rig (copies of its limbs) to a given number of keys;
+``receiver_cpu`` is the render node's CPU per second of stream at a given loss, for sizing a
+render node (``bench decode --cpu``).
 
 Besides the presets, the case ``limits`` is the costliest config a peer may send (the most
 keys, float32 values, the longest syndromes at every offset, the densest parity matrix: see
@@ -15,17 +20,18 @@ keys, float32 values, the longest syndromes at every offset, the densest parity 
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any
 
 import numpy as np
 
 from codec.quantize import Quantizer
-from codec.skeleton import Motion, Skeleton, motion_from_euler, resample
-from codec.stream import PRESETS, StreamConfig, StreamEncoder, StreamReceiver, preset
+from codec.skeleton import Motion, Skeleton, motion_from_euler
+from codec.stream import PRESETS, StreamConfig, StreamDecoder, StreamEncoder, StreamReceiver, preset
+from codec.stream.decoder import STAGES
 from codec.stream.schema import MAX_COLUMN_WEIGHT
 from codec.wire import MAX_KEYS, MAX_REDUNDANCY_OFFSETS, Fragments, Packet, PacketType
-from sim.synth import builtin_motion
 
 LIMITS = "limits"
 
@@ -64,6 +70,60 @@ def limits_case(fps: float, seconds: float) -> tuple[Motion, StreamConfig]:
     return motion, cfg
 
 
+def grow_rig(motion: Motion, n_keys: int) -> Motion:
+    """``motion`` on a wider rig of about ``n_keys`` position keys (never more than a stream
+    carries): copies of the root's limbs (each subtree below the root, in turn) hang from
+    the root beside the originals, shifted sideways and moving with them, as the extra
+    chains of a production rig (fingers, props, cloth) would."""
+    from codec.stream.keys import KeyLayout
+
+    sk = motion.skeleton
+    names, parents = list(sk.names), list(sk.parents)
+    offsets, channels = [*sk.offsets], list(sk.channels)
+    src = list(range(sk.n_joints))  # the joint each new joint copies
+    kids = [i for i, p in enumerate(sk.parents) if p == 0]
+
+    def subtree(r: int) -> list[int]:
+        out = [r]
+        for j in range(r + 1, sk.n_joints):
+            if sk.parents[j] in out:
+                out.append(j)
+        return out
+
+    def n_of(nm: list[str], par: list[int], off: list[np.ndarray], ch: list[Any]) -> int:
+        return KeyLayout.build(
+            Skeleton(tuple(nm), tuple(par), np.array(off), tuple(ch)), "positions"
+        ).n_keys
+
+    copy = 0
+    while kids and n_of(names, parents, offsets, channels) < n_keys:
+        r = kids[copy % len(kids)]
+        copy += 1
+        tree = subtree(r)
+        if n_of(names, parents, offsets, channels) + len(tree) > MAX_KEYS - 1:
+            break
+        new_of = {}
+        for j in tree:
+            new_of[j] = len(names)
+            names.append(f"{sk.names[j]}_copy{copy}")
+            parents.append(0 if j == r else new_of[sk.parents[j]])
+            off = sk.offsets[j].copy()
+            if j == r:
+                off[0] += 0.02 * copy  # sideways, so the copies do not coincide
+            offsets.append(off)
+            channels.append(sk.channels[j])
+            src.append(j)
+    wide = Skeleton(tuple(names), tuple(parents), np.array(offsets), tuple(channels))
+    idx = np.array(src)
+    trans = motion.translations[:, idx].copy()
+    trans[:, sk.n_joints :] = wide.offsets[sk.n_joints :]
+    has_pos = np.array([sk.has_position(j) for j in src])
+    trans[:, has_pos] = motion.translations[:, idx[has_pos]]
+    return Motion(
+        wide, motion.fps, motion.rotations[:, idx], trans, None, f"{motion.source} (wide)"
+    )
+
+
 def _frame_of(packet: bytes, config: StreamConfig) -> int | None:
     p = Packet.parse(packet)
     if p.kind != PacketType.DATA:
@@ -71,52 +131,88 @@ def _frame_of(packet: bytes, config: StreamConfig) -> int | None:
     return Fragments.parse(p.payload, p.header.count, config.fragment_layout).key_time
 
 
+# the breakdown's stages: the receive session's packet handling (header, CRC, routing), the
+# decoder's stages (codec.stream.decoder.STAGES), and the session's per-frame accounting
+BREAKDOWN = ("packet", *STAGES, "session")
+
+
 def time_worst_frames(
     motion: Motion, cfg: StreamConfig, performers: int = 1, every: int = 6
 ) -> dict[str, Any]:
-    """One case: the worst-frame pattern on ``motion`` with ``cfg``."""
+    """One case: the worst-frame pattern on ``motion`` with ``cfg``, ``performers`` sessions
+    of it decoded by one receive session (as one render node with several performers)."""
     keys = cfg.layout.keys_from_motion(motion)
     encs = [StreamEncoder(cfg, session_id=i + 1) for i in range(performers)]
-    rxs = [StreamReceiver(margin_s=0.0, start_frame=0) for _ in range(performers)]
-    for enc, rx in zip(encs, rxs):
+    rx = StreamReceiver(margin_s=0.0, start_frame=0)
+    for enc in encs:
         for p in enc.config_packets():
             rx.handle(p, 0.0)
+    decoders = rx.decoders
     warm = 2 * cfg.window + cfg.lead + 30
-    times, all_lost = [], []
+    wall, cpu, all_lost = [], [], []
+    stages: dict[str, list[float]] = {s: [] for s in BREAKDOWN}
+    load = os.getloadavg()[0]
+    pc, tt = time.perf_counter, time.thread_time
     for t in range(motion.n_frames):
         now = t / cfg.fps
         due = [
-            [p for p in enc.push(keys[t]) if not _is_target(_frame_of(p, cfg), warm, every)]
+            p
             for enc in encs
+            for p in enc.push(keys[t])
+            if not _is_target(_frame_of(p, cfg), warm, every)
         ]
-        t0 = time.perf_counter()
-        outs = []
-        for rx, pk in zip(rxs, due):
-            for p in pk:
-                rx.handle(p, now)
-            outs += rx.poll(now)
-        dt = (time.perf_counter() - t0) * 1e3
+        before = _stage_sum(decoders)
+        c0, t0 = tt(), pc()
+        for p in due:
+            rx.handle(p, now)
+        t1 = pc()
+        outs = rx.poll(now)
+        t2, c2 = pc(), tt()
+        if not any(_is_target(o.index, warm, every) for o in outs):
+            continue
+        wall.append((t2 - t0) * 1e3)
+        cpu.append((c2 - c0) * 1e3)
+        after = _stage_sum(decoders)
+        d = {s: (after[s] - before[s]) * 1e3 for s in STAGES}
+        stages["packet"].append((t1 - t0) * 1e3 - d["parse"] - d["ring"])
+        frame_stages = sum(v for s, v in d.items() if s not in ("parse", "ring"))
+        stages["session"].append((t2 - t1) * 1e3 - frame_stages)
+        for s in STAGES:
+            stages[s].append(d[s])
         hit = [o for o in outs if _is_target(o.index, warm, every)]
-        if hit:
-            times.append(dt)
-            all_lost.append(all(o.key_status.min() > 0 for o in hit))
-    ms = np.array(times) if times else np.zeros(1)
-    st = [rx.decoder_stats for rx in rxs]
-    lost = sum(s.keys_lost for s in st if s is not None)
-    rec = sum(s.keys_recovered for s in st if s is not None)
+        all_lost.append(all(o.key_status.min() > 0 for o in hit))
+    ms = np.array(wall) if wall else np.zeros(1)
+    cpu_ms = np.array(cpu) if cpu else np.zeros(1)
+    st = [d.stats for d in decoders]
+    lost = sum(s.keys_lost for s in st)
+    rec = sum(s.keys_recovered for s in st)
     return {
         "preset": cfg.name,
         "keys_per_frame": cfg.n_keys,
         "fps": cfg.fps,
         "performers": performers,
-        "frames_timed": len(times),
+        "frames_timed": len(wall),
         "frame_ms_p50": float(np.percentile(ms, 50)),
         "frame_ms_p99": float(np.percentile(ms, 99)),
         "frame_ms_max": float(ms.max()),
+        "frame_cpu_ms_p50": float(np.percentile(cpu_ms, 50)),
+        "frame_cpu_ms_p99": float(np.percentile(cpu_ms, 99)),
         "deadline_ms": 1000.0 / cfg.fps,
+        "stages": {
+            s: {
+                "ms_p50": float(np.percentile(v, 50)) if v else 0.0,
+                "ms_p99": float(np.percentile(v, 99)) if v else 0.0,
+            }
+            for s, v in stages.items()
+        },
         "all_keys_lost": bool(all(all_lost)),
         "recovered_share": rec / max(lost, 1),
+        "load_1min": load,
     }
+
+
+def _stage_sum(decoders: tuple[StreamDecoder, ...]) -> dict[str, float]:
+    return {s: sum(d.stage_s[s] for d in decoders) for s in STAGES}
 
 
 def _looped(m: Motion, n: int) -> Motion:
@@ -129,6 +225,22 @@ def _is_target(frame: int | None, warm: int, every: int) -> bool:
     return frame is not None and frame >= warm and frame % every == 0
 
 
+def bench_motion(
+    clip: str | None, fps: float, seconds: float, keys: int | None = None
+) -> tuple[Motion, str]:
+    """The motion a bench streams: ``clip`` (default the built-in flip) at ``fps``, looped to
+    ``seconds``, on a rig grown to about ``keys`` keys if given; and its label."""
+    from .sources import load_motion
+
+    m = load_motion(clip or "builtin:flip", None, fps)
+    m = _looped(m, int(round(seconds * fps)))
+    label = f"{clip or 'builtin:flip'} (looped to {m.n_frames} frames at {fps:g} fps)"
+    if keys is not None:
+        m = grow_rig(m, keys)
+        label += f", rig grown to {preset('default', m.skeleton).n_keys} keys"
+    return m, label
+
+
 def run_decode_bench(
     clip: str | None = None,
     fps: float = 30.0,
@@ -136,17 +248,11 @@ def run_decode_bench(
     performers: int = 1,
     seconds: float = 40.0,
     every: int = 6,
+    keys: int | None = None,
 ) -> dict[str, object]:
     """Every preset (or ``presets``; ``limits`` among them) on ``clip`` (looped to
     ``seconds``) or the built-in flip, at ``fps``."""
-    from .sources import load_motion
-
-    if clip is None:
-        motion = resample(builtin_motion("flip", seconds=seconds), fps)
-        label = f"builtin:flip ({seconds:g} s)"
-    else:
-        motion = _looped(load_motion(clip, None, fps), int(seconds * fps))
-        label = f"{clip} (looped to {motion.n_frames} frames at {fps:g} fps)"
+    motion, label = bench_motion(clip, fps, seconds, keys)
     names = presets or [*PRESETS, LIMITS]
     cases = []
     for name in names:
@@ -156,3 +262,71 @@ def run_decode_bench(
             m, cfg = motion, preset(name, motion.skeleton, fps=fps)
         cases.append(time_worst_frames(m, cfg, performers, every))
     return {"clip": label, "cases": cases}
+
+
+def receiver_cpu(
+    motion: Motion, cfg: StreamConfig, loss: str = "ge:0.3,5", seed: int = 1
+) -> dict[str, Any]:
+    """CPU seconds the render node's receive session spends per second of stream (packets
+    in, frames out; the sender and the channel not counted), ``motion`` through ``loss``."""
+    from sim.channel import parse_loss
+
+    keys = cfg.layout.keys_from_motion(motion)
+    enc = StreamEncoder(cfg, session_id=1)
+    rx = StreamReceiver(margin_s=0.0, start_frame=0)
+    for p in enc.config_packets():
+        rx.handle(p, 0.0)
+    model = parse_loss(loss, seed)
+    cpu = 0.0
+    frames = 0
+    pt = time.process_time
+    for t in range(motion.n_frames):
+        now = t / cfg.fps
+        due = [p for p in enc.push(keys[t]) if not model.lost_at(now)]
+        c0 = pt()
+        for p in due:
+            rx.handle(p, now)
+        frames += len(rx.poll(now))
+        cpu += pt() - c0
+    stream_s = frames / cfg.fps
+    return {
+        "preset": cfg.name,
+        "joints": motion.skeleton.n_joints,
+        "keys_per_frame": cfg.n_keys,
+        "fps": cfg.fps,
+        "loss": loss,
+        "stream_s": stream_s,
+        "cpu_s": cpu,
+        "cpu_s_per_stream_s": cpu / max(stream_s, 1e-9),
+        "us_per_frame": cpu / max(frames, 1) * 1e6,
+    }
+
+
+# The CPU table's rows: (clip under the shared CMU folder, or a builtin; fps; grown keys)
+CPU_ROWS: tuple[tuple[str, float, int | None], ...] = (
+    ("07_05-walk.amc", 30.0, None),
+    ("07_05-walk.amc", 60.0, None),
+    ("07_05-walk.amc", 120.0, None),
+    ("003_01.bvh", 30.0, None),
+    ("003_01.bvh", 60.0, None),
+    ("003_01.bvh", 120.0, None),
+    ("003_01.bvh", 30.0, 250),
+    ("003_01.bvh", 120.0, 250),
+)
+
+
+def run_cpu_bench(
+    data_dir: str, name: str = "default", loss: str = "ge:0.3,5", seconds: float = 30.0
+) -> dict[str, object]:
+    """The receiver's CPU per second of stream for ``name`` at ``loss``, for a 31-joint and a
+    100-joint clip at 30, 60 and 120 fps and a rig grown to 250 keys (median of 3 runs)."""
+    rows = []
+    for clip, fps, keys in CPU_ROWS:
+        m, label = bench_motion(os.path.join(data_dir, clip), fps, seconds, keys)
+        cfg = preset(name, m.skeleton, fps=fps)
+        receiver_cpu(m.slice(0, int(fps * 3)), cfg, loss)  # kernels loaded
+        runs = [receiver_cpu(m, cfg, loss, seed) for seed in (1, 2, 3)]
+        row = sorted(runs, key=lambda r: r["cpu_s_per_stream_s"])[1]
+        row["clip"] = label
+        rows.append(row)
+    return {"preset": name, "loss": loss, "rows": rows, "load_1min": os.getloadavg()[0]}

@@ -333,6 +333,11 @@ class StreamReceiver:
         """The takes being decoded now (their sessions live), oldest first."""
         return tuple(s.take for s in self._live.values())
 
+    @property
+    def decoders(self) -> tuple[StreamDecoder, ...]:
+        """The live sessions' decoders, oldest first (their statistics and stage timers)."""
+        return tuple(s.decoder for s in self._live.values())
+
     def take_of(self, frame: OutputFrame) -> Take:
         """The take a frame that ``poll`` or ``finish`` returned belongs to."""
         return self._takes[frame.take]

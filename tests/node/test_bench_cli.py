@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from node.cli import main
@@ -82,3 +83,72 @@ def test_bench_decode_on_a_clip_at_any_rate_with_several_performers(data_dir: Pa
         assert c["deadline_ms"] == pytest.approx(1000 / 60)
         assert c["all_keys_lost"] and c["recovered_share"] > 0
     assert cases[1]["keys_per_frame"] == 255  # the most keys a stream carries
+
+
+def test_bench_decode_json_has_every_field_and_a_stage_breakdown(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["bench", "decode", "--json", "--preset", "default", "--keys", "60"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    (case,) = out["cases"]
+    for key in (
+        "preset",
+        "keys_per_frame",
+        "fps",
+        "performers",
+        "frame_ms_p50",
+        "frame_ms_p99",
+        "frame_ms_max",
+        "frame_cpu_ms_p99",
+        "deadline_ms",
+    ):
+        assert key in case
+    assert 60 <= case["keys_per_frame"] <= 80 and "grown to" in out["clip"]
+    from codec.stream.decoder import STAGES
+
+    assert set(case["stages"]) == {"packet", *STAGES, "session"}
+    for v in case["stages"].values():
+        assert 0.0 <= v["ms_p50"] <= v["ms_p99"]
+    # the stages that always run on a frame that lost its keys took time
+    for s in ("interpolate", "decode", "ik", "status"):
+        assert case["stages"][s]["ms_p50"] > 0, s
+
+
+def test_grown_rig_streams_its_copies_like_the_originals() -> None:
+    from codec.skeleton import positions
+    from codec.stream import preset
+    from node.bench_decode import grow_rig
+    from node.sources import load_motion
+
+    m = load_motion("builtin:walk", fps=30).slice(0, 20)
+    wide = grow_rig(m, 200)
+    n = preset("default", wide.skeleton).n_keys
+    assert 200 <= n <= 255 and wide.n_frames == m.n_frames
+    p, pw = positions(m), positions(wide)
+    j = m.skeleton.n_joints
+    assert np.array_equal(pw[:, :j], p)
+    # a copied joint keeps its distance to the original's position: it moves with it
+    names = wide.skeleton.names
+    copies = [i for i, n in enumerate(names) if n.endswith("_copy1")]
+    assert copies
+    c = copies[-1]  # the deepest joint of the first copy
+    orig = names.index(names[c].removesuffix("_copy1"))
+    d = np.linalg.norm(pw[:, c] - p[:, orig], axis=1)
+    np.testing.assert_allclose(d, d[0], atol=1e-9)
+
+
+def test_receiver_cpu_counts_the_receive_session_only() -> None:
+    from codec.stream import preset
+    from node.bench_decode import receiver_cpu
+    from node.sources import load_motion
+
+    m = load_motion("builtin:flip", fps=30)
+    cfg = preset("default", m.skeleton)
+    r = receiver_cpu(m, cfg, "ge:0.3,5")
+    assert r["cpu_s"] > 0 and r["stream_s"] > 0 and r["keys_per_frame"] == cfg.n_keys
+    assert r["cpu_s_per_stream_s"] == pytest.approx(r["cpu_s"] / r["stream_s"])
+
+
+def test_bench_decode_cpu_needs_the_clips(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "decode", "--cpu", "--data", "/nonexistent/clips"]) == 2
+    assert "--cpu needs the shared CMU clips" in capsys.readouterr().err
