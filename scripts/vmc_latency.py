@@ -78,7 +78,7 @@ def wait_file(path: Path, proc: subprocess.Popen[bytes], timeout: float = 60.0) 
     deadline = time.monotonic() + timeout
     while not path.exists():
         if proc.poll() is not None or time.monotonic() > deadline:
-            raise SystemExit(f"{proc.args}: not ready")
+            raise SystemExit(f"{proc.args!r}: not ready")
         time.sleep(0.02)
 
 
