@@ -226,6 +226,9 @@ class StreamDecoder:
             c.quantizer.llrs(np.zeros((1, 3)), 0.01)
         self._curves.estimate(0, self.back, self.ahead, np.zeros(1, dtype=np.int64))
         c.layout.poses_from_keys(self._last_out[None], self._plan)
+        # the values of every fragment that arrives (scripts/cold_start.py found it compiling
+        # inside the first stream's playout, 3.5 s on an empty cache)
+        unpack_values(c, np.zeros(1, dtype=np.int64), np.zeros((1, c.value_bytes), np.uint8))
         no = np.zeros(0, dtype=np.int64)
         _finish_frame(
             self._vals[0], self._status[0], self._have[0], no, np.zeros((0, 3)),
