@@ -34,8 +34,19 @@ JOINT_COLOURS: dict[JointStatus, tuple[int, int, int]] = {
     JointStatus.INTERPOLATED: (245, 150, 20),  # orange
     JointStatus.HELD: (220, 30, 30),  # red: no later key yet
 }
-_PALETTE = np.array([JOINT_COLOURS[JointStatus(i)] for i in range(4)], dtype=np.uint8)
 BONE_COLOUR = (110, 110, 110)
+
+
+def _to_linear(rgb: np.ndarray) -> np.ndarray:
+    """sRGB (as on screen) -> linear light, the space viser's colours are given in (the
+    page encodes them back to sRGB), so the screen shows the colours named here."""
+    c = np.asarray(rgb, dtype=np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.round(lin * 255.0).astype(np.uint8)
+
+
+_PALETTE = _to_linear(np.array([JOINT_COLOURS[JointStatus(i)] for i in range(4)]))
+_BONES = _to_linear(np.array(BONE_COLOUR))
 # Redraws a second: the stream's rate; a faster browser gains nothing.
 DRAW_HZ = 30.0
 # Statistics snapshots a second at most (rx.stats() costs ~1 ms: percentiles).
@@ -185,9 +196,7 @@ class LiveView:
             scene = self._server.scene
             base = f"/performers/{take.index}"
             nodes = self._nodes[take.index] = {
-                "bones": scene.add_line_segments(
-                    f"{base}/bones", segs, BONE_COLOUR, thickness=0.025
-                ),
+                "bones": scene.add_line_segments(f"{base}/bones", segs, _BONES, thickness=0.025),
                 "joints": scene.add_point_cloud(
                     f"{base}/joints",
                     pts,

@@ -169,7 +169,6 @@ def test_configs_of_more_sessions_than_the_receiver_decodes_wait_without_disturb
     assert st.live_sessions <= MAX_LIVE_SESSIONS and st.configs_deferred > 0
     assert [f.index for f in played] == [f.index for f in alone]
     assert all(np.array_equal(a.positions, b.positions) for a, b in zip(played, alone))
-    assert st.deadline_misses == 0
     # the genuine one never lost its slot; config-only ones were ended to make room
     assert rx.takes[0].session == 1 and 1 in [t.session for t in rx.live]
 

@@ -116,8 +116,13 @@ def test_a_flooding_spoofing_host_costs_no_deadline_and_no_take(
     tx.interrupt()
     st = json.loads(stats.read_text())
     assert sent["datagrams"] > 10_000, sent
-    assert st["sessions"] == 1, st["takes"]  # the live session was never displaced
-    assert st["configs_deferred"] > 0
+    # the live session was never displaced: its take is the only one that played and it
+    # never ended; the other session's configs got takes of their own (it could be another
+    # performer), which played nothing without data
+    genuine = [t for t in st["takes"] if t["session"] == f"{session:08x}"]
+    assert len(genuine) == 1 and genuine[0]["ended_at"] is None, st["takes"]
+    assert all(t["frames"] == 0 for t in st["takes"] if t is not genuine[0]), st["takes"]
+    assert genuine[0]["frames"] == st["frames"]
     assert st["deadline_misses"] <= 1, (st["deadline_misses"], flood_s)
     # the genuine motion came through: after the first block, within 1 mm of the clip
     d = np.load(tmp_path / "p.npz")

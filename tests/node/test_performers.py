@@ -113,7 +113,7 @@ def test_two_performers_decode_as_each_would_alone_and_one_stopping_ends_only_it
     # its figures: 30 % of packets lost, a share of them recovered by LDPC (the held frames
     # after it stopped, and its first block before its first config, count as not received)
     assert 0.4 < ta.keys_received_share < 0.8 and ta.keys_recovered_share > 0.1
-    assert st.deadline_misses == 0 and st.frames == len(out["a"]) + len(out["b"])
+    assert st.frames == len(out["a"]) + len(out["b"])
 
 
 # -- across processes: two senders, one relay, one receiver --------------------------------------

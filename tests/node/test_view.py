@@ -1,0 +1,157 @@
+"""``recv --view``: the live page opened in a real headless browser (Debian's chromium,
+WebGL in software): the skeletons are drawn in the joint colours, side by side, and the
+panel shows the live figures of both performers."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import socket
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from node.view import JOINT_COLOURS, panel_text, parse_address
+from tests.node._procs import Nodes, free_udp_port
+
+CHROMIUM = next((p for p in (shutil.which(n) for n in ("chromium", "chromium-browser")) if p), None)
+needs_browser = pytest.mark.skipif(
+    CHROMIUM is None,
+    reason="no headless browser: apt-get update && apt-get install -y chromium",
+)
+WIDTH, HEIGHT = 1280, 720
+
+
+@pytest.fixture
+def nodes(tmp_path: Path) -> Iterator[Nodes]:
+    started = Nodes(tmp_path)
+    yield started
+    started.close()
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _chromium(url: str, *what: str) -> subprocess.CompletedProcess[str]:
+    """Headless chromium on ``url``, WebGL in software (SwiftShader), given 6 s of page
+    time to connect to the view and draw."""
+    assert CHROMIUM is not None
+    return subprocess.run(
+        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu-sandbox",
+         "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--hide-scrollbars",
+         f"--window-size={WIDTH},{HEIGHT}", "--virtual-time-budget=6000", *what, url],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+
+
+def _page_text(dom: str) -> str:
+    """The text a reader sees in a dumped DOM (scripts and styles left out)."""
+    text = re.sub(r"<(script|style)\b.*?</\1>", " ", dom, flags=re.S)
+    return re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", text))
+
+
+def _hue_masks(img: np.ndarray) -> dict[str, np.ndarray]:
+    """Pixels of each joint colour, by hue (the page shades and tone-maps the colours it is
+    given, so their exact values on screen depend on the light): green, blue, orange, red;
+    and the grey of the bones."""
+    r, g, b = (img[..., i].astype(int) for i in range(3))
+    return {
+        "received": (g > r + 40) & (g > b + 40),
+        "recovered": (b > r + 60) & (b > g + 60),
+        "interpolated": (r > b + 80) & (g > b + 30) & (r > g + 20),
+        "held": (r > g + 80) & (r > b + 80) & (abs(g - b) < 40),
+        "bones": (abs(r - g) < 8) & (abs(g - b) < 8) & (r < 200) & (r > 60),
+    }
+
+
+def test_view_address_and_panel_text() -> None:
+    assert parse_address("8080") == ("127.0.0.1", 8080)
+    assert parse_address("0.0.0.0:9") == ("0.0.0.0", 9)
+    for bad in ("x", "70000", "host:", "0"):
+        with pytest.raises(ValueError, match="--view"):
+            parse_address(bad)
+    from codec.stream.receiver import ReceiverStats, TakeStats
+
+    st = ReceiverStats(frames=10, live_sessions=1, keys_received_share=0.75)
+    st.takes = [TakeStats("0000abcd", performer="A|b<c>", frames=10, latency_s=1.07)]
+    text = panel_text(st, 12, 10)
+    assert "A_b_c_" in text and "| 10 |" in text and "25.0 %" in text and "2 dropped" in text
+
+
+@needs_browser
+def test_the_view_page_shows_both_performers_and_live_figures(nodes: Nodes, tmp_path: Path) -> None:
+    pytest.importorskip("viser", reason="pip install 'mocap-node[view]'")
+    import matplotlib.image
+
+    port, relay_port, recv_port = _free_tcp_port(), free_udp_port(), free_udp_port()
+    recv_url, relay_url = f"udp://127.0.0.1:{recv_port}", f"udp://127.0.0.1:{relay_port}"
+    rx = nodes.start(
+        "recv", "--link", recv_url, "--view", str(port), "--stats-json",
+        str(tmp_path / "s.json"), ready=True, tty=True,
+    )  # fmt: skip
+    rx.wait_ready()
+    assert f"view: http://127.0.0.1:{port}/" in rx.stderr
+    relay = nodes.start(
+        "relay", "--listen", relay_url, "--forward", recv_url, "--loss", "ge:0.3,5", ready=True
+    )
+    relay.wait_ready()
+    for clip, name in (("builtin:jump", "Ana"), ("builtin:flip", "Bob")):
+        nodes.start(
+            "send", clip, "--link", relay_url, "--preset", "interactive", "--loop",
+            "--performer", name, "--quiet",
+        )  # fmt: skip
+    rx.wait_status(performers=2, frames=90)
+    url = f"http://127.0.0.1:{port}/"
+    shot = tmp_path / "view.png"
+    # on a loaded machine the page may take its picture before the view's first messages
+    # arrive: it is taken again (three times at most) until the panel shows
+    for _ in range(3):
+        dom = _chromium(url, "--dump-dom").stdout
+        if " live , " in _page_text(dom):
+            break
+    for _ in range(3):
+        r = _chromium(url, f"--screenshot={shot}")
+        assert shot.exists(), r.stderr[-2000:]
+        img = (matplotlib.image.imread(shot) * 255).astype(np.uint8)
+        if _hue_masks(img)["received"].any() or _hue_masks(img)["recovered"].any():
+            break
+    rx.interrupt()
+    st = json.loads((tmp_path / "s.json").read_text())
+
+    # the skeletons: joint-coloured pixels in the scene, some left and some right of the
+    # middle (two performers side by side), none in the sky's top rows
+    assert img.shape[:2] == (HEIGHT, WIDTH)
+    masks = _hue_masks(img)
+    assert set(masks) - {"bones"} == {s.name.lower() for s in JOINT_COLOURS}
+    joints = masks["received"] | masks["recovered"] | masks["interpolated"] | masks["held"]
+    scene = joints[150:650, 250:860]  # left of the panel, below the notices
+    xs = np.nonzero(scene)[1]
+    assert len(xs) > 300, f"only {len(xs)} joint pixels"
+    mid = (WIDTH // 2) - 250
+    assert (xs < mid).sum() > 100 and (xs > mid).sum() > 100, (xs.min(), xs.max())
+    assert masks["bones"][150:650, 250:860].sum() > 100  # bones (and the grid's lines)
+    assert not joints[:100, 320:860].any()  # the sky above them is empty
+
+    # the panel: the text of the page once it ran, with both performers' live figures
+    text = _page_text(dom)
+    m = re.search(r"(\d+) live , (\d+) frames, keys lost ([\d.]+) %, recovered ([\d.]+) %", text)
+    assert m is not None, text[-3000:]
+    live, frames, lost, recovered = int(m[1]), int(m[2]), float(m[3]), float(m[4])
+    assert live == 2 and 90 <= frames <= st["frames"]
+    assert 5.0 < lost < 60.0 and 0.0 < recovered < lost  # ~30 % lost, part recovered
+    assert re.search(r"decode p50 [\d.]+ / p99 [\d.]+ ms", text)
+    for name in ("Ana", "Bob"):
+        figures = r"(\d+) ([\d.]+) % ([\d.]+) % ([\d.]+) / ([\d.]+) (\d+) ([\d.]+) s"
+        row = re.search(rf"{name} {figures}", text)
+        assert row is not None, (name, text[-3000:])
+        assert int(row[1]) > 0 and abs(float(row[7]) - (29 / 30 + 0.1)) < 0.01  # latency
+    if os.environ.get("MOCAP_VIEW_PNG"):  # the README's screenshot: MOCAP_VIEW_PNG=docs/view.png
+        shutil.copy(shot, os.environ["MOCAP_VIEW_PNG"])
