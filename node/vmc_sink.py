@@ -17,6 +17,10 @@ CMU T-pose) needs the usual retargeting. Positions are the streamed skeleton's (
 may take the Hips' and ignore the rest, as VMC apps do). Everything is converted to Unity's
 frame (:mod:`node.humanoid`).
 
+Several performers: the first performer name seen (``send --performer``) goes to PORT, the
+next to PORT + 1, and so on (a sender's restart keeps its port; streams without a name share
+one), since a VMC renderer drives one avatar per port.
+
 The decode loop only hands frames over (:meth:`VmcSink.add` never blocks: a full queue drops
 the frame and counts it); a thread of its own builds the bundles and sends them on a
 non-blocking UDP socket, counting what the network refuses.
@@ -51,6 +55,8 @@ from .humanoid import (
 QUEUE_FRAMES = 64
 #: bone maps kept (one per take; several performers make several live takes)
 MAX_MAPS = 32
+#: performers given a port of their own at most (PORT, PORT + 1, ...); the rest share PORT
+MAX_PERFORMER_PORTS = 16
 
 
 def parse_target(spec: str) -> tuple[str, int]:
@@ -141,6 +147,8 @@ class VmcSink:
             raise OSError(f"--vmc {target}: cannot resolve {host}: {e.strerror}") from e
         self.target = target
         self._addr = info[4]
+        self._port = int(info[4][1])
+        self._ports: dict[str, int] = {}  # performer name -> port offset, in order seen
         self._sock = socket.socket(info[0], socket.SOCK_DGRAM)
         self._sock.setblocking(False)
         self.overrides = overrides
@@ -178,7 +186,7 @@ class VmcSink:
                 self._maps[take.index] = bmap
             dgram = build_bundle(bmap, frame, take.config.fps)
             try:
-                self._sock.sendto(dgram, self._addr)
+                self._sock.sendto(dgram, self._address(take.config.performer))
             except (BlockingIOError, InterruptedError):
                 self.counts["send_dropped"] += 1  # the socket's buffer is full
             except OSError:
@@ -186,6 +194,16 @@ class VmcSink:
             else:
                 self.counts["bundles_sent"] += 1
                 self.counts["bytes_sent"] += len(dgram)
+
+    def _address(self, performer: str) -> tuple[object, ...]:
+        """PORT for the first performer seen, PORT + 1 for the next, ... (one avatar per
+        port, as VMC renderers take it); streams without a name share one."""
+        if performer not in self._ports:
+            if len(self._ports) >= MAX_PERFORMER_PORTS or self._port + len(self._ports) > 65535:
+                self.counts["performers_beyond_ports"] += 1
+                return tuple(self._addr)
+            self._ports[performer] = len(self._ports)
+        return (self._addr[0], self._port + self._ports[performer], *self._addr[2:])
 
     def close(self) -> dict[str, int]:
         """Send what is queued, stop the thread; the counts."""
