@@ -11,6 +11,7 @@ import argparse
 import itertools
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -20,11 +21,12 @@ from codec.stream import OutputFrame, ReceiverStats, StreamEncoder, StreamReceiv
 from sim.metrics import position_metrics
 from transports import open_transport
 
-from .common import config_for
+from .common import config_for, positive
 from .sources import load_motion
 
 STRATEGIES = ("simple", "interleaved", "paper", "duplicate", "default")
 CONDITIONS = ((0.74, 35.0), (0.30, 5.0))
+LIVE_LOSS = "ge:0.3,5"  # demo --view: the demo's second condition
 _ids = itertools.count()
 
 
@@ -85,11 +87,23 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--skeleton", metavar="ASF", help="ASF skeleton for AMC clips")
     p.add_argument("--seeds", type=int, default=3, help="loss patterns per setting (default 3)")
     p.add_argument("--out", default="demo-out", metavar="DIR", help="where the figure goes")
+    p.add_argument(
+        "--view",
+        metavar="[HOST:]PORT",
+        help="instead of the table: stream the motions live (wall clock, the interactive "
+        f"preset, {LIVE_LOSS} loss, each motion a performer) and show them in the browser "
+        "at the URL it prints (needs pip install 'mocap-node[view]'); Ctrl-C stops",
+    )
+    p.add_argument(
+        "--duration", type=positive(), metavar="S", help="with --view: stop after S seconds"
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     clips = args.clip or ["builtin:flip", "builtin:walk", "builtin:jump"]
+    if args.view:
+        return run_live(args, clips)
     if args.seeds < 1:
         from codec.errors import ConfigError
 
@@ -154,4 +168,67 @@ def run(args: argparse.Namespace) -> int:
     except Exception as e:
         print(f"no figure: {e}", file=sys.stderr)
     print(f"demo took {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return 0
+
+
+def run_live(args: argparse.Namespace, clips: list[str]) -> int:
+    """``demo --view``: every motion streamed on the wall clock, each by its own sender
+    through its own lossy ``virtual://`` link, into one receive session shown in the view:
+    the render node's path, live, for a user to watch."""
+    from codec.stream.receiver import SESSION_IDLE_S
+
+    from .view import open_view
+
+    view = open_view(args.view)
+    motions = {c: load_motion(c, args.skeleton, 30.0) for c in clips}
+    builder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="decoder-build")
+    rx = StreamReceiver(margin_s=0.05, session_timeout_s=5 * SESSION_IDLE_S, builder=builder)
+    streams = []
+    for i, (clip, m) in enumerate(motions.items()):
+        label = clip.removeprefix("builtin:") if clip.startswith("builtin:") else Path(clip).stem
+        cfg = config_for("interactive", m).replace(performer=label[:64])
+        name = f"demo-live-{next(_ids)}"
+        tx = open_transport(f"virtual://{name}?loss={LIVE_LOSS}&seed={i + 1}", "send")
+        link = open_transport(f"virtual://{name}", "recv")
+        streams.append((StreamEncoder(cfg), cfg.layout.keys_from_motion(m), tx, link))
+    print(
+        f"view: {view.url}  ({len(streams)} performers, interactive preset, {LIVE_LOSS} loss; "
+        "Ctrl-C stops)",
+        file=sys.stderr,
+        flush=True,
+    )
+    StreamReceiver.warm_up(motions[clips[0]].skeleton)
+    period = 1.0 / 30.0
+    start = time.monotonic()
+    t = 0
+    try:
+        while args.duration is None or time.monotonic() - start < args.duration:
+            now = time.monotonic()
+            if now >= start + t * period:  # the senders' next frame
+                for enc, keys, tx, _ in streams:
+                    packets = enc.config_packets() if t % 15 == 0 else []
+                    for p in packets + enc.push(keys[t % len(keys)]):
+                        tx.send(p)
+                t += 1
+            for *_, link in streams:
+                while (got := link.recv(0)) is not None:
+                    rx.handle(got, now)
+            view.publish(rx.poll(time.monotonic()), rx)
+            due = min(start + t * period, rx.next_deadline() or float("inf"))
+            time.sleep(max(0.0, due - time.monotonic()))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for _, _, tx, link in streams:
+            tx.close()
+            link.close()
+        view.close()
+        builder.shutdown(wait=False, cancel_futures=True)
+    st = rx.stats()
+    print(
+        f"played {st.frames} frames of {len(streams)} performers; keys lost "
+        f"{100 * (1 - st.keys_received_share):.1f} %, recovered by LDPC "
+        f"{100 * st.keys_recovered_share:.1f} %; deadline misses {st.deadline_misses}",
+        file=sys.stderr,
+    )
     return 0

@@ -155,3 +155,21 @@ def test_the_view_page_shows_both_performers_and_live_figures(nodes: Nodes, tmp_
         assert int(row[1]) > 0 and abs(float(row[7]) - (29 / 30 + 0.1)) < 0.01  # latency
     if os.environ.get("MOCAP_VIEW_PNG"):  # the README's screenshot: MOCAP_VIEW_PNG=docs/view.png
         shutil.copy(shot, os.environ["MOCAP_VIEW_PNG"])
+
+
+def test_demo_view_prints_the_url_and_serves_the_streams(nodes: Nodes) -> None:
+    """``demo --view``: the motions streamed live into the view; the URL it prints serves
+    the page while it runs, and it reports what it played."""
+    pytest.importorskip("viser", reason="pip install 'mocap-node[view]'")
+    import urllib.request
+
+    port = _free_tcp_port()
+    demo = nodes.start("demo", "--view", str(port), "--duration", "6")
+    url = demo.wait_until(lambda t: m[1] if (m := re.search(r"view: (\S+)", t)) else None, "url")
+    assert url == f"http://127.0.0.1:{port}/"
+    with urllib.request.urlopen(url, timeout=30) as page:
+        assert page.status == 200 and b"<html" in page.read(2000).lower()
+    text = demo.finish(60)
+    m = re.search(r"played (\d+) frames of 3 performers; keys lost ([\d.]+) %", text)
+    assert m is not None, text
+    assert int(m[1]) > 3 * 30 and 5.0 < float(m[2]) < 80.0
