@@ -1,4 +1,9 @@
-"""Resolve a motion PATH argument: a BVH file, an AMC file (with its ASF), or ``builtin:NAME``."""
+"""Resolve a motion PATH argument: a BVH file, an AMC file (with its ASF), or ``builtin:NAME``.
+
+The live sources ``send`` also takes live in rooms of their own: :mod:`node.vmc_source`
+(``vmc://HOST:PORT``), :mod:`node.jsonl_source` (``-``, JSON lines on standard input), both
+driven by :mod:`node.live_send`.
+"""
 
 from __future__ import annotations
 
