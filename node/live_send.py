@@ -83,6 +83,10 @@ def open_source(spec: str, lag_s: float = 0.0) -> LiveSource:
 
 def run_live(args: argparse.Namespace) -> int:
     key = load_key(args.key) if args.key else None
+    if args.path != "-":
+        from .vmc_source import parse_vmc_url
+
+        parse_vmc_url(args.path)  # a bad URL is an error now, not after the warm-up
     Sender.warm_up()
     lag_ms = args.source_lag_ms if args.source_lag_ms is not None else 1000.0 / args.fps
     src = open_source(args.path, lag_ms / 1000.0)
