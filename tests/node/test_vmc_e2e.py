@@ -165,6 +165,7 @@ def test_vmc_sender_to_positions(nodes: Nodes, data_dir: Path) -> None:
     text = tx.finish()
     sent, fresh, held = _sent_frames(text)
     assert (fresh, sent) == (n, n + held), text
+    assert "ended by source silent for 1 s" in text  # held, then the session ended cleanly
     assert "bones 2640" in text and "frames 120" in text, text  # 22 bones x 120, no garbage
     rx.wait_status(frames=sent)
     rx.interrupt()
