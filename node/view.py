@@ -226,7 +226,7 @@ class LiveView:
 def panel_text(st: ReceiverStats, published: int, drawn: int) -> str:
     """The panel: one row per take that is playing (the figures of its session)."""
     rows = [
-        "| performer | frames | loss | recovered | decode p50 / p99 ms | misses | latency |",
+        "| performer | frames | lost | recovered | decode ms p50/p99 | misses | latency |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for t in st.takes:
@@ -234,10 +234,9 @@ def panel_text(st: ReceiverStats, published: int, drawn: int) -> str:
             continue
         rows.append(
             f"| {_cell(t.performer or t.session)} | {t.frames} | "
-            f"{100 * (1 - t.keys_received_share):.1f} % | "
-            f"{100 * t.keys_recovered_share:.1f} % | "
-            f"{t.frame_ms_p50:.2f} / {t.frame_ms_p99:.2f} | {t.deadline_misses} | "
-            f"{t.latency_s:.2f} s |"
+            f"{100 * (1 - t.keys_received_share):.1f}% | {100 * t.keys_recovered_share:.1f}% | "
+            f"{t.frame_ms_p50:.2f}/{t.frame_ms_p99:.2f} | {t.deadline_misses} | "
+            f"{t.latency_s:.2f}s |"
         )
     loss = 100 * (1 - st.keys_received_share) if st.frames else 0.0
     return "\n".join(

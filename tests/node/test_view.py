@@ -4,12 +4,16 @@ panel shows the live figures of both performers."""
 
 from __future__ import annotations
 
+import base64
+import io
 import json
 import os
 import re
 import shutil
 import socket
 import subprocess
+import time
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -40,22 +44,57 @@ def _free_tcp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _chromium(url: str, *what: str) -> subprocess.CompletedProcess[str]:
-    """Headless chromium on ``url``, WebGL in software (SwiftShader), given 6 s of page
-    time to connect to the view and draw."""
-    assert CHROMIUM is not None
-    return subprocess.run(
-        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu-sandbox",
-         "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--hide-scrollbars",
-         f"--window-size={WIDTH},{HEIGHT}", "--virtual-time-budget=6000", *what, url],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+class _Browser:
+    """Headless chromium driven over its DevTools protocol (websockets, which viser brings):
+    the page is loaded in real time and read when it shows what the test waits for, so a
+    loaded machine only makes it slower, never wrong. WebGL runs in software (SwiftShader)."""
 
+    def __init__(self, tmp: Path) -> None:
+        assert CHROMIUM is not None
+        self.proc = subprocess.Popen(
+            [CHROMIUM, "--headless", "--no-sandbox", "--use-angle=swiftshader",
+             "--enable-unsafe-swiftshader", "--hide-scrollbars", "--no-first-run",
+             f"--window-size={WIDTH},{HEIGHT}", "--remote-debugging-port=0",
+             f"--user-data-dir={tmp / 'chromium'}", "about:blank"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:  # it says where it listens, first thing
+            if m := re.search(r"DevTools listening on ws://([^/]+)/", line):
+                break
+        else:
+            raise AssertionError("chromium exited before it listened")
+        with urllib.request.urlopen(f"http://{m[1]}/json/list", timeout=30) as r:
+            page = next(t for t in json.load(r) if t["type"] == "page")
+        from websockets.sync.client import connect
 
-def _page_text(dom: str) -> str:
-    """The text a reader sees in a dumped DOM (scripts and styles left out)."""
-    text = re.sub(r"<(script|style)\b.*?</\1>", " ", dom, flags=re.S)
-    return re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", text))
+        self.ws = connect(page["webSocketDebuggerUrl"], max_size=1 << 26)
+        self._id = 0
+
+    def call(self, method: str, **params: object) -> dict[str, object]:
+        self._id += 1
+        self.ws.send(json.dumps({"id": self._id, "method": method, "params": params}))
+        while True:
+            reply = json.loads(self.ws.recv(timeout=60))
+            if reply.get("id") == self._id:
+                assert "error" not in reply, reply
+                return dict(reply["result"])
+
+    def text(self) -> str:
+        js = "document.body ? document.body.innerText : ''"
+        res = self.call("Runtime.evaluate", expression=js, returnByValue=True)
+        value = res["result"].get("value", "")  # type: ignore[attr-defined]
+        return re.sub(r"\s+", " ", str(value))
+
+    def screenshot(self) -> bytes:
+        return base64.b64decode(str(self.call("Page.captureScreenshot", format="png")["data"]))
+
+    def close(self) -> None:
+        self.ws.close()
+        self.proc.kill()
+        self.proc.wait()
+        assert self.proc.stderr is not None
+        self.proc.stderr.close()
 
 
 def _hue_masks(img: np.ndarray) -> dict[str, np.ndarray]:
@@ -83,7 +122,8 @@ def test_view_address_and_panel_text() -> None:
     st = ReceiverStats(frames=10, live_sessions=1, keys_received_share=0.75)
     st.takes = [TakeStats("0000abcd", performer="A|b<c>", frames=10, latency_s=1.07)]
     text = panel_text(st, 12, 10)
-    assert "A_b_c_" in text and "| 10 |" in text and "25.0 %" in text and "2 dropped" in text
+    assert "A_b_c_" in text and "| 10 | 100.0% |" in text and "lost 25.0 %" in text
+    assert "2 dropped" in text
 
 
 @needs_browser
@@ -110,26 +150,41 @@ def test_the_view_page_shows_both_performers_and_live_figures(nodes: Nodes, tmp_
         )  # fmt: skip
     rx.wait_status(performers=2, frames=90)
     url = f"http://127.0.0.1:{port}/"
+    browser = _Browser(tmp_path)
+    try:
+        browser.call("Page.enable")
+        browser.call(
+            "Emulation.setDeviceMetricsOverride",
+            width=WIDTH, height=HEIGHT, deviceScaleFactor=1, mobile=False,
+        )  # fmt: skip
+        browser.call("Page.navigate", url=url)
+        # until the panel shows both performers and the scene has joints drawn (a loaded
+        # machine renders in software slowly; a broken view never gets there)
+        deadline = time.monotonic() + 90
+        dismiss = (
+            "document.querySelectorAll('[class*=Notification] button').forEach(b => b.click())"
+        )
+        while True:
+            browser.call("Runtime.evaluate", expression=dismiss)  # the software-WebGL notice
+            text = browser.text()
+            png = browser.screenshot()
+            img = (matplotlib.image.imread(io.BytesIO(png)) * 255).astype(np.uint8)
+            masks = _hue_masks(img)
+            drawn = any(masks[k].sum() > 300 for k in ("received", "recovered"))
+            if (" live" in text and "Ana" in text and "Bob" in text and drawn) or (
+                time.monotonic() > deadline
+            ):
+                break
+    finally:
+        browser.close()
     shot = tmp_path / "view.png"
-    # on a loaded machine the page may take its picture before the view's first messages
-    # arrive: it is taken again (three times at most) until the panel shows
-    for _ in range(3):
-        dom = _chromium(url, "--dump-dom").stdout
-        if " live , " in _page_text(dom):
-            break
-    for _ in range(3):
-        r = _chromium(url, f"--screenshot={shot}")
-        assert shot.exists(), r.stderr[-2000:]
-        img = (matplotlib.image.imread(shot) * 255).astype(np.uint8)
-        if _hue_masks(img)["received"].any() or _hue_masks(img)["recovered"].any():
-            break
+    shot.write_bytes(png)
     rx.interrupt()
     st = json.loads((tmp_path / "s.json").read_text())
 
     # the skeletons: joint-coloured pixels in the scene, some left and some right of the
     # middle (two performers side by side), none in the sky's top rows
     assert img.shape[:2] == (HEIGHT, WIDTH)
-    masks = _hue_masks(img)
     assert set(masks) - {"bones"} == {s.name.lower() for s in JOINT_COLOURS}
     joints = masks["received"] | masks["recovered"] | masks["interpolated"] | masks["held"]
     scene = joints[150:650, 250:860]  # left of the panel, below the notices
@@ -141,15 +196,14 @@ def test_the_view_page_shows_both_performers_and_live_figures(nodes: Nodes, tmp_
     assert not joints[:100, 320:860].any()  # the sky above them is empty
 
     # the panel: the text of the page once it ran, with both performers' live figures
-    text = _page_text(dom)
-    m = re.search(r"(\d+) live , (\d+) frames, keys lost ([\d.]+) %, recovered ([\d.]+) %", text)
+    m = re.search(r"(\d+) live ?, (\d+) frames, keys lost ([\d.]+) %, recovered ([\d.]+) %", text)
     assert m is not None, text[-3000:]
     live, frames, lost, recovered = int(m[1]), int(m[2]), float(m[3]), float(m[4])
     assert live == 2 and 90 <= frames <= st["frames"]
     assert 5.0 < lost < 60.0 and 0.0 < recovered < lost  # ~30 % lost, part recovered
     assert re.search(r"decode p50 [\d.]+ / p99 [\d.]+ ms", text)
     for name in ("Ana", "Bob"):
-        figures = r"(\d+) ([\d.]+) % ([\d.]+) % ([\d.]+) / ([\d.]+) (\d+) ([\d.]+) s"
+        figures = r"(\d+) ([\d.]+)% ([\d.]+)% ([\d.]+)/([\d.]+) (\d+) ([\d.]+)s"
         row = re.search(rf"{name} {figures}", text)
         assert row is not None, (name, text[-3000:])
         assert int(row[1]) > 0 and abs(float(row[7]) - (29 / 30 + 0.1)) < 0.01  # latency
