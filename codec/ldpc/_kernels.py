@@ -148,18 +148,44 @@ def _bp_block(
                         hard[v] ^= 1
                         n_bad = _flip(v, var_ptr, var_chk, par, n_bad)
             else:
-                min1 = 1e300
-                min2 = 1e300
-                arg1 = start
-                neg = zb[c] != 0  # parity of the negative messages, the syndrome bit included
-                for e in range(start, stop):
-                    qe = post[chk_var[e]] - c2v[e]
-                    q[e] = qe
-                    a = abs(qe)
-                    neg ^= qe < 0.0
-                    arg1 = e if a < min1 else arg1
-                    min2 = min(min2, max(min1, a))
-                    min1 = min(min1, a)
+                # two smallest magnitudes, the first edge of the smallest, and the parity of
+                # the negative messages (the syndrome bit included), in two interleaved
+                # chains (even and odd edges) merged at the end: half the dependency
+                # latency. Exact: on a tie min2 = min1, so which edge is arg1 changes nothing.
+                m1a = 1e300
+                m2a = 1e300
+                m1b = 1e300
+                m2b = 1e300
+                arga = start
+                argb = start
+                neg = zb[c] != 0
+                e = start
+                while e + 1 < stop:
+                    qa = post[chk_var[e]] - c2v[e]
+                    qb = post[chk_var[e + 1]] - c2v[e + 1]
+                    q[e] = qa
+                    q[e + 1] = qb
+                    aa = abs(qa)
+                    ab = abs(qb)
+                    neg ^= (qa < 0.0) ^ (qb < 0.0)
+                    arga = e if aa < m1a else arga
+                    m2a = min(m2a, max(m1a, aa))
+                    m1a = min(m1a, aa)
+                    argb = e + 1 if ab < m1b else argb
+                    m2b = min(m2b, max(m1b, ab))
+                    m1b = min(m1b, ab)
+                    e += 2
+                if e < stop:
+                    qa = post[chk_var[e]] - c2v[e]
+                    q[e] = qa
+                    aa = abs(qa)
+                    neg ^= qa < 0.0
+                    arga = e if aa < m1a else arga
+                    m2a = min(m2a, max(m1a, aa))
+                    m1a = min(m1a, aa)
+                min2 = min(max(m1a, m1b), min(m2a, m2b))
+                arg1 = argb if m1b < m1a else arga
+                min1 = min(m1a, m1b)
                 if method == METHOD_NORMALISED_MIN_SUM:
                     min1 *= param
                     min2 *= param
@@ -473,6 +499,7 @@ def _decode_batch(
     par = np.empty(max(m_sparse, 1), dtype=np.uint8)
     rel = np.empty(k)
     hard = np.empty(k, dtype=np.uint8)
+    osd_bits = np.empty(k, dtype=np.uint8)
     ws_words, ws_idx = _osd_workspace(m_sparse, k, cols.shape[1])
     for b in range(b_count):
         zs = z[b, :m_sparse]
@@ -490,16 +517,21 @@ def _decode_batch(
         # Only where the elimination fits one 64-bit word per column (m <= 64): there it
         # costs a microsecond or two, less than the BP iterations an erasure-like prior
         # stalls in; a longer syndrome (the paper's m = k = 96) lets BP converge quickly.
-        if (
+        tried = (
             use_osd
             and osd_first_margin >= 0
             and cols.shape[1] == 1
             and unsure + osd_first_margin <= m_sparse
-        ):
-            if _osd(chk_ptr, chk_var, cols, rel, hard, zs, bits, ws_words, ws_idx):
+        )
+        first_ok = False
+        if tried:
+            first_ok = _osd(chk_ptr, chk_var, cols, rel, hard, zs, bits, ws_words, ws_idx)
+            if first_ok:
                 if _check_rows_ok(dense_ptr, dense_var, bits, z[b], m_sparse, n_check):
                     status_out[b] = 1
                     continue
+                for v in range(k):  # the fallback below would find this answer again
+                    osd_bits[v] = bits[v]
         it, ok = _bp_block(
             chk_ptr,
             chk_var,
@@ -520,6 +552,11 @@ def _decode_batch(
         iters_out[b] = it
         if ok:
             status_out[b] = 0
+        elif tried:  # OSD-0 ran already, on the same prior: its answer (or failure) stands
+            if first_ok:
+                for v in range(k):
+                    bits[v] = osd_bits[v]
+                status_out[b] = 1
         elif use_osd and _osd(chk_ptr, chk_var, cols, rel, hard, zs, bits, ws_words, ws_idx):
             status_out[b] = 1
         if status_out[b] <= 1 and not _check_rows_ok(
