@@ -18,12 +18,13 @@ import argparse
 import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from codec.quantize import Quantizer
-from codec.stream import JointStatus
+from codec.stream import JointStatus, syndromes
 from codec.stream.config import preset
 from node.sources import load_motion
 from sim.channel import parse_loss
@@ -101,7 +102,19 @@ def main() -> int:
     ap.add_argument("--clips", default=",".join(TUNING_CLIPS))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json")
+    ap.add_argument(
+        "--ml", default="", help="ML decoder settings to try: p_accept=0.9,nu=0,sigma_scale=1"
+    )
     a = ap.parse_args()
+    for item in filter(None, a.ml.split(",")):
+        k, v = item.split("=")
+        if k == "sigma_scale":
+            syndromes.ML_SIGMA_SCALE = float(v)
+        elif k == "passes":
+            syndromes.ANCHOR_PASSES = int(v)
+        else:
+            kind = int if k == "max_candidates" else float
+            syndromes.ML_PARAMS = replace(syndromes.ML_PARAMS, **{k: kind(v)})  # type: ignore[arg-type]
     cands = [parse_candidate(c) for c in a.candidates]
     points = [tuple(float(x) for x in p.split("/")) for p in a.points.split(",")]
     clips = a.clips.split(",")

@@ -10,10 +10,13 @@ estimate is surest of (so those are the coset's free coordinates), the candidate
 with the estimate's hard decision on them is the start, and every set of them flipped whose
 prior cost (the sum of their ``|llr|``) is at most ``cost_max`` is a candidate, each scored by
 the log-likelihood of its three decoded values under the estimate (Gaussian, or Student-t
-with ``nu`` degrees of freedom). The best candidate's posterior is its likelihood over the
-sum over the candidates enumerated.
+with ``nu`` degrees of freedom), times the likelihood of its distances to the key's anchors
+(known joints a rigid bone away: the skeleton's bone lengths as side information). The best
+candidate's posterior is its likelihood over the sum over the candidates enumerated.
 
-Rows and keys are bit-packed: bit ``j`` of a key is bit ``j % 64`` of word ``j // 64``.
+Rows and keys are bit-packed: bit ``p`` of a key is bit ``p % 64`` of word ``p // 64``, in the
+order of :attr:`codec.ldpc.mother.RateCompatibleCode.perm` (each value LSB first, so that
+its code is a shift and a mask).
 """
 
 from __future__ import annotations
@@ -40,6 +43,17 @@ def _bit(x, j):
 
 
 @jit
+def _field(x, lo, n):
+    """Bits ``lo .. lo + n - 1`` of the packed key ``x`` (``n <= 32``), ``lo`` the LSB."""
+    w = lo >> 6
+    sh = lo & 63
+    v = x[w] >> np.uint64(sh)
+    if sh + n > 64:
+        v |= x[w + 1] << np.uint64(64 - sh)
+    return v & ((_ONE << np.uint64(n)) - _ONE)
+
+
+@jit
 def _parity(w):
     w ^= w >> np.uint64(32)
     w ^= w >> np.uint64(16)
@@ -58,20 +72,40 @@ def _log_density(d, nu):
 
 
 @jit
-def _score(x, vbits, is_float, est, sig, lo, step, period, nu, buf_u, buf_f):
-    """Log-likelihood of key ``x``'s three values, and the largest ``|error| / sigma``."""
+def _score(
+    x,
+    vbits,
+    is_float,
+    est,
+    sig,
+    lo,
+    step,
+    period,
+    nu,
+    anc,
+    alen,
+    n_anc,
+    bone_sd,
+    vals,
+    buf_u,
+    buf_f,
+):
+    """Log-likelihood of key ``x``'s three values, and the largest ``|error| / sigma``.
+
+    With ``n_anc`` anchors (known joints at a rigid distance ``alen`` from this one: its
+    parent or a child), each adds the likelihood of the candidate's distance to it, with
+    spread ``bone_sd``."""
     total = 0.0
     worst = 0.0
     for v in range(3):
-        code = np.uint64(0)
-        for t in range(vbits):
-            code = (code << _ONE) | _bit(x, v * vbits + t)
+        code = _field(x, v * vbits, vbits)
         if is_float:
             e = int((code >> np.uint64(23)) & np.uint64(0xFF))
             if e == 255:  # NaN or infinity: no value at all
                 return -np.inf, np.inf
             buf_u[0] = np.uint32(code)
-            d = (float(buf_f[0]) - est[v]) / sig[v]
+            vals[v] = float(buf_f[0])
+            d = (vals[v] - est[v]) / sig[v]
             # the probability of a float32 pattern is the density times its ulp
             total += _log_density(d, nu) + (max(e, 1) - 150) * math.log(2.0) - math.log(sig[v])
         else:
@@ -80,12 +114,19 @@ def _score(x, vbits, is_float, est, sig, lo, step, period, nu, buf_u, buf_f):
             while shift < np.uint64(vbits):  # Gray -> binary
                 q ^= q >> shift
                 shift <<= _ONE
+            vals[v] = lo + float(q) * step
             dd = float(q) - (est[v] - lo) / step
             if period > 0.0:
                 dd -= period * math.floor(dd / period + 0.5)
             d = dd * step / sig[v]
             total += _log_density(d, nu)
         worst = max(worst, abs(d))
+    for a in range(n_anc):
+        dx = vals[0] - anc[a, 0]
+        dy = vals[1] - anc[a, 1]
+        dz = vals[2] - anc[a, 2]
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        total += _log_density((dist - alen[a]) / bone_sd, nu)
     return total, worst
 
 
@@ -195,6 +236,10 @@ def _ml_decode_batch(
     vbits,
     is_float,
     usable,
+    anchors,
+    anchor_len,
+    n_anchor,
+    bone_sd,
     max_slices,
     cost_max,
     max_cand,
@@ -220,6 +265,7 @@ def _ml_decode_batch(
     best_x = np.zeros(2, dtype=np.uint64)
     buf_u = np.zeros(1, dtype=np.uint32)
     buf_f = buf_u.view(np.float32)
+    vals = np.zeros(3)
     for b in range(n_keys):
         mask = 0
         used = 0
@@ -310,7 +356,22 @@ def _ml_decode_batch(
         sorted_cost = cost[:f][srt]
         # depth-first over the sets of coordinates to flip, cheapest first, cost <= cost_max
         s, worst = _score(
-            x, vbits, is_float, est[b], sigma[b], lo[b], step[b], period[b], nu, buf_u, buf_f
+            x,
+            vbits,
+            is_float,
+            est[b],
+            sigma[b],
+            lo[b],
+            step[b],
+            period[b],
+            nu,
+            anchors[b],
+            anchor_len[b],
+            n_anchor[b],
+            bone_sd,
+            vals,
+            buf_u,
+            buf_f,
         )
         best, best_worst, lse, count = s, worst, s, 1
         best_x[0] = x[0]
@@ -338,6 +399,11 @@ def _ml_decode_batch(
                     step[b],
                     period[b],
                     nu,
+                    anchors[b],
+                    anchor_len[b],
+                    n_anchor[b],
+                    bone_sd,
+                    vals,
                     buf_u,
                     buf_f,
                 )

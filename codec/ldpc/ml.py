@@ -41,6 +41,8 @@ class MlParams:
         keep the posterior honest when the estimate's error model is off
     p_accept : least posterior of the best candidate
     z_max : the best candidate may lie at most this many sigmas from the estimate
+    bone_sd : spread of a candidate's distance to an anchor around the bone's length (the
+        values' unit: quantisation and rounding, a couple of steps)
     """
 
     cost_max: float = 30.0
@@ -48,6 +50,7 @@ class MlParams:
     nu: float = 4.0
     p_accept: float = 0.99
     z_max: float = 12.0
+    bone_sd: float = 0.002
 
 
 @dataclass
@@ -75,6 +78,9 @@ def decode_ml(
     value_bits: int,
     is_float: bool,
     params: MlParams = MlParams(),
+    anchors: NDArray[np.float64] | None = None,
+    anchor_len: NDArray[np.float64] | None = None,
+    n_anchor: NDArray[np.int64] | None = None,
 ) -> MlResult:
     """Decode ``B`` keys jointly from the slices that arrived.
 
@@ -90,6 +96,10 @@ def decode_ml(
     usable : ``(B,)`` bool, whether the key has an estimate at all
     value_bits : bits per value (``k / 3``)
     is_float : the values are float32 patterns, not Gray-coded fixed point
+    params : the search and its acceptance
+    anchors, anchor_len, n_anchor : ``(B, 2, 3)``, ``(B, 2)``, ``(B,)``: up to two known
+        points per key at a known distance from it (a rigid bone to a known joint); each
+        candidate's distance to them is scored with spread ``params.bone_sd``
     """
     b = have.shape[0] if np.ndim(have) == 2 else -1
     k, m, n = code.k, code.m, code.n
@@ -105,9 +115,19 @@ def decode_ml(
     for name, (got, want) in shapes.items():
         if got != want:
             raise InputError(f"{name} must have shape {want}, got {got}")
+    if anchors is None or anchor_len is None or n_anchor is None:
+        anchors, anchor_len = np.zeros((b, 2, 3)), np.zeros((b, 2))
+        n_anchor = np.zeros(b, dtype=np.int64)
+    if np.shape(anchors) != (b, 2, 3) or np.shape(anchor_len) != (b, 2):
+        raise InputError(f"anchors must be ({b}, 2, 3) and anchor_len ({b}, 2)")
+    if np.shape(n_anchor) != (b,) or not ((n_anchor >= 0) & (n_anchor <= 2)).all():
+        raise InputError(f"n_anchor must be ({b},) in [0, 2]")
+    if not (np.isfinite(anchors).all() and np.isfinite(anchor_len).all()):
+        raise InputError("anchors must be finite")
     if 3 * value_bits != k:
         raise InputError(f"3 values of {value_bits} bits are not the code's k = {k}")
-    llr_a = np.ascontiguousarray(llr, dtype=np.float64)
+    llr_a = np.empty((b, k))  # in the kernels' bit order (see RateCompatibleCode.perm)
+    llr_a[:, code.perm] = llr
     est_a = np.ascontiguousarray(est, dtype=np.float64)
     sig_a = np.ascontiguousarray(sigma, dtype=np.float64)
     q = np.ascontiguousarray(quant, dtype=np.float64)
@@ -141,6 +161,10 @@ def decode_ml(
         value_bits,
         bool(is_float),
         np.ascontiguousarray(usable, dtype=np.bool_),
+        np.ascontiguousarray(anchors, dtype=np.float64),
+        np.ascontiguousarray(anchor_len, dtype=np.float64),
+        np.ascontiguousarray(n_anchor, dtype=np.int64),
+        float(params.bone_sd),
         code.max_slices,
         float(params.cost_max),
         int(params.max_candidates),
@@ -153,7 +177,7 @@ def decode_ml(
         free,
         cand,
     )
-    return MlResult(bits, status, post, free, cand)
+    return MlResult(np.ascontiguousarray(bits[:, code.perm]), status, post, free, cand)
 
 
 def warm_up(code: RateCompatibleCode, value_bits: int, is_float: bool) -> None:

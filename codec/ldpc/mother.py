@@ -203,11 +203,16 @@ class RateCompatibleCode:
         self.h, self.guaranteed = build_mother(k, m, n, seed)
         self.h.setflags(write=False)
         self.words = 1 if k <= 64 else 2
-        # rows packed for the kernels: bit j of a row is bit j % 64 of word j // 64
+        # rows packed for the kernels, in the kernels' bit order: key bit j (MSB first within
+        # each of the three values) is bit perm[j], so that a value's code is one shift and
+        # mask of the packed key (bit p of a row is bit p % 64 of word p // 64)
+        vb = k // 3 if k % 3 == 0 else k
+        j = np.arange(k)
+        self.perm = (j // vb) * vb + (vb - 1 - j % vb)
         self.rows = np.zeros((n * m, 2), dtype=np.uint64)
         for r in range(n * m):
-            for j in np.flatnonzero(self.h[r]):
-                self.rows[r, j >> 6] |= np.uint64(1) << np.uint64(j & 63)
+            for p in self.perm[np.flatnonzero(self.h[r])]:
+                self.rows[r, p >> 6] |= np.uint64(1) << np.uint64(p & 63)
         self._h64 = self.h.astype(np.int64)
         self.slices = tuple(SyndromeSlice(self, i) for i in range(n))
         # every set of slices the decoder stacks, solved once (kernels._build_tables)

@@ -358,6 +358,9 @@ class StreamConfig:
 
 # +-16.384 m in 0.5 mm steps: a large capture volume (or a 10 s walk from the origin) fits
 FIXED16 = Quantizer("fixed", 16, -16.384, 16.384)
+# a root ROTATION key's angles (degrees) in as many bits as a position, so its syndromes
+# cover all of it: a full turn in 0.0055 degree steps (the error wraps at the turn)
+ANGLE16 = Quantizer("fixed", 16, -180.0, 180.0)
 
 
 def _presets() -> dict[str, dict[str, Any]]:
@@ -395,18 +398,22 @@ def _presets() -> dict[str, dict[str, Any]]:
             "window": 90,
             "offsets": (15,),
         },
-        # ours (see README: chosen from the simulator's measurements): 16-bit Gray positions
-        # (half the paper's value bytes), two syndromes of m = k = 48 bits at offsets 20 and
-        # 60, a spread interleaver over 120 frames. Same bytes per frame as `paper`.
+        # ours, broadcast (<= 10 s added delay; README "Coding gain": measured on clips other
+        # than the evaluation clips): 16-bit Gray positions (half the paper's value bytes),
+        # three rate-compatible syndromes of m = 32 of k = 48 bits (the bytes of two copies)
+        # at offsets 5, 33 and 60, decoded jointly by ML (any two are exact), a spread
+        # interleaver over 120 frames. Same bytes per frame as `paper`.
         "default": {
             "strategy": "ildpc",
             "representation": "positions",
             "interleaver": "spread",
             "window": 120,
-            "offsets": (20, 60),
-            "syndrome_bits": 48,
+            "offsets": (5, 33, 60),
+            "syndrome_bits": 32,
             "check_bits": 0,
+            "syndrome_code": "rc",
             "quantizer": FIXED16,
+            "angle_quantizer": ANGLE16,
         },
         # `default` at the paper's exact delay (2 x 70 + 55 - 1 = 194 frames = 6.47 s), to
         # separate what the coding buys from what the longer window buys
@@ -419,6 +426,7 @@ def _presets() -> dict[str, dict[str, Any]]:
             "syndrome_bits": 48,
             "check_bits": 0,
             "quantizer": FIXED16,
+            "angle_quantizer": ANGLE16,
         },
         # serial radios (115200 baud carries ~11 kB/s): one short syndrome, small fragments
         "radio": {
@@ -430,17 +438,37 @@ def _presets() -> dict[str, dict[str, Any]]:
             "syndrome_bits": 16,
             "check_bits": 4,
             "quantizer": FIXED16,
+            "angle_quantizer": ANGLE16,
         },
-        # interactive: under 1 s of added delay (2 D_I + D_L - 1 = 29 frames at 30 fps)
+        # interactive: under 1 s of added delay (2 D_I + D_L - 1 = 29 frames at 30 fps);
+        # three rate-compatible syndromes of 32 bits at offsets 2, 5 and 8
         "interactive": {
             "strategy": "ildpc",
             "representation": "positions",
             "interleaver": "spread",
-            "window": 12,
-            "offsets": (3, 6),
-            "syndrome_bits": 48,
+            "window": 11,
+            "offsets": (2, 5, 8),
+            "syndrome_bits": 32,
             "check_bits": 0,
+            "syndrome_code": "rc",
             "quantizer": FIXED16,
+            "angle_quantizer": ANGLE16,
+        },
+        # live (games, VR): under 150 ms of added delay (no interleaving, 2 + 3 - 1 = 4
+        # frames = 133 ms at 30 fps); three 32-bit syndromes at the next three frames; small
+        # packets (256 bytes: a frame of 35 keys in 4), so one loss takes few keys
+        "live": {
+            "strategy": "ildpc",
+            "representation": "positions",
+            "interleaver": "none",
+            "window": 1,
+            "offsets": (1, 2, 3),
+            "syndrome_bits": 32,
+            "check_bits": 0,
+            "syndrome_code": "rc",
+            "quantizer": FIXED16,
+            "angle_quantizer": ANGLE16,
+            "max_packet_size": 256,
         },
     }
 

@@ -23,6 +23,7 @@ import re
 import time as _time
 from collections import Counter, deque
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,14 +36,12 @@ from .config import StreamConfig
 from .encoder import unpack_values
 from .fec import FecReceiver
 from .keys import JointStatus
+from .syndromes import KEY_US_RC, SyndromeDecoder
 
 FloatArray = NDArray[np.float64]
 # Frames of history the curves look at: 3.2 s at 30 fps, longer than any outage the cubic
 # Bezier estimate is still worth more than a hold across.
 WINDOW_BACK = 96
-# A syndrome decode that leaves free bits is kept only within this many sigmas of the
-# interpolated estimate (a right decode lands outside it with probability ~2e-9 per value).
-PLAUSIBLE_SIGMAS = 6.0
 # How far the playout clock may move earlier, in all, from where the session's first packet
 # put it, as a share of the playout margin: that packet's extra delay over the least-delayed
 # one. A packet earlier than that claims a frame the sender cannot have sent yet (a spoofed
@@ -133,6 +132,8 @@ def recover_budget(config: StreamConfig) -> int:
     q = config.quantizer
     llr = LLR_US_FLOAT32 if q.kind == "float32" else LLR_US_PER_FIXED_BIT * q.bits
     per_key = llr + len(config.offsets) * BLOCK_US[min(config.column_weight, 4)]
+    if config.syndrome_code == "rc":  # one joint ML decode per key (codec.stream.syndromes)
+        per_key = llr + KEY_US_RC
     return max(1, int(DECODE_SHARE * 1e6 / config.fps / per_key))
 
 
@@ -342,6 +343,8 @@ class StreamDecoder:
             s2 = self._slot(tgt)
             self._red[s2, i, key_ids] = frags.redundancy[i]
             self._red_have[s2, i, key_ids] = True
+            if self._exact_need and tgt >= self.next_out and self._sent_before(tgt, t):
+                self._recover_exact(s2, key_ids)
         self.stage_s["ring"] += _time.perf_counter() - t_ring
         if self._fec is not None:
             self._fec_data(t, int(key_ids[0]), pkt)
@@ -584,37 +587,57 @@ class StreamDecoder:
                     self.stats.decode_failures += int((~ok).sum())
                     self._accept(slot, rows[ok], vals[ok])
             return
-        est, sigma = est_lost[usable], sd_lost[usable]
-        ok_est: NDArray[np.bool_] = np.asarray(~np.isnan(est).any(axis=1))
-        q = c.quantizer
-        est = np.where(ok_est[:, None], est, 0.0)
-        sigma = np.maximum(np.where(ok_est[:, None], sigma, 1.0), self._floor[cand][:, None])
-        llr = q.llrs(est, sigma)
-        self._lap("llr")
-        # no neighbour at all: the prior is flat over the range, every bit is 50/50 (LLR 0);
-        # a syndrome as long as the data still pins the key down
-        llr[~ok_est] = 0.0
-        # group the keys by which offsets' syndromes arrived: one batched decode per group
-        for i, code in enumerate(c.codes):
-            sel = self._red_have[slot, i, cand] & ~self._have[slot, cand]
-            if not sel.any():
-                continue
-            rows = np.flatnonzero(sel)
-            z = np.unpackbits(self._red[slot, i, cand[rows]], axis=1)[:, : code.m]
-            res = code.decode(llr[rows], z)
-            self.stats.decode_attempts += len(rows)
-            good = np.asarray(res.ok, dtype=bool).copy()
-            with np.errstate(invalid="ignore", over="ignore"):
-                decoded = q.from_bits(res.bits)
-            good &= np.isfinite(decoded).all(axis=1)
-            if code.rank < code.k:
-                # the syndrome leaves k - rank bits free: a wrong solution is possible, and it
-                # lands far from the estimate far more often than the right one does
-                err = np.abs(decoded - est[rows])
-                good &= np.all(err <= PLAUSIBLE_SIGMAS * sigma[rows] + 2 * q.step, axis=1)
-            self.stats.decode_failures += int((~good).sum())
-            if good.any():
-                self._accept(slot, cand[rows[good]], decoded[good])
+        # the ildpc step (codec.stream.syndromes): the syndromes that arrived for each key
+        sigma = np.maximum(sd_lost[usable], self._floor[cand][:, None])
+        have = self._red_have[slot][:, cand] & ~self._have[slot, cand][None]
+        res = self._syndromes.decode(
+            cand,
+            self._red[slot][:, cand],
+            have,
+            est_lost[usable],
+            sigma,
+            self._have[slot],
+            self._vals[slot],
+        )
+        self.stats.decode_attempts += res.attempts
+        self.stats.decode_failures += res.failures
+        if res.ok.any():
+            self._accept(slot, cand[res.ok], res.values[res.ok])
+
+    @cached_property
+    def _syndromes(self) -> SyndromeDecoder:
+        return SyndromeDecoder(self.config)
+
+    @cached_property
+    def _exact_need(self) -> int:
+        """``rc``: the syndromes that pin a key down (0: no early decoding)."""
+        c = self.config
+        if c.strategy != "ildpc" or c.syndrome_code != "rc" or not c.mother.guaranteed:
+            return 0
+        return c.mother.slices_for_exact
+
+    def _sent_before(self, frame: int, other: int) -> bool:
+        """Whether ``frame``'s own packets go out before ``other``'s (if they have not come,
+        they are lost, not yet to come)."""
+        sched = self.config.schedule
+        return bool(sched.send_tick(frame) < sched.send_tick(other))
+
+    def _recover_exact(self, slot: int, key_ids: NDArray[np.int64]) -> None:
+        """``rc``: a lost key (its packet was due before this one) whose syndromes now pin
+        it down is decoded at once (exact, no estimate needed), so the frames decoded before
+        its own deadline interpolate from it too."""
+        enough = self._red_have[slot][:, key_ids].sum(axis=0) >= self._exact_need
+        cand = key_ids[enough & ~self._have[slot, key_ids]]
+        if not len(cand):
+            return
+        res = self._syndromes.decode_exact(
+            cand, self._red[slot][:, cand], self._red_have[slot][:, cand]
+        )
+        self.stats.keys_lost += len(cand)  # counted here: its frame will find it known
+        self.stats.decode_attempts += res.attempts
+        self.stats.decode_failures += res.failures
+        if res.ok.any():
+            self._accept(slot, cand[res.ok], res.values[res.ok])
 
     def _accept(self, slot: int, rows: NDArray[np.int64], vals: FloatArray) -> None:
         self._vals[slot, rows] = vals

@@ -20,11 +20,13 @@ quantiser; their error wraps at a full turn when its range is one.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..ldpc.ml import MlParams, decode_ml
+from ..ldpc import LdpcCode
+from ..ldpc.ml import INCONSISTENT, NO_ESTIMATE, MlParams, decode_ml
 from .config import StreamConfig
 
 FloatArray = NDArray[np.float64]
@@ -34,7 +36,9 @@ FloatArray = NDArray[np.float64]
 PLAUSIBLE_SIGMAS = 6.0
 # The rc decoder's search and acceptance (see MlParams; fitted on clips other than the
 # evaluation clips: README "Coding gain").
-ML_PARAMS = MlParams(cost_max=30.0, max_candidates=256, nu=4.0, p_accept=0.99, z_max=12.0)
+ML_PARAMS = MlParams(cost_max=30.0, max_candidates=256, nu=4.0, p_accept=0.9, z_max=12.0)
+# Passes of rc decoding in a frame: keys recovered in one anchor their neighbours in the next.
+ANCHOR_PASSES = 3
 # The expected error of the interpolation is scaled by this for the ML likelihood.
 ML_SIGMA_SCALE = 1.0
 # Modelled time to decode one key with rc (decoder.recover_budget): the stacked solve, and
@@ -65,6 +69,22 @@ class SyndromeDecoder:
         quant[self.rot] = [aq.lo, aq.step, 360.0 if turn else 0.0]
         self.quant = quant
         self.turn = turn
+        # rigid bones between keys (side information for rc): a TRANSLATION key's nearest
+        # keyed ancestor, when the joint has no position channel (its offset is fixed)
+        sk, lay = c.skeleton, c.layout
+        key_of = {j: i for i, (j, t) in enumerate(zip(lay.joints, lay.types)) if not self.rot[i]}
+        self.parent = np.full(c.n_keys, -1, dtype=np.int64)
+        self.bone = np.zeros(c.n_keys)
+        for i, j in enumerate(lay.joints):
+            if self.rot[i] or sk.parents[j] < 0 or sk.has_position(j):
+                continue
+            p = sk.parents[j]
+            while p >= 0 and p not in key_of:
+                p = sk.parents[p]
+            if p >= 0:
+                self.parent[i] = key_of[p]
+                self.bone[i] = float(np.linalg.norm(sk.offsets[j]))
+        self.children = [np.flatnonzero(self.parent == i) for i in range(c.n_keys)]
 
     def decode(
         self,
@@ -73,10 +93,14 @@ class SyndromeDecoder:
         have: NDArray[np.bool_],
         est: FloatArray,
         sigma: FloatArray,
+        known: NDArray[np.bool_] | None = None,
+        frame: FloatArray | None = None,
     ) -> Recovered:
         """Recover keys ``keys (L,)`` from ``red (n_off, L, bytes)``, the syndromes of each
         offset (read where ``have (n_off, L)`` is set), and the estimate ``est (L, 3)`` (NaN
-        rows: none) with its expected error ``sigma (L, 3)`` (floors applied)."""
+        rows: none) with its expected error ``sigma (L, 3)`` (floors applied). ``known
+        (K,)`` and ``frame (K, 3)``: the frame's keys known so far (rc: a known joint a rigid
+        bone away from a lost one constrains it)."""
         ok_est: NDArray[np.bool_] = np.asarray(~np.isnan(est).any(axis=1))
         est = np.where(ok_est[:, None], est, 0.0)
         sigma = np.where(ok_est[:, None], sigma, 1.0)
@@ -93,7 +117,9 @@ class SyndromeDecoder:
         # no neighbour at all: the prior is flat over the range, every bit is 50/50 (LLR 0)
         llr[~ok_est] = 0.0
         if self.config.syndrome_code == "rc":
-            return self._decode_rc(keys, red, have, est, sigma, llr, ok_est)
+            if known is None or frame is None:
+                known, frame = np.zeros(self.config.n_keys, dtype=bool), np.zeros((0, 3))
+            return self._decode_rc(keys, red, have, est, sigma, llr, ok_est, known, frame)
         return self._decode_ldpc(keys, red, have, est, sigma, llr)
 
     def decode_exact(
@@ -132,6 +158,25 @@ class SyndromeDecoder:
                 out[rot] = aq.from_bits(bits[rot])
         return out
 
+    def _anchors(
+        self, keys: NDArray[np.int64], known: NDArray[np.bool_], frame: FloatArray
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+        """Up to two known joints a rigid bone away from each key: its parent, then children."""
+        n = len(keys)
+        anc, alen = np.zeros((n, 2, 3)), np.zeros((n, 2))
+        cnt = np.zeros(n, dtype=np.int64)
+        for r, key in enumerate(keys):
+            p = self.parent[key]
+            if p >= 0 and known[p]:
+                anc[r, 0], alen[r, 0], cnt[r] = frame[p], self.bone[key], 1
+            for ch in self.children[key]:
+                if cnt[r] == 2:
+                    break
+                if known[ch]:
+                    anc[r, cnt[r]], alen[r, cnt[r]] = frame[ch], self.bone[ch]
+                    cnt[r] += 1
+        return anc, alen, cnt
+
     def _decode_rc(
         self,
         keys: NDArray[np.int64],
@@ -141,33 +186,56 @@ class SyndromeDecoder:
         sigma: FloatArray,
         llr: FloatArray,
         ok_est: NDArray[np.bool_],
+        known: NDArray[np.bool_],
+        frame: FloatArray,
     ) -> Recovered:
         code = self.config.mother
-        sel = have.any(axis=0)
-        rows = np.flatnonzero(sel)
         ok = np.zeros(len(keys), dtype=bool)
         values = np.zeros((len(keys), 3))
+        rows = np.flatnonzero(have.any(axis=0))
         if not len(rows):
             return Recovered(ok, values, 0, 0)
-        z = np.unpackbits(red[:, rows], axis=2)[:, :, : code.m].transpose(1, 0, 2)
-        res = decode_ml(
-            code,
-            np.ascontiguousarray(have[:, rows].T),
-            np.ascontiguousarray(z),
-            llr[rows],
-            est[rows],
-            sigma[rows] * ML_SIGMA_SCALE,
-            self.quant[keys[rows]],
-            ok_est[rows],
-            self.config.key_bits // 3,
-            self.is_float,
-            ML_PARAMS,
-        )
-        vals = self._values(keys[rows], res.bits)
-        good = res.ok & np.isfinite(vals).all(axis=1)
-        ok[rows] = good
-        values[rows] = vals
-        return Recovered(ok, values, len(rows), int((~good).sum()))
+        attempted = len(rows)
+        z = np.unpackbits(red, axis=2)[:, :, : code.m].transpose(1, 0, 2)
+        known = known.copy()
+        frame = frame.copy() if len(frame) else np.zeros((self.config.n_keys, 3))
+        tried = np.full(len(keys), -1, dtype=np.int64)  # anchors a key was last tried with
+        for _ in range(ANCHOR_PASSES):
+            anc, alen, cnt = self._anchors(keys[rows], known, frame)
+            res = decode_ml(
+                code,
+                np.ascontiguousarray(have[:, rows].T),
+                np.ascontiguousarray(z[rows]),
+                llr[rows],
+                est[rows],
+                sigma[rows] * ML_SIGMA_SCALE,
+                self.quant[keys[rows]],
+                ok_est[rows],
+                self.config.key_bits // 3,
+                self.is_float,
+                ML_PARAMS,
+                anc,
+                alen,
+                cnt,
+            )
+            tried[rows] = cnt
+            vals = self._values(keys[rows], res.bits)
+            good = res.ok & np.isfinite(vals).all(axis=1)
+            ok[rows[good]] = True
+            values[rows[good]] = vals[good]
+            if not good.any():
+                break
+            known[keys[rows[good]]] = True
+            frame[keys[rows[good]]] = vals[good]
+            # again: keys that failed and now have more known joints beside them
+            retry = rows[~good & (res.status != INCONSISTENT) & (res.status != NO_ESTIMATE)]
+            if not len(retry):
+                break
+            _, _, now = self._anchors(keys[retry], known, frame)
+            rows = retry[now > tried[retry]]
+            if not len(rows):
+                break
+        return Recovered(ok, values, attempted, attempted - int(ok.sum()))
 
     def _decode_ldpc(
         self,
@@ -182,18 +250,19 @@ class SyndromeDecoder:
         values = np.zeros((len(keys), 3))
         attempts = failures = 0
         step = np.where(self.rot[keys], self.config.angle_quantizer.step, self.quant[keys, 1])
-        for i, code in enumerate(self.config.codes):
+        for i, slot_code in enumerate(self.config.codes):
+            code = cast(LdpcCode, slot_code)
             sel = have[i] & ~ok
             if not sel.any():
                 continue
             rows = np.flatnonzero(sel)
             z = np.unpackbits(red[i, rows], axis=1)[:, : code.m]
-            res = code.decode(llr[rows], z)  # type: ignore[union-attr]
+            res = code.decode(llr[rows], z)
             attempts += len(rows)
             good = np.asarray(res.ok, dtype=bool).copy()
             decoded = self._values(keys[rows], res.bits)
             good &= np.isfinite(decoded).all(axis=1)
-            if code.rank < code.k:  # type: ignore[union-attr]
+            if code.rank < code.k:
                 # the syndrome leaves k - rank bits free: a wrong solution is possible, and it
                 # lands far from the estimate far more often than the right one does
                 err = np.abs(decoded - est[rows])
