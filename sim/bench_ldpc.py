@@ -204,28 +204,37 @@ def _floor_loop(chk_ptr, chk_var, post, c2v, q, n_iter):  # pragma: no cover - t
     return post[0]
 
 
-def _floor_ns_per_edge_iter(code: LdpcCode, reps: int = 2000) -> float:
-    """:func:`_floor_loop` timed on the code's graph (uint32 indices, as the decoder uses)."""
-    ptr, var = code._chk_ptr_u, code._chk_var_u
-    n_edges = var.shape[0]
-    post = np.random.default_rng(0).normal(size=code.k)
-    c2v, q = np.zeros(n_edges), np.zeros(n_edges)
-    _floor_loop(ptr, var, post, c2v, q, 1)
-    n_iter = 20
-    t = _median_us(lambda: _floor_loop(ptr, var, post, c2v, q, n_iter * reps), 5)
-    return t * 1e3 / (reps * n_iter * n_edges)
-
-
-def _bp_ns_per_edge_iter(case: BenchCase, z: np.ndarray, max_iter: int) -> tuple[float, int]:
-    """Our BP alone (no OSD, no stall exit) on a prior that tells nothing, so every block runs
-    to the cap: time per edge and iteration, block set-up included."""
+def _cost_model(case: BenchCase, z: np.ndarray, max_iter: int, reps: int = 15) -> dict[str, float]:
+    """Our BP alone (no OSD, no stall exit) on a prior that tells nothing, so blocks run to
+    the cap, against :func:`_floor_loop` doing as many edge updates on the same graph; the two
+    are timed alternately ``reps`` times (the load changes both alike). Per edge and
+    iteration, block set-up included; medians, and the median of the per-rep ratio."""
     code = LdpcCode(case.params, max_iter=max_iter, patience=0, osd=False, osd_first_margin=-1)
     code.warm_up()
     llr = np.random.default_rng(5).normal(0, 1, (z.shape[0], code.k))
     res = code.decode(llr, z)
-    t = _median_us(lambda: code.decode(llr, z), 5)
-    its = int(res.iterations.sum())
-    return t * 1e3 / (its * code._chk_var_u.shape[0]), int(res.iterations.min())
+    ptr, var = code._chk_ptr_u, code._chk_var_u
+    n_edges = var.shape[0]
+    edge_iters = int(res.iterations.sum()) * n_edges
+    post = np.random.default_rng(0).normal(size=code.k)
+    c2v, q = np.zeros(n_edges), np.zeros(n_edges)
+    n_floor = int(res.iterations.sum())
+    _floor_loop(ptr, var, post, c2v, q, 1)
+    ours, floor = [], []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        code.decode(llr, z)
+        t1 = time.perf_counter()
+        _floor_loop(ptr, var, post, c2v, q, n_floor)
+        t2 = time.perf_counter()
+        ours.append((t1 - t0) * 1e9 / edge_iters)
+        floor.append((t2 - t1) * 1e9 / edge_iters)
+    return {
+        "bp_ns_per_edge_iter": float(np.median(ours)),
+        "floor_ns_per_edge_iter": float(np.median(floor)),
+        "bp_over_floor": float(np.median(np.array(ours) / np.array(floor))),
+        "bp_capped_iterations_mean": float(res.iterations.mean()),
+    }
 
 
 def run_ldpc_bench(
@@ -305,8 +314,8 @@ def run_ldpc_bench(
                 its += int(pkg.iter)
             pkg_exact = pkg_ok / n_blocks
             pkg_iters = its / n_blocks
-        ns_edge_iter, capped_min_iters = _bp_ns_per_edge_iter(case, z[:500], max_iter)
-        floor = _floor_ns_per_edge_iter(code)
+        cost = _cost_model(case, z[:500], max_iter)
+        floor = cost["floor_ns_per_edge_iter"]
         ours = float(np.median(ours_us))
         theirs = float(np.median(pkg_us)) if pkg_us else None
         mean_iters = float(full.iterations.mean())
@@ -332,9 +341,7 @@ def run_ldpc_bench(
                 "ldpc_pkg_exact_share": pkg_exact,
                 "ldpc_pkg_mean_iterations": pkg_iters,
                 "speedup_vs_ldpc_pkg": theirs / ours if theirs else None,
-                "bp_ns_per_edge_iter": ns_edge_iter,
-                "bp_capped_iterations_min": capped_min_iters,
-                "floor_ns_per_edge_iter": floor,
+                **cost,
                 "floor_us_per_block": floor * n_edges * mean_iters * 1e-3,
                 "frames_side_by_side": len(ours_us),
                 "max_iter": max_iter,
