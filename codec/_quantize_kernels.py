@@ -44,58 +44,73 @@ def _gray_llrs(x_hat, sigma, n_bits, clip, out):
     normal CDF is evaluated once per grid point and shared by all bits. Output
     ``(N, n_bits)``, MSB first.
     """
-    n = x_hat.shape[0]
-    top = (1 << n_bits) - 1
     cdf = np.empty(1 << 17)
-    for i in range(n):
-        mu = x_hat[i]
-        s = max(sigma[i], 1e-9)
-        lo_q = max(0, int(math.floor(mu - 9.0 * s)))
-        hi_q = min(top, int(math.ceil(mu + 9.0 * s)))
-        if lo_q > hi_q:  # estimate far outside the range: all mass at one end
-            lo_q = hi_q = 0 if mu < 0 else top
-        interior = mu - 9.0 * s > 0.5 and mu + 9.0 * s < top - 0.5
-        # finest bit that is not flat
-        j0 = 0
-        if interior:
-            while j0 < n_bits - 1 and (1 << (j0 + 1)) <= 0.25 * s:
-                j0 += 1
-        for j in range(j0):
-            out[i, n_bits - 1 - j] = 0.0
-        g = 1 << j0
-        k_lo = lo_q // g
-        k_hi = (hi_q + 1 + g - 1) // g
-        n_grid = k_hi - k_lo + 1
-        if n_grid > cdf.shape[0]:
-            cdf = np.empty(n_grid)
-        for k in range(n_grid):
-            q = (k_lo + k) * g  # boundary between integers q - 1 and q
-            if q <= 0:
-                cdf[k] = 0.0
-            elif q > top:
-                cdf[k] = 1.0
+    for i in range(x_hat.shape[0]):
+        cdf = _gray_one(x_hat[i], sigma[i], n_bits, clip, out, i, cdf)
+
+
+@jit
+def _gray_llrs_of_values(values, sigma, lo, step, n_bits, clip, out):
+    """:func:`_gray_llrs` of values (and their sigma) in the quantiser's unit: ``(v - lo) /
+    step`` and ``max(sigma / step, 1e-6)`` steps, as ``Quantizer.llrs`` computes them."""
+    cdf = np.empty(1 << 17)
+    for i in range(values.shape[0]):
+        mu = (values[i] - lo) / step
+        cdf = _gray_one(mu, max(sigma[i] / step, 1e-6), n_bits, clip, out, i, cdf)
+
+
+@jit
+def _gray_one(mu, sigma_i, n_bits, clip, out, i, cdf):
+    """Row ``i`` of :func:`_gray_llrs`; ``cdf`` is scratch, returned (grown if it was short)."""
+    top = (1 << n_bits) - 1
+    s = max(sigma_i, 1e-9)
+    lo_q = max(0, int(math.floor(mu - 9.0 * s)))
+    hi_q = min(top, int(math.ceil(mu + 9.0 * s)))
+    if lo_q > hi_q:  # estimate far outside the range: all mass at one end
+        lo_q = hi_q = 0 if mu < 0 else top
+    interior = mu - 9.0 * s > 0.5 and mu + 9.0 * s < top - 0.5
+    # finest bit that is not flat
+    j0 = 0
+    if interior:
+        while j0 < n_bits - 1 and (1 << (j0 + 1)) <= 0.25 * s:
+            j0 += 1
+    for j in range(j0):
+        out[i, n_bits - 1 - j] = 0.0
+    g = 1 << j0
+    k_lo = lo_q // g
+    k_hi = (hi_q + 1 + g - 1) // g
+    n_grid = k_hi - k_lo + 1
+    if n_grid > cdf.shape[0]:
+        cdf = np.empty(n_grid)
+    for k in range(n_grid):
+        q = (k_lo + k) * g  # boundary between integers q - 1 and q
+        if q <= 0:
+            cdf[k] = 0.0
+        elif q > top:
+            cdf[k] = 1.0
+        else:
+            cdf[k] = _phi((q - 0.5 - mu) / s)
+    for j in range(j0, n_bits):
+        if j == n_bits - 1:
+            run, phase, one_parity = 1 << j, 0, 1
+        else:
+            run, phase, one_parity = 1 << (j + 1), 1 << j, 0
+        p0 = 0.0
+        p1 = 0.0
+        for r in range((k_lo * g - phase) // run, (k_hi * g - phase) // run + 1):
+            a = phase + r * run
+            b = a + run
+            ka = max(a // g - k_lo, 0)
+            kb = min(b // g - k_lo, n_grid - 1)
+            if kb <= ka:
+                continue
+            mass = cdf[kb] - cdf[ka]
+            if (r & 1) == one_parity:
+                p1 += mass
             else:
-                cdf[k] = _phi((q - 0.5 - mu) / s)
-        for j in range(j0, n_bits):
-            if j == n_bits - 1:
-                run, phase, one_parity = 1 << j, 0, 1
-            else:
-                run, phase, one_parity = 1 << (j + 1), 1 << j, 0
-            p0 = 0.0
-            p1 = 0.0
-            for r in range((k_lo * g - phase) // run, (k_hi * g - phase) // run + 1):
-                a = phase + r * run
-                b = a + run
-                ka = max(a // g - k_lo, 0)
-                kb = min(b // g - k_lo, n_grid - 1)
-                if kb <= ka:
-                    continue
-                mass = cdf[kb] - cdf[ka]
-                if (r & 1) == one_parity:
-                    p1 += mass
-                else:
-                    p0 += mass
-            out[i, n_bits - 1 - j] = _llr(p0, p1, clip)
+                p0 += mass
+        out[i, n_bits - 1 - j] = _llr(p0, p1, clip)
+    return cdf
 
 
 _F32_MAX_BITS = 0x7F7FFFFF
@@ -143,17 +158,31 @@ def _side_pdf(a, sign, mu, s):
 
 
 @jit
+def _edge(b, sign, mu, s):
+    """The normal CDF term of boundary ``b`` in :func:`_side_mass` (so that neighbouring
+    runs, which share a boundary, evaluate it once: the same numbers, half the erfc)."""
+    if sign > 0:
+        return _phi((b - mu) / s)
+    return _phi((-b - mu) / s)
+
+
+@jit
 def _runs_exact(u_lo, u_hi, run, a_lo, a_hi, sign, mu, s):
     """Masses (bit 0, bit 1) over the runs of ``run`` patterns between two float32 patterns."""
     p0 = 0.0
     p1 = 0.0
+    prev_b = math.nan  # the last run's upper boundary and its CDF term
+    prev_e = 0.0
     for r in range(u_lo // run, u_hi // run + 1):
         v_lo = max(_f32_of(r * run), a_lo)
         top_u = (r + 1) * run
         v_hi = min(_f32_of(top_u) if top_u <= _F32_MAX_BITS else 3.5e38, a_hi)
         if v_hi <= v_lo:
             continue
-        m = _side_mass(v_lo, v_hi, sign, mu, s)
+        e_lo = prev_e if v_lo == prev_b else _edge(v_lo, sign, mu, s)
+        e_hi = _edge(v_hi, sign, mu, s)
+        prev_b, prev_e = v_hi, e_hi
+        m = e_hi - e_lo if sign > 0 else e_lo - e_hi  # = _side_mass(v_lo, v_hi, ...)
         if r & 1:
             p1 += m
         else:
@@ -222,11 +251,19 @@ def _side_bit_masses(a_lo, a_hi, sign, mu, s, p0, p1, run_mass):
         r_first = _u_of(lo) // run
         r_last = min(_u_of(hi), u_b1) // run
         n_runs = int(r_last - r_first + 1)
+        prev_b = math.nan  # the last run's upper boundary and its CDF term (see _edge)
+        prev_e = 0.0
         for i in range(n_runs):
             r = r_first + i
             v_lo = max(_f32_of(r * run), lo)
             v_hi = min(_f32_of((r + 1) * run) if (r + 1) * run <= _F32_MAX_BITS else 3.5e38, hi)
-            run_mass[i] = _side_mass(v_lo, v_hi, sign, mu, s) if v_hi > v_lo else 0.0
+            if v_hi > v_lo:
+                e_lo = prev_e if v_lo == prev_b else _edge(v_lo, sign, mu, s)
+                e_hi = _edge(v_hi, sign, mu, s)
+                prev_b, prev_e = v_hi, e_hi
+                run_mass[i] = e_hi - e_lo if sign > 0 else e_lo - e_hi
+            else:
+                run_mass[i] = 0.0
         for j in range(j0, 23):
             sh = j - j0
             for i in range(n_runs):
@@ -367,3 +404,28 @@ def _unpack_values(raw, is_rot, quant, out):
                 bit = (raw[i, p >> 3] >> (7 - (p & 7))) & 1
                 code = (code << np.uint32(1)) | np.uint32(bit)
             out[i, a] = _value_of(code, is_f, nb, lo, step, u32)
+
+
+@jit
+def _bad_llr_inputs(x, s):
+    """0 if every ``x`` is finite and every ``s`` finite and >= 0; else 1 (x) or 2 (s)."""
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return 1
+    for i in range(s.shape[0]):
+        if not 0.0 <= s[i] < math.inf:
+            return 2
+    return 0
+
+
+@jit
+def _values_of_bits(bits, is_float32, n_bits, lo, step, out):
+    """``bits (N, n * n_bits)`` (0/1, MSB first per value) -> values ``out (N, n)``; matches
+    the numpy path of ``Quantizer.from_bits`` for bits that are 0 or 1."""
+    u32 = np.empty(1, dtype=np.uint32)
+    for i in range(bits.shape[0]):
+        for a in range(out.shape[1]):
+            code = np.uint32(0)
+            for b in range(n_bits):
+                code = (code << np.uint32(1)) | np.uint32(bits[i, a * n_bits + b] & 1)
+            out[i, a] = _value_of(code, is_float32, n_bits, lo, step, u32)

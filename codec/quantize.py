@@ -91,6 +91,20 @@ class Quantizer:
         return bits.reshape(*codes.shape[:-1], -1).astype(np.uint8)
 
     def from_bits(self, bits: NDArray[np.uint8]) -> FloatArray:
+        """``(..., n * bits)`` bits (0/1, MSB first) -> ``(..., n)`` values."""
+        if (
+            isinstance(bits, np.ndarray)
+            and bits.dtype == np.uint8
+            and bits.ndim == 2
+            and bits.shape[1] % self.bits == 0
+            and bits.flags.c_contiguous
+        ):
+            # the receive path's case (decoded keys), in one kernel pass
+            out = np.empty((bits.shape[0], bits.shape[1] // self.bits))
+            kernels._values_of_bits(
+                bits, self.kind == "float32", self.bits, self.lo, self.step, out
+            )
+            return out
         b = np.asarray(bits, dtype=np.uint32).reshape(*np.shape(bits)[:-1], -1, self.bits)
         weights = np.uint32(1) << np.arange(self.bits - 1, -1, -1, dtype=np.uint32)
         return self.from_codes((b * weights).sum(axis=-1, dtype=np.uint64).astype(np.uint32))
@@ -120,6 +134,11 @@ class Quantizer:
         InputError
             when an argument has the wrong dtype or shape or holds non-finite values.
         """
+        if not clip > 0:
+            raise InputError(f"clip must be positive, got {clip}")
+        fast = _fast_llrs(self, x_hat, sigma, float(clip))
+        if fast is not None:
+            return fast
         xh = _real_array(x_hat, "x_hat")
         if xh.ndim < 1:
             raise InputError(f"x_hat must have shape (..., n), got a scalar {xh!r}")
@@ -134,23 +153,39 @@ class Quantizer:
             raise InputError("x_hat must be finite")
         if not (np.isfinite(sg).all() and (sg >= 0).all()):
             raise InputError("sigma must be finite and >= 0")
-        if not clip > 0:
-            raise InputError(f"clip must be positive, got {clip}")
         flat_x = np.ascontiguousarray(xh.reshape(-1))
         flat_s = np.ascontiguousarray(sg.reshape(-1))
         out = np.empty((flat_x.size, self.bits))
-        if self.kind == "float32":
-            kernels._float32_llrs(flat_x, np.maximum(flat_s, 1e-30), float(clip), out)
-        else:
-            step = self.step
-            kernels._gray_llrs(
-                (flat_x - self.lo) / step,
-                np.maximum(flat_s / step, 1e-6),
-                self.bits,
-                float(clip),
-                out,
-            )
+        _run_llrs(self, flat_x, flat_s, float(clip), out)
         return out.reshape(*xh.shape[:-1], -1)
+
+
+def _run_llrs(q: Quantizer, x: FloatArray, s: FloatArray, clip: float, out: FloatArray) -> None:
+    """The LLR kernel of ``q`` on flat, checked values ``x`` and sigmas ``s``."""
+    if q.kind == "float32":
+        kernels._float32_llrs(x, s, clip, out)  # (the kernel floors sigma at 1e-30)
+    else:
+        kernels._gray_llrs_of_values(x, s, q.lo, q.step, q.bits, clip, out)
+
+
+def _fast_llrs(q: Quantizer, x_hat: object, sigma: object, clip: float) -> FloatArray | None:
+    """:meth:`Quantizer.llrs` for the receive path's arguments (C-contiguous float64 arrays of
+    one shape), checked in one kernel pass; ``None`` for anything else (the general path)."""
+    if not (isinstance(x_hat, np.ndarray) and isinstance(sigma, np.ndarray)):
+        return None
+    if x_hat.dtype != np.float64 or sigma.dtype != np.float64 or x_hat.ndim < 1:
+        return None
+    if x_hat.shape != sigma.shape or not (x_hat.flags.c_contiguous and sigma.flags.c_contiguous):
+        return None
+    flat_x, flat_s = x_hat.reshape(-1), sigma.reshape(-1)
+    bad = kernels._bad_llr_inputs(flat_x, flat_s)
+    if bad == 1:
+        raise InputError("x_hat must be finite")
+    if bad == 2:
+        raise InputError("sigma must be finite and >= 0")
+    out = np.empty((flat_x.size, q.bits))
+    _run_llrs(q, flat_x, flat_s, clip, out)
+    return out.reshape(*x_hat.shape[:-1], x_hat.shape[-1] * q.bits)
 
 
 def _real_array(a: object, what: str) -> FloatArray:

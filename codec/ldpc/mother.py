@@ -213,7 +213,11 @@ class RateCompatibleCode:
         for r in range(n * m):
             for p in self.perm[np.flatnonzero(self.h[r])]:
                 self.rows[r, p >> 6] |= np.uint64(1) << np.uint64(p & 63)
-        self._h64 = self.h.astype(np.int64)
+        # each slice's rows transposed as float64: the syndromes by one BLAS product, exact
+        # (a row sums at most k <= 96 ones), 7x faster than numpy's int64 product
+        self._h_t = [
+            np.ascontiguousarray(self.h[i * m : (i + 1) * m].T, dtype=np.float64) for i in range(n)
+        ]
         self.slices = tuple(SyndromeSlice(self, i) for i in range(n))
         # every set of slices the decoder stacks, solved once (kernels._build_tables)
         self.max_slices = self.slices_for_exact if self.guaranteed else n
@@ -239,8 +243,8 @@ class RateCompatibleCode:
             x = x[None]
         if x.ndim != 2 or x.shape[1] != self.k:
             raise InputError(f"x_k must have shape (B, {self.k}), got {np.shape(x_k)}")
-        h = self._h64[i * self.m : (i + 1) * self.m]
-        return np.asarray((x.astype(np.int64) @ h.T) & 1, dtype=np.uint8)
+        z = (x.astype(np.float64) @ self._h_t[i]).astype(np.int64) & 1
+        return np.asarray(z, dtype=np.uint8)
 
 
 class SyndromeSlice:
