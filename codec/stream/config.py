@@ -146,7 +146,9 @@ class StreamConfig:
                 f"{', '.join(SYNDROME_CODES)}"
             )
         if self.strategy != "ildpc" and self.syndrome_code != "ldpc":
-            raise ConfigError(f"syndrome_code applies to strategy ildpc only, got {self.strategy}")
+            # as offsets for strategies without redundancy: a config derived from an ildpc
+            # one (a genie, a copy baseline) keeps no syndrome code it has no use for
+            object.__setattr__(self, "syndrome_code", "ldpc")
         if self.strategy == "ildpc":
             k = self.key_bits
             if not 1 <= self.syndrome_bits <= k:
