@@ -7,7 +7,8 @@ frame it shows (rounded to the millimetre; the 16-bit positions have 0.5 mm step
 latency is the first bundle showing it minus the time its bundle went in. Prints the median,
 p90 and max per preset (JSON with --json), with the parts the config and the options imply.
 
-    python scripts/vmc_latency.py [--presets interactive,live] [--seconds 10] [--json]
+    python scripts/vmc_latency.py [--presets interactive,live] [--seconds 10]
+        [--source-lag-ms MS] [--margin-ms MS] [--json]
 """
 
 from __future__ import annotations
@@ -82,7 +83,9 @@ def wait_file(path: Path, proc: subprocess.Popen[bytes], timeout: float = 60.0) 
         time.sleep(0.02)
 
 
-def measure(preset: str, seconds: float, tmp: Path) -> dict[str, object]:
+def measure(
+    preset: str, seconds: float, tmp: Path, lag_ms: float | None, margin_ms: float
+) -> dict[str, object]:
     link = f"udp://127.0.0.1:{free_port()}"
     vmc_in, vmc_out = free_port(), free_port()
     out_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -106,13 +109,15 @@ def measure(preset: str, seconds: float, tmp: Path) -> dict[str, object]:
     stats = tmp / f"recv-{preset}.json"
     rx = subprocess.Popen(
         [*CLI, "recv", "--link", link, "--vmc", f"127.0.0.1:{vmc_out}", "--quiet"]
+        + ["--margin-ms", str(margin_ms)]
         + ["--stats-json", str(stats), "--ready-file", str(tmp / "rx.json")],
         stdin=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
     tx = subprocess.Popen(
         [*CLI, "send", f"vmc://127.0.0.1:{vmc_in}", "--link", link, "--preset", preset]
-        + ["--quiet", "--source-timeout", "0.5", "--ready-file", str(tmp / "tx.json")],
+        + ["--quiet", "--source-timeout", "0.5", "--ready-file", str(tmp / "tx.json")]
+        + ([] if lag_ms is None else ["--source-lag-ms", str(lag_ms)]),
         stdin=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
@@ -159,8 +164,9 @@ def measure(preset: str, seconds: float, tmp: Path) -> dict[str, object]:
         "latency_ms_p90": float(np.percentile(lat, 90)) if len(lat) else None,
         "latency_ms_max": float(lat.max()) if len(lat) else None,
         "config_latency_ms": 1000 * cfg.latency_s,
-        "tick_phase_ms": 1000 * (0.5 / FPS + 1 / FPS),  # half a period + --source-lag-ms
-        "recv_margin_ms": 100.0,
+        # half a period + --source-lag-ms (default one period)
+        "tick_phase_ms": 1000 * 0.5 / FPS + (1000 / FPS if lag_ms is None else lag_ms),
+        "recv_margin_ms": margin_ms,
         "deadline_misses": recv_stats.get("deadline_misses"),
         "packet_loss": recv_stats.get("packet_loss"),
         "sender": err.decode(errors="replace").strip().splitlines()[-2:],
@@ -172,12 +178,14 @@ def main() -> int:
     default = ",".join(p for p in ("interactive", "live") if p in PRESETS)
     ap.add_argument("--presets", default=default, help=f"comma-separated (default {default})")
     ap.add_argument("--seconds", type=float, default=10.0, help="VMC stream length per preset")
+    ap.add_argument("--source-lag-ms", type=float, help="send --source-lag-ms (default: its own)")
+    ap.add_argument("--margin-ms", type=float, default=100.0, help="recv --margin-ms (default 100)")
     ap.add_argument("--json", action="store_true", help="print JSON")
     args = ap.parse_args()
     results = []
     with tempfile.TemporaryDirectory() as d:
         for p in args.presets.split(","):
-            results.append(measure(p, args.seconds, Path(d)))
+            results.append(measure(p, args.seconds, Path(d), args.source_lag_ms, args.margin_ms))
     if args.json:
         print(json.dumps(results, indent=2))
     else:
