@@ -114,15 +114,18 @@ class DecoderStats:
 
 # Time to syndrome-decode one lost key on the reference machine (2-core x86-64, numba),
 # measured with the worst-frame pattern: its bit LLRs, then one BP (+ OSD) block per offset.
-# LLRs: 31 us for float32 keys, ~10 us per 16 bits a value for fixed point; a block of
-# k = 96: 9 us at column weight <= 3, 32 us at 4 (MAX_COLUMN_WEIGHT).
-LLR_US_FLOAT32 = 31.0
-LLR_US_PER_FIXED_BIT = 10.0 / 16
+# LLRs (re-measured for issue 14 with interpolation sigmas of 5-60 mm, CPU time, median of
+# 7 runs of 100 keys): 28.5 us for float32 keys, 11.4 us for 16-bit fixed point (per bit of
+# a value: 11.4 / 16); a block of k = 96: 9 us at column weight <= 3, 32 us at 4.
+LLR_US_FLOAT32 = 28.5
+LLR_US_PER_FIXED_BIT = 11.4 / 16
 BLOCK_US = {1: 9.0, 2: 9.0, 3: 9.0, 4: 32.0}
-# Share of a frame period the syndrome decoding of one frame may take, so that with the
-# interpolation, the IK and the I/O a frame stays within its deadline even when a config
-# asks for the most keys at the highest rate the limits allow (bench decode's `limits`).
-DECODE_SHARE = 0.4
+# Share of a frame period the syndrome decoding of one frame may take: at 120 fps 1.25 ms, so
+# that with the rest of the path (interpolation, IK, packets: ~0.5 ms for 100 keys) the
+# worst frame stays within 2 ms, and any config (bench decode's `limits`: the most keys at
+# the highest rate the limits allow) far within its deadline. At 30 fps it is 5 ms: a rig
+# of up to ~130 float32 keys still has every lost key decoded.
+DECODE_SHARE = 0.15
 
 
 def recover_budget(config: StreamConfig) -> int:
@@ -512,6 +515,9 @@ class StreamDecoder:
             self.next_out += 1
         return out
 
+    def _llr_s(self) -> float:
+        return self._syndromes.llr_s if self.config.strategy == "ildpc" else 0.0
+
     def _lap(self, stage: str) -> None:
         """Add the time since the last lap to ``stage``."""
         now = _time.perf_counter()
@@ -530,8 +536,12 @@ class StreamDecoder:
         est, sigma, held = self._curves.estimate(t, self.back, self.ahead, lost)
         self._lap("interpolate")
         if len(lost) and c.offsets:
+            llr_s = self._llr_s()
             self._recover(t, slot, lost, est, sigma)
             self._lap("decode")
+            llr_s = self._llr_s() - llr_s  # the LLRs, a stage of their own
+            self.stage_s["llr"] += llr_s
+            self.stage_s["decode"] -= llr_s
         keys = np.empty((self.k, 3))
         status = np.empty(self.k, dtype=np.int8)
         jstat = np.empty(c.skeleton.n_joints, dtype=np.int8)

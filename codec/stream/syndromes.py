@@ -19,6 +19,7 @@ quantiser; their error wraps at a full turn when its range is one.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import cast
 
@@ -69,6 +70,7 @@ class SyndromeDecoder:
         quant[self.rot] = [aq.lo, aq.step, 360.0 if turn else 0.0]
         self.quant = quant
         self.turn = turn
+        self.llr_s = 0.0  # seconds spent on LLRs, for the decoder's stage timers
         # rigid bones between keys (side information for rc): a TRANSLATION key's nearest
         # keyed ancestor, when the joint has no position channel (its offset is fixed)
         sk, lay = c.skeleton, c.layout
@@ -108,12 +110,14 @@ class SyndromeDecoder:
         if self.turn and rot.any():
             # an angle estimate may be unwrapped past the range: bring it back in
             est[rot] = (est[rot] + 180.0) % 360.0 - 180.0
+        t_llr = time.perf_counter()
         llr = np.empty((len(keys), self.config.key_bits))
         tq, aq = self.config.quantizer, self.config.angle_quantizer
         if (~rot).any():
             llr[~rot] = tq.llrs(est[~rot], sigma[~rot])
         if rot.any():
             llr[rot] = aq.llrs(est[rot], sigma[rot])
+        self.llr_s += time.perf_counter() - t_llr
         # no neighbour at all: the prior is flat over the range, every bit is 50/50 (LLR 0)
         llr[~ok_est] = 0.0
         if self.config.syndrome_code == "rc":
