@@ -198,7 +198,8 @@ class Sender:
 
     def finish(self, pace: bool = True) -> list[bytes]:
         """Send what :meth:`finish_ticks` returns, one frame period apart unless ``pace`` is
-        False (a receiver refuses packets far ahead of its playout clock); returns them."""
+        False (a receiver refuses packets far ahead of its playout clock); returns them.
+        Without a link nothing is sent and nothing waits: pace :meth:`finish_ticks` then."""
         out: list[bytes] = []
         period = 1.0 / self.config.fps
         start = time.monotonic()
@@ -208,7 +209,7 @@ class Sender:
                     self._send(pkt)
             out += tick
             delay = start + (i + 1) * period - time.monotonic()
-            if pace and delay > 0:
+            if pace and self.link is not None and delay > 0:
                 time.sleep(delay)
         return out
 

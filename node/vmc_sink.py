@@ -184,7 +184,13 @@ class VmcSink:
                 if len(self._maps) >= MAX_MAPS:
                     self._maps.clear()  # old takes' maps: rebuilt if their frames come again
                 self._maps[take.index] = bmap
-            dgram = build_bundle(bmap, frame, take.config.fps)
+            try:
+                dgram = build_bundle(bmap, frame, take.config.fps)
+            # a frame that cannot be put into a bundle costs that frame, never the thread
+            # (whose end would leave close() waiting on a full queue)
+            except Exception:
+                self.counts["frames_unbuilt"] += 1
+                continue
             try:
                 self._sock.sendto(dgram, self._address(take.config.performer))
             except (BlockingIOError, InterruptedError):
@@ -207,7 +213,10 @@ class VmcSink:
 
     def close(self) -> dict[str, int]:
         """Send what is queued, stop the thread; the counts."""
-        self._queue.put(None)
+        try:
+            self._queue.put(None, timeout=5.0)
+        except queue.Full:
+            self.counts["close_timeouts"] += 1
         self._thread.join(5.0)
         self._sock.close()
         return dict(self.counts)

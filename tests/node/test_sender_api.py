@@ -31,6 +31,9 @@ def readme_example() -> str:
 
 
 def _receive(port: int, want: int, out: list[OutputFrame], ready: threading.Event) -> None:
+    # as recv does: the kernels compiled (or loaded) before the first packet, so the first
+    # config does not stall the loop past the first frames' deadlines
+    StreamReceiver.warm_up(load_motion("builtin:walk").skeleton)
     link = open_transport(f"udp://127.0.0.1:{port}", "recv")
     rx = StreamReceiver(margin_s=0.1)
     ready.set()
@@ -54,7 +57,7 @@ def test_readme_example_runs_against_a_real_receiver() -> None:
     ready = threading.Event()
     rx = threading.Thread(target=_receive, args=(port, 60, got, ready))
     rx.start()
-    ready.wait(30)
+    assert ready.wait(60)
     scope: dict[str, object] = {}
     exec(compile(code, str(README), "exec"), scope)
     rx.join(90)
