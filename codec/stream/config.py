@@ -484,7 +484,7 @@ def _presets() -> dict[str, dict[str, Any]]:
 _BASELINES: dict[str, tuple[str, dict[str, Any]]] = {
     "default-copy": (
         "default",
-        {"strategy": "duplicate", "interleaver": "random", "window": 140, "offsets": (2, 21)},
+        {"strategy": "duplicate", "interleaver": "spread", "window": 138, "offsets": (2, 25)},
     ),
     "default-fec": (
         "default",
@@ -497,6 +497,28 @@ _BASELINES: dict[str, tuple[str, dict[str, Any]]] = {
     "interactive-fec": (
         "interactive",
         {"strategy": "fec", "interleaver": "spread", "window": 15, "fec_parity": 127},
+    ),
+    "live-copy": (
+        "live",
+        {
+            "strategy": "duplicate",
+            "interleaver": "none",
+            "window": 1,
+            "offsets": (1, 3),
+            "max_packet_size": 256,
+        },
+    ),
+    # blocks are whole frames: 2 frames (3 frames = 100 ms of delay) is the longest block
+    # within the class, one frame short of `live`'s delay
+    "live-fec": (
+        "live",
+        {
+            "strategy": "fec",
+            "interleaver": "none",
+            "window": 2,
+            "fec_parity": 101,
+            "max_packet_size": 600,
+        },
     ),
 }
 

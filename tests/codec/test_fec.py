@@ -241,7 +241,7 @@ def test_forged_shares_cannot_inject_misplaced_packets() -> None:
 def test_fec_presets_match_their_class(data_dir: Path) -> None:
     """Each -fec and -copy preset has at least its syndrome preset's bytes and delay, and
     stays within the class, on the evaluation clips' skeletons."""
-    limit = {"default": 300, "interactive": 30}
+    limit = {"default": 300, "interactive": 30, "live": 4}
     for clip in ("07_05-walk.amc", "131_04-dance.amc", "85_14-neo.bvh"):
         sk = load_motion(str(data_dir / clip), fps=30).skeleton
         for cls in limit:
@@ -249,5 +249,8 @@ def test_fec_presets_match_their_class(data_dir: Path) -> None:
             for kind in ("copy", "fec"):
                 b = preset(f"{cls}-{kind}", sk)
                 assert b.bytes_per_frame >= ref.bytes_per_frame
-                assert ref.latency_frames <= b.latency_frames <= limit[cls]
-                assert b.quantizer == ref.quantizer
+                assert b.latency_frames <= limit[cls]
+                # live-fec: a block is whole frames, and 2 frames is the longest that fits
+                if (cls, kind) != ("live", "fec"):
+                    assert b.latency_frames >= ref.latency_frames
+                assert (b.quantizer, b.angle_quantizer) == (ref.quantizer, ref.angle_quantizer)
