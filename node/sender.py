@@ -261,7 +261,10 @@ def _config(
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; expected one of {', '.join(PRESETS)}")
     extra = {"performer": performer} if performer else {}
-    return preset(name, skeleton, fps=fps, max_packet_size=room, **extra)
+    # a preset that asks for smaller packets than the link carries keeps them (short packets
+    # lose less of a frame each); the others fill the link's room
+    own = preset(name, skeleton, fps=fps).max_packet_size
+    return preset(name, skeleton, fps=fps, max_packet_size=min(room, own), **extra)
 
 
 # -- mocap-node send ------------------------------------------------------------------------
