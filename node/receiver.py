@@ -20,8 +20,8 @@ from transports.errors import TransportError
 
 from .common import StatusLine, add_ready_file_arg, positive, write_ready_file
 from .sinks import FileRecorder, check_writable
-from .vmc_sink import add_vmc_args, open_vmc_sink
 from .view import open_view
+from .vmc_sink import add_vmc_args, open_vmc_sink
 
 # Longest the loop blocks on the link when no frame is due: the status line and the
 # --duration check run at least this often.
