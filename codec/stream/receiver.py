@@ -221,6 +221,7 @@ class _Session:
         self.load = cfg.n_keys * cfg.fps  # keys to decode per second
         self.own_budget = decoder.recover_budget
         self.last_data = now  # when its decoder last accepted a data packet (or it opened)
+        self.had_data = False
         self.pending: list[OutputFrame] = []  # decoded while its held data was replayed
         self.times = np.zeros(MAX_TIMES_PER_TAKE)
         self.n_times = 0
@@ -339,8 +340,15 @@ class StreamReceiver:
         return tuple(s.decoder for s in self._live.values())
 
     def take_of(self, frame: OutputFrame) -> Take:
-        """The take a frame that ``poll`` or ``finish`` returned belongs to."""
-        return self._takes[frame.take]
+        """The take a frame that ``poll`` or ``finish`` returned belongs to (a live take is
+        found even when MAX_TAKES_LISTED newer ones have pushed it off the list)."""
+        take = self._takes.get(frame.take)
+        if take is not None:
+            return take
+        for s in (*self._live.values(), *self._draining):
+            if s.take.index == frame.take:
+                return s.take
+        raise KeyError(f"no take {frame.take}")
 
     def pop_ended(self) -> list[Take]:
         """Takes whose sessions ended, with all their frames handed out, since the last call."""
@@ -388,7 +396,7 @@ class StreamReceiver:
             st.packets_waiting_config += 1
             self._hold(pkt, now)
         elif s.decoder.push_packet(pkt, now):
-            s.last_data = now
+            s.last_data, s.had_data = now, True
         else:
             st.packets_rejected += 1
 
@@ -531,7 +539,9 @@ class StreamReceiver:
         for p, t in fresh:
             s.pending += decoder.pop(t, skip_stale=False)
             s.seq.count(p.seq)
-            if not decoder.push_packet(p, t):
+            if decoder.push_packet(p, t):
+                s.had_data = True
+            else:
                 self._stats.packets_rejected += 1
 
     def _share_budget(self) -> None:
@@ -574,7 +584,9 @@ class StreamReceiver:
         """End the sessions that went silent (see the class docstring)."""
         live = list(self._live.values())
         for i, s in enumerate(live):
-            silent = now - s.last_data
+            # before its first data, its config's latency too (a long interleaving window
+            # puts the first packet seconds after the config)
+            silent = now - s.last_data - (0.0 if s.had_data else s.take.config.latency_s)
             timed_out = self.session_timeout_s is not None and silent >= self.session_timeout_s
             restarted = silent >= SESSION_IDLE_S and any(
                 n.take.config.performer == s.take.config.performer for n in live[i + 1 :]

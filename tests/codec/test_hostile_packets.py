@@ -15,6 +15,7 @@ from codec.stream.receiver import (
     MAX_ASSEMBLY_BYTES,
     MAX_HELD_BYTES,
     MAX_LIVE_SESSIONS,
+    MAX_TAKES_LISTED,
     SESSION_IDLE_S,
 )
 from codec.wire import ConfigSegment, Fragments, Packet, PacketHeader, PacketType
@@ -171,6 +172,35 @@ def test_configs_of_more_sessions_than_the_receiver_decodes_wait_without_disturb
     assert all(np.array_equal(a.positions, b.positions) for a, b in zip(played, alone))
     # the genuine one never lost its slot; config-only ones were ended to make room
     assert rx.takes[0].session == 1 and 1 in [t.session for t in rx.live]
+
+
+def test_a_live_take_outlasts_any_number_of_takes_opened_beside_it() -> None:
+    """Configs of a new session every frame (cheap ``simple`` ones, no data), each ending
+    after a short timeout: far more takes than MAX_TAKES_LISTED open beside the live one,
+    whose frames still play as alone and still name their take."""
+    cfg = preset("interactive", MOTION.skeleton)
+    keys = cfg.layout.keys_from_motion(MOTION)
+
+    def run(intruders: bool) -> tuple[list[OutputFrame], StreamReceiver]:
+        live = StreamEncoder(cfg, session_id=1)
+        rx = StreamReceiver(margin_s=0.0, session_timeout_s=0.2)
+        out: list[OutputFrame] = []
+        for t in range(MOTION.n_frames):
+            now = t / cfg.fps
+            for p in (live.config_packets() if t % 15 == 0 else []) + live.push(keys[t]):
+                rx.handle(p, now)
+            if intruders:
+                other = StreamEncoder(preset("simple", MOTION.skeleton), session_id=1000 + t)
+                for p in other.config_packets():
+                    rx.handle(p, now)
+            out += rx.poll(now)
+        return out, rx
+
+    alone, _ = run(False)
+    out, rx = run(True)
+    assert rx.stats().sessions > MAX_TAKES_LISTED + 20
+    assert [f.index for f in out] == [f.index for f in alone]
+    assert {rx.take_of(f).index for f in out} == {0}  # off the list, still found
 
 
 def test_config_assembly_is_bounded_in_bytes() -> None:
