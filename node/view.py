@@ -102,7 +102,8 @@ class LiveView:
         except OSError as e:
             raise OSError(f"--view: cannot serve on {host}:{port}: {e.strerror or e}") from e
         shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
-        self.url = f"http://{shown}:{port}/"
+        # viser moves on to the next free port when the one asked for is taken
+        self.url = f"http://{shown}:{self._server.get_port()}/"
         self.published = 0  # frames handed in
         self.drawn = 0  # frames drawn (the rest were replaced before their turn: dropped)
         self._lock = threading.Lock()
