@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from ..curves import RingCurves
 from ..errors import FragmentError
 from ..wire import Fragments, Packet, PacketType, extend_frame
-from ._frame_kernels import _finish_frame
+from ._frame_kernels import _finish_frame, _write_keys, _write_redundancy
 from .config import StreamConfig
 from .encoder import unpack_values
 from .fec import FecReceiver
@@ -217,6 +217,7 @@ class StreamDecoder:
         self.recover_budget = recover_budget(c)
         self.max_early_s = min(MAX_EARLY_S, max(MIN_EARLY_S, EARLY_SHARE_OF_MARGIN * margin_s))
         self._fec = FecReceiver(c) if c.strategy == "fec" else None
+        self._copies = c.strategy == "duplicate"
         self._rebuilding = False
         self._warm_up()
 
@@ -244,6 +245,9 @@ class StreamDecoder:
             np.empty((self.k, 3)), np.empty(self.k, dtype=np.int8),
             np.empty(c.skeleton.n_joints, dtype=np.int8),
         )  # fmt: skip
+        _write_keys(self._vals, self._have, self._status, 0, no, np.zeros((0, 3)), 0)
+        no_red = np.zeros((0, c.redundancy_bytes), dtype=np.uint8)
+        _write_redundancy(self._red, self._red_have, 0, 0, no, no_red)
 
     # -- input --------------------------------------------------------------------------------
     def push(self, data: bytes, arrival: float) -> bool:
@@ -328,19 +332,16 @@ class StreamDecoder:
         t_ring = _time.perf_counter()
         self.stage_s["parse"] += t_ring - t_in
         slot = self._slot(t)
-        new = ~self._have[slot, key_ids]
-        self.stats.duplicates += int((~new).sum())
         self.stats.fragments += len(key_ids)
         if t < self.next_out:
             self.stats.late += 1
-        self._vals[slot, key_ids[new]] = vals[new]
-        self._have[slot, key_ids[new]] = True
         # a packet a fec group rebuilt holds recovered keys, not received ones
         got = JointStatus.RECOVERED if self._rebuilding else JointStatus.RECEIVED
-        self._status[slot, key_ids[new]] = got
+        dup = _write_keys(self._vals, self._have, self._status, slot, key_ids, vals, int(got))
+        self.stats.duplicates += dup
         if self._rebuilding:  # lost on the link, recovered by the erasure code
-            self.stats.keys_lost += int(new.sum())
-            self.stats.keys_recovered += int(new.sum())
+            self.stats.keys_lost += len(key_ids) - dup
+            self.stats.keys_recovered += len(key_ids) - dup
         for i, d in enumerate(self.config.offsets):
             if pkt.header.absent >> i & 1:
                 continue
@@ -348,10 +349,11 @@ class StreamDecoder:
             if tgt >= self.next_out + self.ring - self.back - 1:
                 continue
             s2 = self._slot(tgt)
-            self._red[s2, i, key_ids] = frags.redundancy[i]
-            self._red_have[s2, i, key_ids] = True
+            _write_redundancy(self._red, self._red_have, s2, i, key_ids, frags.redundancy[i])
             if self._exact_need and tgt >= self.next_out and self._sent_before(tgt, t):
                 self._recover_exact(s2, key_ids)
+            elif self._copies and tgt >= self.next_out and self._sent_before(tgt, t):
+                self._recover_copies(s2, i, key_ids)
         self.stage_s["ring"] += _time.perf_counter() - t_ring
         if self._fec is not None:
             self._fec_data(t, int(key_ids[0]), pkt)
@@ -530,6 +532,9 @@ class StreamDecoder:
 
     def _decode_frame(self, t: int) -> OutputFrame:
         t0 = self._lap_t = _time.perf_counter()
+        if self._fec is not None and self.session_id is not None:
+            # a fec group whose last shares were lost is rebuilt when its block is due
+            self._push_rebuilt(self._fec.due(t, self.session_id, self.generation or 0))
         c = self.config
         slot = self._slot(t)
         lost = np.flatnonzero(~self._have[slot])
@@ -635,6 +640,19 @@ class StreamDecoder:
         they are lost, not yet to come)."""
         sched = self.config.schedule
         return bool(sched.send_tick(frame) < sched.send_tick(other))
+
+    def _recover_copies(self, slot: int, i: int, key_ids: NDArray[np.int64]) -> None:
+        """``duplicate``: a lost key (its packet was due before this one) takes the copy at
+        once, as ``rc`` takes an exact decode, so the frames decoded before its deadline
+        interpolate from it too (the copy baseline must not be weaker for want of it)."""
+        cand = key_ids[~self._have[slot, key_ids]]
+        if not len(cand):
+            return
+        vals = unpack_values(self.config, cand, self._red[slot, i, cand])
+        ok = np.isfinite(vals).all(axis=1)  # a float32 copy can carry NaN or Inf
+        self.stats.keys_lost += len(cand)  # counted here: its frame will find it known
+        self.stats.decode_failures += int((~ok).sum())
+        self._accept(slot, cand[ok], vals[ok])
 
     def _recover_exact(self, slot: int, key_ids: NDArray[np.int64]) -> None:
         """``rc``: a lost key (its packet was due before this one) whose syndromes now pin

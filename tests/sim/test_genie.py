@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 
 from codec.stream import JointStatus, preset
-from codec.wire import Packet, PacketType
 from node.sources import load_motion
 from sim.channel import TraceReplay, parse_loss
 from sim.experiment import Case, _init_worker, evaluate, run_case, simulate_stream
-from sim.genie import Recorder, genie_config, genie_mpjpe, wrong_share
+from sim.genie import Recorder, _carried, genie_config, genie_mpjpe, wrong_share
 
 FLIP = load_motion("builtin:flip", fps=30)
 
@@ -26,60 +25,50 @@ def test_recorder_replays_the_same_pattern() -> None:
     assert Recorder(parse_loss("none")).replay() is None
 
 
-@pytest.mark.parametrize("name", ["default", "interactive", "paper"])
-def test_genie_stream_loses_the_same_packets(name: str) -> None:
+@pytest.mark.parametrize("name", ["default", "interactive", "paper", "live", "default-copy"])
+def test_genie_stream_carries_the_same_key_groups(name: str) -> None:
     cfg = preset(name, FLIP.skeleton)
     g = genie_config(cfg)
-    assert g is not None and g.strategy == "duplicate"
-    assert (g.window, g.offsets, g.interleaver, g.quantizer) == (
+    assert g is not None and g.strategy == "interleaved" and g.offsets == ()
+    assert (g.window, g.interleaver, g.quantizer, g.angle_quantizer) == (
         cfg.window,
-        cfg.offsets,
         cfg.interleaver,
         cfg.quantizer,
+        cfg.angle_quantizer,
     )
     assert g.keys_per_packet == cfg.keys_per_packet
     assert g.packets_per_frame == cfg.packets_per_frame
+    sent = _carried(cfg, FLIP.n_frames)
+    rec = Recorder(parse_loss("none"))
+    simulate_stream(FLIP, cfg, rec)
+    assert len(sent) == len(rec.decisions)  # the run's packets, one for one
+    assert all(
+        len(got) == 1 + len(cfg.offsets) or got[0][0] + cfg.lead >= FLIP.n_frames for got in sent
+    )
     # strategies that are their own genie
-    dup = preset("duplicate", FLIP.skeleton)
-    assert genie_config(dup) is dup
     assert genie_config(preset("default-fec", FLIP.skeleton)) is None
     assert genie_config(preset("interleaved", FLIP.skeleton)) is None
 
 
-def test_genie_restores_a_key_whose_copy_arrived() -> None:
-    """Frame 40's data lost, the packet carrying its redundancy kept: the genie has it
-    exact even where the syndrome decoder may not; with that packet lost too, it does not."""
+def _genie_with(cfg: object, lost: list[bool]) -> float:
+    from codec.stream import StreamConfig
+
+    assert isinstance(cfg, StreamConfig)
+    rec = Recorder(TraceReplay(np.array(lost)))
+    run = simulate_stream(FLIP, cfg, rec)
+    return genie_mpjpe(FLIP, cfg, rec, run)
+
+
+def test_genie_restores_a_key_whose_redundancy_arrived() -> None:
+    """Frame 40's data lost, the packets carrying its redundancy kept: the genie has it
+    exact (as good as no loss); with those lost too, it is interpolated."""
     cfg = preset("interactive", FLIP.skeleton)
-    g = genie_config(cfg)
-    assert g is not None
-    # which packets carry frame 40 (its data), and which its redundancy (frame 40 - D_L)
-    rec = Recorder(parse_loss("none"))
-    simulate_stream(FLIP, g, rec)
-    n = len(rec.decisions)
-    from codec.stream import StreamEncoder
-
-    enc = StreamEncoder(g, session_id=1)
-    keys = g.layout.keys_from_motion(FLIP)
-    frames: list[int] = []
-    for t in range(FLIP.n_frames):
-        frames += [_frame_of(p) for p in enc.push(keys[t])]
-    for tick in enc.flush_ticks():
-        frames += [_frame_of(p) for p in tick]
-    assert len(frames) == n
-    lost_data = np.array([f == 40 for f in frames])
-    run = simulate_stream(FLIP, g, TraceReplay(lost_data))
-    row = list(run.frame_index).index(40)
-    assert np.all(run.key_status[row] == JointStatus.RECOVERED)
-    d0, d1 = cfg.offsets
-    both = lost_data | np.array([f in (40 - d0, 40 - d1) for f in frames])
-    run = simulate_stream(FLIP, g, TraceReplay(both))
-    assert np.all(run.key_status[row] >= JointStatus.INTERPOLATED)
-
-
-def _frame_of(p: bytes) -> int:
-    pkt = Packet.parse(p)
-    assert pkt.kind == PacketType.DATA
-    return int.from_bytes(pkt.payload[1:3], "little")
+    sent = _carried(cfg, FLIP.n_frames)
+    clean = _genie_with(cfg, [False] * len(sent))
+    data40 = [got[0][0] == 40 for got in sent]
+    assert _genie_with(cfg, data40) == clean
+    both = [d or any(t == 40 for t, _ in got[1:]) for d, got in zip(data40, sent)]
+    assert _genie_with(cfg, both) > clean
 
 
 @pytest.mark.parametrize("name", ["interactive", "default"])
