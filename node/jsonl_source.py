@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import queue
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -43,6 +44,7 @@ from codec.wire import MAX_KEYS
 from .vmc_source import JOINT_CHANNELS, MAX_COORD_M, ROOT_CHANNELS, LiveFrame
 
 MAX_LINE_BYTES = 256 * 1024
+READ_CHUNK = 65536
 QUEUE_FRAMES = 8  # ~0.27 s at 30 fps of look-ahead
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 #: bad lines reported one by one; the rest only counted
@@ -135,6 +137,14 @@ def skeleton_from_positions(
     return Skeleton(names, parents, offsets, channels)
 
 
+def stdin_raw() -> BinaryIO:
+    """Standard input as an unbuffered file: the reader thread blocks in ``read`` on it, and a
+    daemon thread blocked inside ``sys.stdin.buffer`` (a BufferedReader, with its lock)
+    aborts the interpreter at exit ("could not acquire lock ... at interpreter shutdown")
+    when the session ends by timeout while the producer is still silent."""
+    return open(sys.stdin.fileno(), "rb", buffering=0, closefd=False)
+
+
 class JsonlSource:
     """Standard input (or any binary stream) read in a thread of its own into a small queue
     of frames; the sender takes one per tick (see the module docstring)."""
@@ -196,20 +206,34 @@ class JsonlSource:
 
     # -- the reader thread ------------------------------------------------------------------
     def _lines(self) -> Iterator[tuple[int, bytes]]:
-        """(line number, bytes) of every line, a line over MAX_LINE_BYTES cut there (its
-        rest skipped), so memory stays bounded whatever arrives."""
+        """(line number, bytes) of every line, read in chunks (the stream may be a raw,
+        unbuffered file: see :func:`stdin_raw`); a line over MAX_LINE_BYTES is yielded cut
+        there, once, and its rest skipped, so memory stays bounded whatever arrives."""
         n = 0
+        buf = b""
+        skipping = False  # inside the rest of an overlong line
         while True:
-            line = self._stream.readline(MAX_LINE_BYTES + 1)
-            if not line:
+            chunk = self._stream.read(READ_CHUNK)
+            if not chunk:
+                if buf and not skipping:
+                    yield n + 1, buf
                 return
-            n += 1
-            if len(line) > MAX_LINE_BYTES and not line.endswith(b"\n"):
-                while True:  # the rest of an overlong line
-                    more = self._stream.readline(MAX_LINE_BYTES)
-                    if not more or more.endswith(b"\n"):
-                        break
-            yield n, line
+            buf += chunk
+            while True:
+                i = buf.find(b"\n")
+                if i < 0:
+                    if len(buf) > MAX_LINE_BYTES:
+                        if not skipping:
+                            n += 1
+                            yield n, buf[: MAX_LINE_BYTES + 1]
+                        skipping, buf = True, b""
+                    break
+                line, buf = buf[: i + 1], buf[i + 1 :]
+                if skipping:
+                    skipping = False
+                    continue
+                n += 1
+                yield n, line
 
     def _read(self) -> None:
         try:

@@ -73,9 +73,9 @@ class _Stop:
 
 def open_source(spec: str, lag_s: float = 0.0) -> LiveSource:
     if spec == "-":
-        from .jsonl_source import JsonlSource
+        from .jsonl_source import JsonlSource, stdin_raw
 
-        return JsonlSource(sys.stdin.buffer)
+        return JsonlSource(stdin_raw())
     from .vmc_source import VmcSource
 
     return VmcSource(spec, lag_s)

@@ -164,3 +164,32 @@ def test_stdin_header_error_exits_with_one_line(tmp_path: Path) -> None:
     assert tx.returncode == 2
     last = tx.stderr.strip().splitlines()[-1]
     assert last.startswith("mocap-node send: error: stdin:1: parents[0]") and "-1" in last
+
+
+def test_a_silent_producer_is_held_then_the_session_ends_cleanly() -> None:
+    """The producer writes one frame and stays silent with its pipe open: the frame is held
+    until --source-timeout, then the sender ends with exit 0 (its reader thread still
+    blocked on standard input, which once aborted the interpreter at exit)."""
+    link = f"udp://127.0.0.1:{free_udp_port()}"
+    tx = subprocess.Popen(
+        [*CLI, "send", "-", "--link", link, "--preset", "interactive", "--quiet"]
+        + ["--source-timeout", "1"],
+        stdin=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert tx.stdin is not None
+    try:
+        tx.stdin.write(json.dumps({**HEADER, "fps": 30}) + "\n")
+        tx.stdin.write(json.dumps({"positions": REST}) + "\n")
+        tx.stdin.flush()
+        tx.wait(timeout=120)  # stdin stays open (and silent) until the sender has ended
+        assert tx.stderr is not None
+        err = tx.stderr.read()
+    finally:
+        if tx.poll() is None:
+            tx.kill()
+        tx.stdin.close()
+    assert tx.returncode == 0, err
+    assert "1 from the source" in err and "ended by source silent for 1 s" in err
+    assert "Fatal" not in err
