@@ -44,7 +44,7 @@ def _child(presets: list[str]) -> dict[str, object]:
     phase = ["import"]
     compiles: list[dict[str, object]] = []
 
-    class _Listener(event.Listener):  # type: ignore[misc]
+    class _Listener(event.Listener):
         def on_start(self, ev: event.Event) -> None:
             self._t = time.perf_counter()
 
@@ -110,6 +110,9 @@ def _child(presets: list[str]) -> dict[str, object]:
                 "compiles_in_playout": sum(1 for c in compiles if c["phase"] == phase[0]),
             }
         )
+    compile_s = 0.0
+    for c in compiles:
+        compile_s += float(c["s"])  # type: ignore[arg-type]
     by_phase: dict[str, int] = {}
     for c in compiles:
         by_phase[str(c["phase"])] = by_phase.get(str(c["phase"]), 0) + 1
@@ -117,7 +120,7 @@ def _child(presets: list[str]) -> dict[str, object]:
         "import_s": t_import,
         "receiver_warm_up_s": t_warm - t_import,
         "compiles": len(compiles),
-        "compile_s": sum(float(c["s"]) for c in compiles),  # type: ignore[arg-type]
+        "compile_s": compile_s,
         "compiles_by_phase": by_phase,
         "late_compiles": [c for c in compiles if str(c["phase"]).endswith(": playout")],
         "streams": streams,
