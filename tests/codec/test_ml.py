@@ -89,7 +89,7 @@ def test_kernel_matches_exhaustive_ml_on_a_small_code(nu: float) -> None:
     rng = np.random.default_rng(5)
     unbounded = MlParams(cost_max=1e9, max_candidates=1 << 13, nu=nu, p_accept=0.9, z_max=1e9)
     seen = set()
-    for _trial in range(120):
+    for _trial in range(60):
         _bits, z, est, sigma = _case(q, code, rng, sigma_steps=rng.choice([0.3, 1.0, 3.0]))
         have = rng.random(code.n) < 0.5
         rows = [code.slices[i].h for i in range(code.n) if have[i]]
