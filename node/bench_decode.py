@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -72,9 +73,9 @@ def limits_case(fps: float, seconds: float) -> tuple[Motion, StreamConfig]:
 
 def grow_rig(motion: Motion, n_keys: int) -> Motion:
     """``motion`` on a wider rig of about ``n_keys`` position keys (never more than a stream
-    carries): copies of the root's limbs (each subtree below the root, in turn) hang from
-    the root beside the originals, shifted sideways and moving with them, as the extra
-    chains of a production rig (fingers, props, cloth) would."""
+    carries): copies of the root's limbs (each subtree below the root, in turn; then the
+    largest subtrees that still fit) hang beside the originals, shifted sideways and moving
+    with them, as the extra chains of a production rig (fingers, props, cloth) would."""
     from codec.stream.keys import KeyLayout
 
     sk = motion.skeleton
@@ -96,17 +97,22 @@ def grow_rig(motion: Motion, n_keys: int) -> Motion:
         ).n_keys
 
     copy = 0
-    while kids and n_of(names, parents, offsets, channels) < n_keys:
-        r = kids[copy % len(kids)]
-        copy += 1
-        tree = subtree(r)
-        if n_of(names, parents, offsets, channels) + len(tree) > MAX_KEYS - 1:
+    while True:
+        have = n_of(names, parents, offsets, channels)
+        room = min(n_keys, MAX_KEYS - 1) - have
+        # whole limbs first (the root's subtrees in turn), then the largest subtree that fits
+        # (a subtree has at least as many joints as keys, so the stream's limit holds)
+        limb = kids[copy % len(kids)] if kids else -1
+        fits = [j for j in range(1, sk.n_joints) if len(subtree(j)) <= room]
+        if have >= n_keys or not fits:
             break
-        new_of = {}
-        for j in tree:
+        r = limb if limb in fits else max(fits, key=lambda j: len(subtree(j)))
+        copy += 1
+        new_of: dict[int, int] = {}
+        for j in subtree(r):
             new_of[j] = len(names)
             names.append(f"{sk.names[j]}_copy{copy}")
-            parents.append(0 if j == r else new_of[sk.parents[j]])
+            parents.append(sk.parents[r] if j == r else new_of[sk.parents[j]])
             off = sk.offsets[j].copy()
             if j == r:
                 off[0] += 0.02 * copy  # sideways, so the copies do not coincide
@@ -142,7 +148,14 @@ def time_worst_frames(
     """One case: the worst-frame pattern on ``motion`` with ``cfg``, ``performers`` sessions
     of it decoded by one receive session (as one render node with several performers)."""
     keys = cfg.layout.keys_from_motion(motion)
-    encs = [StreamEncoder(cfg, session_id=i + 1) for i in range(performers)]
+    # one performer each (a receiver ends a session that falls silent while a newer one of
+    # the same performer is live: a sender restart)
+    encs = [
+        StreamEncoder(
+            replace(cfg, performer=f"performer {i + 1}") if performers > 1 else cfg, i + 1
+        )
+        for i in range(performers)
+    ]
     rx = StreamReceiver(margin_s=0.0, start_frame=0)
     for enc in encs:
         for p in enc.config_packets():
@@ -191,6 +204,7 @@ def time_worst_frames(
         "keys_per_frame": cfg.n_keys,
         "fps": cfg.fps,
         "performers": performers,
+        "live_sessions": len(rx.decoders),  # all of them, to the end
         "frames_timed": len(wall),
         "frame_ms_p50": float(np.percentile(ms, 50)),
         "frame_ms_p99": float(np.percentile(ms, 99)),
@@ -291,7 +305,8 @@ def receiver_cpu(
     stream_s = frames / cfg.fps
     return {
         "preset": cfg.name,
-        "joints": motion.skeleton.n_joints,
+        "joints": sum(not e for e in motion.skeleton.end_site),  # as `info` counts them
+        "end_sites": sum(motion.skeleton.end_site),
         "keys_per_frame": cfg.n_keys,
         "fps": cfg.fps,
         "loss": loss,

@@ -550,3 +550,21 @@ def finish_frame(
         if joint[j] < 0:
             joint[j] = joint[p] if p >= 0 else 3
     return keys, st, joint
+
+
+def write_packet(
+    vals: FloatArray,
+    have: NDArray[np.bool_],
+    status: NDArray[np.int8],
+    slot: int,
+    key_ids: IntArray,
+    new_vals: FloatArray,
+    got: int,
+) -> int:
+    """A packet's keys into a decoder's ring row, as fancy indexing writes them; returns the
+    duplicates. Stands for ``codec.stream._frame_kernels._write_keys``."""
+    new = ~have[slot, key_ids]
+    vals[slot, key_ids[new]] = new_vals[new]
+    have[slot, key_ids[new]] = True
+    status[slot, key_ids[new]] = got
+    return int((~new).sum())

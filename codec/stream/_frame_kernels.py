@@ -60,3 +60,28 @@ def _finish_frame(
             p = parents[j]
             joint_out[j] = joint_out[p] if p >= 0 else _HELD
     return n_held, n_interp
+
+
+@jit
+def _write_keys(vals, have, status, slot, key_ids, new_vals, got):
+    """A packet's keys into ring row ``slot``: each key not yet known there takes its value
+    and status ``got``; returns how many were already known (duplicates)."""
+    dup = 0
+    for i in range(key_ids.shape[0]):
+        c = key_ids[i]
+        if have[slot, c]:
+            dup += 1
+            continue
+        vals[slot, c] = new_vals[i]
+        have[slot, c] = True
+        status[slot, c] = got
+    return dup
+
+
+@jit
+def _write_redundancy(red, red_have, slot, offset, key_ids, new_red):
+    """A packet's redundancy of one offset (``new_red (N, bytes)``) into ring row ``slot``."""
+    for i in range(key_ids.shape[0]):
+        c = key_ids[i]
+        red[slot, offset, c] = new_red[i]
+        red_have[slot, offset, c] = True

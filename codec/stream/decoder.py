@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from ..curves import RingCurves
 from ..errors import FragmentError
 from ..wire import Fragments, Packet, PacketType, extend_frame
-from ._frame_kernels import _finish_frame
+from ._frame_kernels import _finish_frame, _write_keys, _write_redundancy
 from .config import StreamConfig
 from .encoder import unpack_values
 from .fec import FecReceiver
@@ -245,6 +245,9 @@ class StreamDecoder:
             np.empty((self.k, 3)), np.empty(self.k, dtype=np.int8),
             np.empty(c.skeleton.n_joints, dtype=np.int8),
         )  # fmt: skip
+        _write_keys(self._vals, self._have, self._status, 0, no, np.zeros((0, 3)), 0)
+        no_red = np.zeros((0, c.redundancy_bytes), dtype=np.uint8)
+        _write_redundancy(self._red, self._red_have, 0, 0, no, no_red)
 
     # -- input --------------------------------------------------------------------------------
     def push(self, data: bytes, arrival: float) -> bool:
@@ -329,19 +332,16 @@ class StreamDecoder:
         t_ring = _time.perf_counter()
         self.stage_s["parse"] += t_ring - t_in
         slot = self._slot(t)
-        new = ~self._have[slot, key_ids]
-        self.stats.duplicates += int((~new).sum())
         self.stats.fragments += len(key_ids)
         if t < self.next_out:
             self.stats.late += 1
-        self._vals[slot, key_ids[new]] = vals[new]
-        self._have[slot, key_ids[new]] = True
         # a packet a fec group rebuilt holds recovered keys, not received ones
         got = JointStatus.RECOVERED if self._rebuilding else JointStatus.RECEIVED
-        self._status[slot, key_ids[new]] = got
+        dup = _write_keys(self._vals, self._have, self._status, slot, key_ids, vals, int(got))
+        self.stats.duplicates += dup
         if self._rebuilding:  # lost on the link, recovered by the erasure code
-            self.stats.keys_lost += int(new.sum())
-            self.stats.keys_recovered += int(new.sum())
+            self.stats.keys_lost += len(key_ids) - dup
+            self.stats.keys_recovered += len(key_ids) - dup
         for i, d in enumerate(self.config.offsets):
             if pkt.header.absent >> i & 1:
                 continue
@@ -349,8 +349,7 @@ class StreamDecoder:
             if tgt >= self.next_out + self.ring - self.back - 1:
                 continue
             s2 = self._slot(tgt)
-            self._red[s2, i, key_ids] = frags.redundancy[i]
-            self._red_have[s2, i, key_ids] = True
+            _write_redundancy(self._red, self._red_have, s2, i, key_ids, frags.redundancy[i])
             if self._exact_need and tgt >= self.next_out and self._sent_before(tgt, t):
                 self._recover_exact(s2, key_ids)
             elif self._copies and tgt >= self.next_out and self._sent_before(tgt, t):

@@ -14,7 +14,7 @@ from codec.errors import ConfigError, InputError
 from codec.quantize import Quantizer
 from codec.skeleton import Skeleton, forward_kinematics
 from codec.stream import PRESETS, preset
-from codec.stream._frame_kernels import _finish_frame
+from codec.stream._frame_kernels import _finish_frame, _write_keys, _write_redundancy
 from codec.stream.encoder import pack_values, unpack_values
 from node.sources import load_motion
 from tests import naive
@@ -200,3 +200,26 @@ def test_finish_frame_equals_the_oracle() -> None:
         assert np.array_equal(joint, want[2]), trial
         assert n_held == int((want[1] == 3).sum() - (status == 3).sum())
         assert n_interp == int((want[1] == 2).sum() - (status == 2).sum())
+
+
+def test_ring_writes_equal_fancy_indexing() -> None:
+    rng = np.random.default_rng(7)
+    r, k = 16, 30
+    vals, have = rng.normal(size=(r, k, 3)), rng.random((r, k)) < 0.5
+    status = rng.integers(0, 4, (r, k)).astype(np.int8)
+    red = rng.integers(0, 256, (r, 2, k, 6)).astype(np.uint8)
+    red_have = rng.random((r, 2, k)) < 0.5
+    want = [a.copy() for a in (vals, have, status, red, red_have)]
+    for _ in range(200):
+        slot, got = int(rng.integers(0, r)), int(rng.integers(0, 2))
+        ids = rng.permutation(k)[: rng.integers(0, k + 1)].astype(np.int64)
+        new_vals = rng.normal(size=(len(ids), 3))
+        dup = _write_keys(vals, have, status, slot, ids, new_vals, got)
+        assert dup == naive.write_packet(*want[:3], slot, ids, new_vals, got)
+        off = int(rng.integers(0, 2))
+        new_red = rng.integers(0, 256, (len(ids), 6)).astype(np.uint8)
+        _write_redundancy(red, red_have, slot, off, ids, new_red)
+        want[3][slot, off, ids] = new_red
+        want[4][slot, off, ids] = True
+        for a, b in zip((vals, have, status, red, red_have), want):
+            assert np.array_equal(a, b)

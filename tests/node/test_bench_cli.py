@@ -80,6 +80,7 @@ def test_bench_decode_on_a_clip_at_any_rate_with_several_performers(data_dir: Pa
     assert isinstance(cases, list) and [c["preset"] for c in cases] == ["interactive", "limits"]
     for c in cases:
         assert c["fps"] == 60.0 and c["performers"] == 2 and c["frames_timed"] > 0
+        assert c["live_sessions"] == 2  # both decoded to the end
         assert c["deadline_ms"] == pytest.approx(1000 / 60)
         assert c["all_keys_lost"] and c["recovered_share"] > 0
     assert cases[1]["keys_per_frame"] == 255  # the most keys a stream carries
