@@ -4,11 +4,10 @@
   exactly whenever any packet carrying it or its redundancy (a syndrome or a copy, at any
   offset) arrived; the rest is interpolated as the decoder does. No syndrome decoder is
   involved: the recorded pattern says which packets arrived, the schedule says which
-  (frame, key group) each carried or protected, and a stream without redundancy on the
-  same quantiser, interleaver and key groups delivers exactly the restored groups to the
-  nodes' own decoder, whose interpolation is the real one (and which knows every restored
-  key from the start, as a genie would: a decoder that restores keys only at their frame's
-  deadline interpolates its neighbours without them).
+  (frame, key group) each carried or protected, and the copy stream on the same schedule
+  (same delay, so the same look-ahead) delivers exactly the restored groups, without
+  redundancy, to the nodes' own decoder, whose interpolation is the real one (and which
+  knows a restored key from its packet's send time, not only from its frame's deadline).
   For ``fec`` (an MDS erasure code: a group is rebuilt exactly when enough of it arrives)
   and the strategies without redundancy, the run is its own genie.
 * ``wrong_share``: keys the decoder accepted as recovered that are not the truth the
@@ -22,9 +21,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from codec.skeleton import Motion
+from codec.skeleton import Motion, positions
 from codec.stream import JointStatus, StreamConfig
-from codec.wire import PACKET_OVERHEAD, Packet
+from codec.wire import PACKET_OVERHEAD, Packet, PacketHeader
 
 from .channel import LossModel, TraceReplay
 
@@ -62,69 +61,81 @@ class Recorder(LossModel):
 
 
 def genie_config(config: StreamConfig) -> StreamConfig | None:
-    """The stream without redundancy whose decoder plays the genie of ``config``'s schedule
-    (``None``: the strategy is its own genie): the same quantisers, interleaver and keys per
-    packet, so each of its packets carries the keys of one packet of ``config``."""
+    """The copy stream whose decoder, fed the restored key groups only, plays the genie of
+    ``config``'s schedule (``None``: the strategy is its own genie): the same quantisers,
+    interleaver, offsets (so the same delay and look-ahead) and keys per packet, so each of
+    its packets carries the keys of one packet of ``config``."""
     if config.strategy not in ("ildpc", "duplicate"):
         return None
     per = config.keys_per_packet
-    g = config.replace(
-        strategy="interleaved", offsets=(), syndrome_code="ldpc", name=f"{config.name}-genie"
-    )
+    g = config.replace(strategy="duplicate", syndrome_code="ldpc", name=f"{config.name}-genie")
     return g.replace(max_packet_size=PACKET_OVERHEAD + per * g.fragment_size)
 
 
-def _carried(config: StreamConfig, n_frames: int) -> list[list[tuple[int, int]]]:
-    """For each DATA packet ``config``'s encoder sends for ``n_frames`` frames, in order:
-    the (frame, key group) pairs it restores for the genie, its own and those its
-    redundancy protects."""
-    from codec.stream import StreamEncoder
-
-    # copies in place of syndromes: the same packets, nothing to compute
-    per = config.keys_per_packet
-    if config.offsets:
-        config = config.replace(strategy="duplicate", syndrome_code="ldpc")
-        config = config.replace(max_packet_size=PACKET_OVERHEAD + per * config.fragment_size)
-    enc = StreamEncoder(config, 1)
-    zero = np.zeros((config.n_keys, 3))
-    ticks = [enc.push(zero) for _ in range(n_frames)] + enc.flush_ticks()
-    out = []
-    for tick in ticks:
-        for p in tick:
-            pkt = Packet.parse(p)
-            t = int.from_bytes(pkt.payload[1:3], "little")  # key time: frame < 2^16 here
-            grp = pkt.payload[0] // per
-            got = [(t, grp)]
-            got += [
-                (t + d, grp) for i, d in enumerate(config.offsets) if not pkt.header.absent >> i & 1
-            ]
-            out.append(got)
+def _restored(
+    g: StreamConfig, packets: list[list[bytes]], decisions: list[bool]
+) -> set[tuple[int, int]]:
+    """The (frame, key group) pairs some arriving packet carried or protected."""
+    per = g.keys_per_packet
+    out: set[tuple[int, int]] = set()
+    flat = [p for tick in packets for p in tick]
+    if len(flat) != len(decisions):
+        raise AssertionError(
+            f"the genie's copy of the stream has {len(flat)} packets, the run sent "
+            f"{len(decisions)}: the loss pattern would hit other keys"
+        )
+    for p, lost in zip(flat, decisions):
+        if lost:
+            continue
+        pkt = Packet.parse(p)
+        t = int.from_bytes(pkt.payload[1:3], "little")  # key time: frame < 2^16 here
+        grp = pkt.payload[0] // per
+        out.add((t, grp))
+        out.update((t + d, grp) for i, d in enumerate(g.offsets) if not pkt.header.absent >> i & 1)
     return out
 
 
 def genie_mpjpe(motion: Motion, config: StreamConfig, recorder: Recorder, run: StreamRun) -> float:
     """MPJPE (mm) of the genie of ``config``'s schedule on the loss pattern ``recorder``
     saw while ``run`` streamed ``motion``: a key group of a frame is restored whenever a
-    packet carrying it or its redundancy arrived, and the stream's own decoder (no
-    redundancy) interpolates the rest knowing every restored key from the start."""
-    from .experiment import evaluate, simulate_stream
+    packet carrying it or its redundancy arrived; the copy stream on the same schedule
+    delivers exactly those groups (each packet of a restored group arrives with its
+    redundancy flagged absent, every other packet is lost) to the nodes' own decoder, which
+    interpolates the rest knowing every restored key from its packet's send time on."""
+    from codec.stream import StreamEncoder, StreamReceiver
+
+    from .experiment import evaluate
+    from .metrics import position_metrics
 
     g = genie_config(config)
     decisions = recorder.decisions
     if g is None or not decisions:
         return evaluate(run, motion).mpjpe_mm
-    if motion.n_frames + 2 * config.window + config.lead >= 1 << 16:
+    if motion.n_frames + 2 * g.window + g.lead >= 1 << 16:
         raise ValueError("the genie reads key times as frame numbers: clip too long")
-    sent = _carried(config, motion.n_frames)
-    if len(sent) != len(decisions):
-        raise AssertionError(
-            f"the genie's copy of the stream has {len(sent)} packets, the run sent "
-            f"{len(decisions)}: the loss pattern would hit other keys"
-        )
-    restored = {fg for got, lost in zip(sent, decisions) if not lost for fg in got}
-    plain = [got[0] for got in _carried(g, motion.n_frames)]
-    pattern = np.array([fg not in restored for fg in plain], dtype=bool)
-    return evaluate(simulate_stream(motion, g, TraceReplay(pattern)), motion).mpjpe_mm
+    keys = g.layout.keys_from_motion(motion)
+    enc = StreamEncoder(g, session_id=1)
+    ticks = [enc.push(keys[t]) for t in range(motion.n_frames)] + enc.flush_ticks()
+    restored = _restored(g, ticks, decisions)
+    rx = StreamReceiver(margin_s=0.0, start_frame=0)
+    for p in enc.config_packets():
+        rx.handle(p, 0.0)
+    none = (1 << len(g.offsets)) - 1
+    per = g.keys_per_packet
+    out = []
+    for i, tick in enumerate(ticks):
+        now = i / g.fps
+        for p in tick:
+            pkt = Packet.parse(p)
+            if (int.from_bytes(pkt.payload[1:3], "little"), pkt.payload[0] // per) in restored:
+                h = pkt.header
+                bare = PacketHeader(h.kind, h.session, h.seq, h.generation, h.count, none)
+                rx.handle(Packet(bare, pkt.payload).pack(), now)
+        out += rx.poll(now)
+    out += rx.finish(motion.n_frames)
+    idx = np.array([o.index for o in out], dtype=np.int64)
+    pos = np.array([o.positions for o in out]).reshape(len(out), -1, 3)
+    return position_metrics(pos, positions(motion)[idx])[0]
 
 
 def expected_keys(config: StreamConfig, truth: FloatArray) -> FloatArray:

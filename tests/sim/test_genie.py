@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from codec.stream import JointStatus, preset
+from codec.wire import Packet
 from node.sources import load_motion
 from sim.channel import TraceReplay, parse_loss
 from sim.experiment import Case, _init_worker, evaluate, run_case, simulate_stream
-from sim.genie import Recorder, _carried, genie_config, genie_mpjpe, wrong_share
+from sim.genie import Recorder, genie_config, genie_mpjpe, wrong_share
 
 FLIP = load_motion("builtin:flip", fps=30)
 
@@ -29,16 +30,17 @@ def test_recorder_replays_the_same_pattern() -> None:
 def test_genie_stream_carries_the_same_key_groups(name: str) -> None:
     cfg = preset(name, FLIP.skeleton)
     g = genie_config(cfg)
-    assert g is not None and g.strategy == "interleaved" and g.offsets == ()
+    assert g is not None and g.strategy == "duplicate" and g.offsets == cfg.offsets
     assert (g.window, g.interleaver, g.quantizer, g.angle_quantizer) == (
         cfg.window,
         cfg.interleaver,
         cfg.quantizer,
         cfg.angle_quantizer,
     )
+    assert g.latency_frames == cfg.latency_frames
     assert g.keys_per_packet == cfg.keys_per_packet
     assert g.packets_per_frame == cfg.packets_per_frame
-    sent = _carried(cfg, FLIP.n_frames)
+    sent = _carried(cfg)
     rec = Recorder(parse_loss("none"))
     simulate_stream(FLIP, cfg, rec)
     assert len(sent) == len(rec.decisions)  # the run's packets, one for one
@@ -48,6 +50,25 @@ def test_genie_stream_carries_the_same_key_groups(name: str) -> None:
     # strategies that are their own genie
     assert genie_config(preset("default-fec", FLIP.skeleton)) is None
     assert genie_config(preset("interleaved", FLIP.skeleton)) is None
+
+
+def _carried(cfg: object) -> list[list[tuple[int, int]]]:
+    """Per packet the run sends: (frame, first key) of its data, then of its redundancy."""
+    from codec.stream import StreamConfig, StreamEncoder
+
+    assert isinstance(cfg, StreamConfig)
+    g = genie_config(cfg)
+    assert g is not None
+    enc = StreamEncoder(g, session_id=1)
+    zero = np.zeros((g.n_keys, 3))
+    ticks = [enc.push(zero) for _ in range(FLIP.n_frames)] + enc.flush_ticks()
+    out = []
+    for p in (p for tick in ticks for p in tick):
+        pkt = Packet.parse(p)
+        t, k = int.from_bytes(pkt.payload[1:3], "little"), int(pkt.payload[0])
+        red = [(t + d, k) for i, d in enumerate(g.offsets) if not pkt.header.absent >> i & 1]
+        out.append([(t, k), *red])
+    return out
 
 
 def _genie_with(cfg: object, lost: list[bool]) -> float:
@@ -63,7 +84,7 @@ def test_genie_restores_a_key_whose_redundancy_arrived() -> None:
     """Frame 40's data lost, the packets carrying its redundancy kept: the genie has it
     exact (as good as no loss); with those lost too, it is interpolated."""
     cfg = preset("interactive", FLIP.skeleton)
-    sent = _carried(cfg, FLIP.n_frames)
+    sent = _carried(cfg)
     clean = _genie_with(cfg, [False] * len(sent))
     data40 = [got[0][0] == 40 for got in sent]
     assert _genie_with(cfg, data40) == clean
