@@ -3,6 +3,7 @@ real receive session on a UDP socket; and its input checks."""
 
 from __future__ import annotations
 
+import os
 import re
 import threading
 import time
@@ -19,10 +20,15 @@ from node.sources import load_motion
 from tests.node._procs import free_udp_port
 from transports import open_transport
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+# scripts/test.sh runs a copy of tests/ elsewhere and says where the source tree is
+README = Path(os.environ.get("MOCAP_SOURCE_TREE", Path(__file__).resolve().parents[2])) / (
+    "README.md"
+)
 
 
 def readme_example() -> str:
+    if not README.is_file():
+        pytest.skip(f"README.md not found at {README} (set MOCAP_SOURCE_TREE to the repo)")
     text = README.read_text()
     section = text.split("## Live: sources and VMC", 1)[1].split("\n## ", 1)[0]
     blocks = re.findall(r"```python\n(.*?)```", section, re.S)
