@@ -37,13 +37,14 @@ FloatArray = NDArray[np.float64]
 PLAUSIBLE_SIGMAS = 6.0
 # The rc decoder's search and acceptance (see MlParams; fitted on clips other than the
 # evaluation clips: README "Coding gain").
-ML_PARAMS = MlParams(cost_max=30.0, max_candidates=256, nu=4.0, p_accept=0.9, z_max=12.0)
+ML_PARAMS = MlParams(cost_max=30.0, max_candidates=64, nu=4.0, p_accept=0.9, z_max=12.0)
 # Passes of rc decoding in a frame: keys recovered in one anchor their neighbours in the next.
 ANCHOR_PASSES = 3
 # The expected error of the interpolation is scaled by this for the ML likelihood.
 ML_SIGMA_SCALE = 1.0
 # Modelled time to decode one key with rc (decoder.recover_budget): the stacked solve, and
-# at worst max_candidates candidates scored (~0.25 us each), on the reference machine.
+# at worst max_candidates candidates scored (~0.25 us each; 59 us a key at 256 measured),
+# on the reference machine. 64 candidates keep a 100-key rig within budget at 30 fps.
 KEY_US_RC = 4.0 + 0.25 * ML_PARAMS.max_candidates
 
 
