@@ -193,3 +193,26 @@ def test_a_silent_producer_is_held_then_the_session_ends_cleanly() -> None:
     assert tx.returncode == 0, err
     assert "1 from the source" in err and "ended by source silent for 1 s" in err
     assert "Fatal" not in err
+
+
+def test_random_bytes_never_raise_beyond_a_skipped_line() -> None:
+    """Whatever a frame line holds, parse_frame answers with positions or a ValueError."""
+    from node.jsonl_source import parse_frame
+
+    rng = np.random.default_rng(5)
+    good = json.dumps({"positions": REST}).encode()
+    for n in range(len(good)):
+        _try(parse_frame, good[:n])
+    for _ in range(500):
+        b = bytearray(good)
+        for i in rng.integers(0, len(b), 3):
+            b[i] = int(rng.integers(0, 256))
+        _try(parse_frame, bytes(b))
+
+
+def _try(parse: object, line: bytes) -> None:
+    try:
+        out = parse(line, 5, 1.0)  # type: ignore[operator]
+    except ValueError:
+        return
+    assert out.shape == (5, 3) and np.isfinite(out).all()

@@ -5,6 +5,7 @@ into ``mocap-node send vmc://``; a python-osc server plays the renderer behind
 
 from __future__ import annotations
 
+import json
 import re
 import socket
 import threading
@@ -239,6 +240,8 @@ def test_recv_vmc_renderer(nodes: Nodes, data_dir: Path) -> None:
     names = list(d["names"])
     frames = renderer.frames
     assert len(frames) == len(d["frame_index"]) >= sent
+    vmc = json.loads((nodes.tmp_path / "s.json").read_text())["vmc"]
+    assert vmc["bundles_sent"] == len(frames) and "frames_dropped" not in vmc
     assert [round(f["T"][0] * FPS) for f in frames] == d["frame_index"].tolist()
 
     # the renderer's skeleton: the bones' local positions of the first bundle
