@@ -277,6 +277,8 @@ class VmcFrames:
             self._build_skeleton()
         else:
             self._pose.update(pending)
+        if len(self.frames) == self.frames.maxlen:
+            self.counts["frames_overflowed"] += 1  # the oldest, never shown, goes
         self.frames.append(self._frame(stamp))
         self.counts["frames"] += 1
 
