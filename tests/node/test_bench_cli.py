@@ -29,12 +29,19 @@ def test_bench_ldpc_json_has_the_documented_fields(capsys: pytest.CaptureFixture
         ):
             assert key in c
         assert 0.0 <= c["fer"] <= 1.0
-        # the per-block figure is the per-frame median over that frame's blocks (as many as
-        # the worst case decoded)
-        blocks = sum(c["worst_status"].values())
-        assert blocks > 0 and c["us_per_block_p50"] * blocks == pytest.approx(
-            c["frame_ms_p50"] * 1e3
-        )
+        assert c["exact_share"] == pytest.approx(1.0 - c["fer"])
+        assert sum(c["status"].values()) == 200  # every block decoded for the success rate
+        # the worst case decoded one frame of blocks
+        assert sum(c["worst_status"].values()) == 31
+        # the side-by-side speed-up is the ratio of the two per-block medians reported
+        if c["ldpc_pkg_us_per_block_p50"] is not None:
+            assert c["speedup_vs_ldpc_pkg"] == pytest.approx(
+                c["ldpc_pkg_us_per_block_p50"] / c["us_per_block_p50"]
+            )
+            assert 0.0 <= c["ldpc_pkg_exact_share"] <= 1.0
+        # the cost model: per edge and iteration, ours and the floor loop's, both measured
+        assert c["bp_ns_per_edge_iter"] > 0 and c["floor_ns_per_edge_iter"] > 0
+        assert c["edges"] == 3 * c["k"]  # column weight 3
         # the worst case ran BP on every block, and BP solved none of them (all went on to OSD)
         assert c["worst_iterations_min"] >= 1 and c["worst_status"]["BP"] == 0
 
