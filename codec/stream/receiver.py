@@ -352,7 +352,9 @@ class StreamReceiver:
 
     def pop_ended(self) -> list[Take]:
         """Takes whose sessions ended, with all their frames handed out, since the last call."""
-        ended, self._ended = self._ended, []
+        waiting = {f.take for f in self._tail}  # finished at once: out with the next poll
+        ended = [t for t in self._ended if t.index not in waiting]
+        self._ended = [t for t in self._ended if t.index in waiting]
         return ended
 
     @property

@@ -23,7 +23,7 @@ from tests.node._procs import Nodes, free_udp_port, status_counters
 
 PRESET = "interactive"
 LOSS = "ge:0.3,5"
-CLIPS = ("07_05-walk.amc", "131_04-dance.amc")
+CLIPS = ("131_04-dance.amc", "135_06-martialArts.amc")
 
 
 @pytest.fixture
@@ -133,9 +133,11 @@ def _sim_mpjpe(m: Motion, seeds: int = 10) -> float:
 def test_two_senders_through_one_lossy_relay_into_one_receiver(
     nodes: Nodes, tmp_path: Path, data_dir: Path
 ) -> None:
-    """07_05 (4.3 s) and 131_04 (9 s) sent at once through one relay at 30 %/5 into one recv:
-    both decoded within 1.5x of the simulator's MPJPE for one performer, no deadline
-    missed; the walk's session ends 2 s after its sender stops while the dance plays on."""
+    """131_04 (the dance, 9 s) and 135_06 (the kata, its first 15 s) sent at once through one
+    relay at 30 %/5 into one recv: both decoded within 1.5x of the simulator's MPJPE for one
+    performer, no deadline missed; the dance's session ends 2 s after its sender stops while
+    the kata plays on. (Clips of hundreds of frames: a 4 s clip's MPJPE hangs on where two
+    or three bursts fall, too much for a 1.5x bound on one run.)"""
     relay_port, recv_port = free_udp_port(), free_udp_port()
     recv_url, relay_url = f"udp://127.0.0.1:{recv_port}", f"udp://127.0.0.1:{relay_port}"
     timeout_s = 2.0
@@ -151,8 +153,8 @@ def test_two_senders_through_one_lossy_relay_into_one_receiver(
     )  # fmt: skip
     relay.wait_ready()
     senders = {}
-    for name, clip in (("walk", CLIPS[0]), ("dance", CLIPS[1])):
-        args = ["--link", relay_url, "--preset", PRESET, "--performer", name]
+    for name, clip, extra in (("dance", CLIPS[0], []), ("kata", CLIPS[1], ["--duration", "15"])):
+        args = ["--link", relay_url, "--preset", PRESET, "--performer", name, *extra]
         senders[name] = nodes.start("send", str(data_dir / clip), *args)
     sent = {}
     for name, node in senders.items():
@@ -168,40 +170,42 @@ def test_two_senders_through_one_lossy_relay_into_one_receiver(
     relay.interrupt()
     st = json.loads((tmp_path / "s.json").read_text())
     takes = {t["performer"]: t for t in st["takes"]}
-    assert set(takes) == {"walk", "dance"} and st["sessions"] == 2
+    assert set(takes) == {"dance", "kata"} and st["sessions"] == 2
     assert st["deadline_misses"] == 0, st["takes"]
-    tw, td = takes["walk"], takes["dance"]
-    for t in (tw, td):  # the relay lost what it should: 30 % of the packets, in bursts
+    td, tk = takes["dance"], takes["kata"]
+    for t in (td, tk):  # the relay lost what it should: 30 % of the packets, in bursts
         print(f"{t['performer']}: packet loss {t['packet_loss']:.3f}, keys received "
               f"{t['keys_received_share']:.3f}, recovered "
               f"{t['keys_recovered_share']:.3f}")  # fmt: skip
         assert 0.2 < t["packet_loss"] < 0.4 and t["keys_recovered_share"] > 0.05
-    # the walk's session ended after its timeout, long before the dance's, which played on
-    assert tw["ended_at"] is not None and td["ended_at"] is not None
-    assert td["first_frame_at"] < tw["ended_at"] < td["ended_at"] - 2.0
+    # the dance's session ended after its timeout, long before the kata's, which played on
+    assert td["ended_at"] is not None and tk["ended_at"] is not None
+    assert tk["first_frame_at"] < td["ended_at"] < tk["ended_at"] - 3.0
     # two skeletons: two npz files, each row with its take's performer
     rows: dict[str, dict[str, np.ndarray]] = {}
     for path in (tmp_path / "p.npz", tmp_path / "p-take2.npz"):
         d = np.load(path)
         (name,) = set(d["performers"][d["take"]])
         rows[name] = {k: d[k] for k in ("frame_index", "positions")}
-    assert sorted(rows) == ["dance", "walk"]
-    dance_idx = rows["dance"]["frame_index"]
-    assert np.all(np.diff(dance_idx) == 1)  # not a frame skipped when the walk ended
-    assert dance_idx.max() >= sent["dance"] - 1
+    assert sorted(rows) == ["dance", "kata"]
+    kata_idx = rows["kata"]["frame_index"]
+    assert np.all(np.diff(kata_idx) == 1)  # not a frame skipped when the dance ended
+    assert kata_idx.max() >= sent["kata"] - 1
     # one BVH per performer and take
     assert sorted(p.name for p in (tmp_path / "takes").iterdir()) == [
         "dance-take1.bvh",
-        "walk-take1.bvh",
+        "kata-take1.bvh",
     ]
-    # both within 1.5x of the simulator's MPJPE for one performer on the same clip and loss
-    for name, clip in (("walk", CLIPS[0]), ("dance", CLIPS[1])):
+    # both within 1.5x of the simulator's MPJPE for one performer on the same frames and loss
+    for name, clip in (("dance", CLIPS[0]), ("kata", CLIPS[1])):
         m = load_motion(str(data_dir / clip), fps=30)
-        assert sent[name] == m.n_frames
+        n = sent[name]
+        assert n == m.n_frames if name == "dance" else 0.8 * 15 * 30 <= n <= m.n_frames
+        m = Motion(m.skeleton, m.fps, m.rotations[:n], m.translations[:n], None, m.source)
         # the frames it sent, not the held ones before its timeout
-        sel = rows[name]["frame_index"] < m.n_frames
+        sel = rows[name]["frame_index"] < n
         idx = rows[name]["frame_index"][sel]
-        assert len(idx) >= m.n_frames - 15  # all of it, but for a block before a lost config
+        assert len(idx) >= n - 15  # all of it, but for a block before a lost config
         got, *_ = position_metrics(rows[name]["positions"][sel], positions(m)[idx])
         sim = _sim_mpjpe(m)
         print(f"{name}: MPJPE {got:.2f} mm over {len(idx)} frames; simulator {sim:.2f} mm")
