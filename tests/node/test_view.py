@@ -227,3 +227,52 @@ def test_demo_view_prints_the_url_and_serves_the_streams(nodes: Nodes) -> None:
     m = re.search(r"played (\d+) frames of 3 performers; keys lost ([\d.]+) %", text)
     assert m is not None, text
     assert int(m[1]) > 3 * 30 and 5.0 < float(m[2]) < 80.0
+
+
+def test_a_stalled_view_keeps_one_frame_a_take_and_never_holds_up_publish() -> None:
+    """The drawing thread stuck (a browser that does not read, say): ``publish`` still
+    returns at once, keeping only each take's newest frame (the rest are dropped, never
+    queued), and the view draws that one when it can."""
+    pytest.importorskip("viser", reason="pip install 'mocap-node[view]'")
+    import threading
+
+    from codec.stream import StreamEncoder, StreamReceiver, preset
+    from node.view import LiveView
+    from sim.synth import builtin_motion
+
+    m = builtin_motion("walk", 30.0, 4.0)
+    rx = StreamReceiver(margin_s=0.0)
+    encs = [StreamEncoder(preset("interactive", m.skeleton, performer=n)) for n in "AB"]
+    keys = encs[0].config.layout.keys_from_motion(m)
+    view = LiveView("127.0.0.1", _free_tcp_port())
+    release, drawn = threading.Event(), []
+    real_draw = view._draw
+
+    def stuck_draw(place: int, slot: object) -> None:
+        release.wait()  # the view's thread blocks here until the test lets it go
+        drawn.append(slot)
+        real_draw(place, slot)  # type: ignore[arg-type]
+
+    view._draw = stuck_draw  # type: ignore[method-assign]
+    try:
+        newest: dict[int, int] = {}
+        for t in range(m.n_frames):
+            for e in encs:
+                for p in (e.config_packets() if t % 15 == 0 else []) + e.push(keys[t]):
+                    rx.handle(p, t / 30)
+            frames = rx.poll(t / 30)
+            view.publish(frames, rx)  # returns although the drawing is stuck
+            for f in frames:
+                newest[f.take] = f.index
+        assert view.published == rx.frames > 2 * 60
+        with view._lock:
+            assert {i: s.frame.index for i, s in view._slots.items()} == newest
+        release.set()
+        deadline = time.monotonic() + 30
+        while view.drawn < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        # the stuck turn drew what it had taken; after it, only the newest frames remain
+        assert view.drawn <= 4 and view.published - view.drawn > 100
+    finally:
+        release.set()
+        view.close()
