@@ -210,3 +210,31 @@ def test_two_senders_through_one_lossy_relay_into_one_receiver(
         sim = _sim_mpjpe(m)
         print(f"{name}: MPJPE {got:.2f} mm over {len(idx)} frames; simulator {sim:.2f} mm")
         assert got <= 1.5 * sim, (name, got, sim)
+
+
+def test_folder_output_one_bvh_per_performer_and_take_with_safe_names(tmp_path: Path) -> None:
+    """Frames of two performers interleaved, into ``-o FOLDER/``:
+    one complete BVH each, named by performer (what the link sends is made a safe file
+    name), and the npz rows with each take's performer."""
+    from codec.formats import read_bvh
+    from node.sinks import FileRecorder, file_label
+
+    assert file_label("../../etc/passwd", 1) == "etc_passwd"
+    assert file_label("..", 0xAB) == "s000000ab" and file_label("", 0xAB) == "s000000ab"
+    assert file_label("Ana Lúcia", 1) == "Ana_L_cia"
+    m = builtin_motion("walk", 30.0, 3.0)
+    out, rx = _two_performers(m, m, stop_a=45, timeout=0.5)
+    rec = FileRecorder(f"{tmp_path / 'takes'}/", str(tmp_path / "p.npz"))
+    both = sorted(out["a"] + out["b"], key=lambda f: (f.index, f.take))  # interleaved
+    for i in range(0, len(both), 7):
+        rec.add(both[i : i + 7], rx.take_of)
+    for take in rx.pop_ended():
+        rec.end_take(take)
+    written = rec.close()
+    names = sorted(p.name for p in (tmp_path / "takes").iterdir())
+    assert names == ["a-take1.bvh", "b-take1.bvh"] and len(written) == 3
+    for name in ("a", "b"):
+        assert read_bvh(tmp_path / "takes" / f"{name}-take1.bvh").n_frames == len(out[name])
+    d = np.load(tmp_path / "p.npz")
+    per_row = d["performers"][d["take"]]
+    assert (per_row == "a").sum() == len(out["a"]) and (per_row == "b").sum() == len(out["b"])
