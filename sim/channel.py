@@ -74,6 +74,10 @@ class LossModel:
         """The next ``n`` decisions as an array (True = lost)."""
         return np.fromiter((self.lost() for _ in range(n)), dtype=bool, count=n)
 
+    def pattern_at(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """The decisions for packets sent at ``times`` (seconds)."""
+        return np.fromiter((self.lost_at(float(t)) for t in times), dtype=bool, count=len(times))
+
     @property
     def expected_loss(self) -> float:
         raise NotImplementedError
@@ -207,10 +211,6 @@ class GilbertElliottTime(LossModel):
             self._bad = self._rng.random() < p_bad
         self._t = t if self._t is None else max(self._t, t)
         return self._bad
-
-    def pattern_at(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """The decisions for packets sent at ``times`` (seconds)."""
-        return np.fromiter((self.lost_at(float(t)) for t in times), dtype=bool, count=len(times))
 
     @property
     def expected_loss(self) -> float:
