@@ -140,10 +140,16 @@ def _receiver(nodes: Nodes, link: str, *extra: str) -> Node:
     return rx
 
 
-def test_vmc_sender_to_positions(nodes: Nodes, data_dir: Path) -> None:
+@pytest.mark.parametrize(
+    ("preset", "max_mm"),
+    # 16-bit positions (0.5 mm steps) add up along the IK chain to about 1 mm at the tips;
+    # float32 positions (paper) leave only the VMC path's own error
+    [("interactive", 1.5), ("paper", 1.0)],
+)
+def test_vmc_sender_to_positions(nodes: Nodes, data_dir: Path, preset: str, max_mm: float) -> None:
     """python-osc VMC sender -> send vmc:// -> UDP -> recv --positions: the clip's joint
-    positions within 1 mm (mean; 1.5 mm at most: 16-bit positions), every source frame
-    exactly once, and the held frames after it the last pose."""
+    positions within 1 mm (mean; at most ``max_mm``), every source frame exactly once, and
+    the held frames after it the last pose."""
     n = 120
     frames, ref = clip_pose(data_dir / "85_14-neo.bvh", 300, n)
     link = f"udp://127.0.0.1:{free_udp_port()}"
@@ -155,7 +161,7 @@ def test_vmc_sender_to_positions(nodes: Nodes, data_dir: Path) -> None:
         "--link",
         link,
         "--preset",
-        "interactive",
+        preset,
         "--source-timeout",
         "1",
         "--quiet",
@@ -181,7 +187,7 @@ def test_vmc_sender_to_positions(nodes: Nodes, data_dir: Path) -> None:
         [np.linalg.norm(got[:, names.index(b)] - w, axis=-1) for b, w in want.items()]
     )
     print(f"VMC in -> positions out: mean {err.mean():.3f} mm, max {err.max():.3f} mm")
-    assert err.mean() < 1.0 and err.max() < 1.5
+    assert err.mean() < 1.0 and err.max() < max_mm
 
 
 class Renderer:
