@@ -38,13 +38,15 @@ def test_config_known_in_advance_matches_a_lossless_carousel() -> None:
 
 def test_late_join_starts_at_a_block_and_is_exact_from_there() -> None:
     cfg = preset("interactive", WALK.skeleton)
-    join = 100
-    run = simulate_stream(WALK, cfg, NoLoss(), carousel_every=15, join_at=join)
+    # a config every 30 frames: long enough a wait after the join that some of the held
+    # data's frames fall due before the config arrives
+    join, carousel = 100, 30
+    run = simulate_stream(WALK, cfg, NoLoss(), carousel_every=carousel, join_at=join)
     idx = run.frame_index
     assert len(idx) > 0 and np.all(np.diff(idx) == 1)  # contiguous from its first frame
     # packets sent from `join` on carry frames from join - latency on; the receiver waits
-    # for a config (every 15 frames) and starts at the next interleaving block
-    assert join - cfg.latency_frames <= idx[0] <= join + 15 + 2 * cfg.window
+    # for a config and starts at the next interleaving block
+    assert join - cfg.latency_frames <= idx[0] <= join + carousel + 2 * cfg.window
     assert idx[-1] == WALK.n_frames - 1
     # data that arrived before the first config was held and replayed, not dropped
     assert run.stats.packets_waiting_config > 0 and run.stats.frames_before_config > 0
