@@ -442,3 +442,68 @@ def _ml_decode_batch(
             status_out[b] = IMPLAUSIBLE
         else:
             status_out[b] = ML
+
+
+@jit
+def _exact_decode_ring(
+    rows, m, g_table, rank_table, max_slices, perm, red, red_have, known, need, slots, key_ids,
+    slot_out, key_out, bits_out,
+):  # fmt: skip
+    """The keys ``key_ids`` of every ring slot in ``slots`` that are not ``known`` and whose
+    slices that arrived (``red_have[s, :, key]``, at least ``need`` of them) pin them down:
+    each is the XOR of the precomputed solution rows (``g_table``) its syndrome bits select,
+    checked against every stacked row, as :func:`_ml_decode_batch` decodes an EXACT key.
+    ``red[s, i, key]``: slice ``i``'s syndromes, packed MSB first (as the wire carries them).
+    Writes the slot, key and bits (key order, through ``perm``) of each exact key; returns
+    ``(keys tried, keys written)``."""
+    n_slices = red_have.shape[1]
+    k = perm.shape[0]
+    x = np.zeros(2, dtype=np.uint64)
+    tried = 0
+    n = 0
+    for si in range(slots.shape[0]):
+        s = slots[si]
+        for key in key_ids:
+            if known[s, key]:
+                continue
+            cnt = 0
+            for i in range(n_slices):
+                if red_have[s, i, key]:
+                    cnt += 1
+            if cnt < need:
+                continue
+            tried += 1
+            mask = 0
+            used = 0
+            for i in range(n_slices):
+                if red_have[s, i, key] and used < max_slices:
+                    mask |= 1 << i
+                    used += 1
+            if k - rank_table[mask] != 0:
+                continue
+            x[0] = 0
+            x[1] = 0
+            r = 0
+            for i in range(n_slices):
+                if (mask >> i) & 1:
+                    for t in range(m):
+                        if (red[s, i, key, t >> 3] >> (7 - (t & 7))) & 1:
+                            x[0] ^= g_table[mask, r, 0]
+                            x[1] ^= g_table[mask, r, 1]
+                        r += 1
+            consistent = True
+            for i in range(n_slices):
+                if (mask >> i) & 1:
+                    for t in range(m):
+                        row = i * m + t
+                        par = _parity(rows[row, 0] & x[0]) ^ _parity(rows[row, 1] & x[1])
+                        if par != np.uint64((red[s, i, key, t >> 3] >> (7 - (t & 7))) & 1):
+                            consistent = False
+            if not consistent:
+                continue
+            slot_out[n] = s
+            key_out[n] = key
+            for j in range(k):
+                bits_out[n, j] = _bit(x, perm[j])
+            n += 1
+    return tried, n

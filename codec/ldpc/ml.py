@@ -180,6 +180,41 @@ def decode_ml(
     return MlResult(np.ascontiguousarray(bits[:, code.perm]), status, post, free, cand)
 
 
+def decode_exact_ring(
+    code: RateCompatibleCode,
+    red: NDArray[np.uint8],
+    red_have: NDArray[np.bool_],
+    known: NDArray[np.bool_],
+    need: int,
+    slots: NDArray[np.int64],
+    key_ids: NDArray[np.int64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.uint8], int]:
+    """The exact keys among ``key_ids`` of the ring slots ``slots``: a decoder's ring of
+    packed syndromes ``red (R, n, K, bytes)`` with ``red_have (R, n, K)`` and ``known (R,
+    K)`` (keys already had, skipped); a key with at least ``need`` slices is tried. Returns
+    the slot, key and ``(E, k)`` bits of each key the slices pin down (as :func:`decode_ml`
+    decodes it with ``EXACT``), and how many keys were tried. One kernel call."""
+    r, n, keys = np.shape(red_have)
+    nbytes = -(-code.m // 8)
+    if n != code.n or np.shape(red)[:3] != (r, n, keys) or np.shape(red)[3] < nbytes:
+        raise InputError(f"red {np.shape(red)} and red_have {np.shape(red_have)} do not fit")
+    if np.shape(known) != (r, keys):
+        raise InputError(f"known must have shape ({r}, {keys}), got {np.shape(known)}")
+    sl = np.ascontiguousarray(slots, dtype=np.int64)
+    ids = np.ascontiguousarray(key_ids, dtype=np.int64)
+    if ((sl < 0) | (sl >= r)).any() or ((ids < 0) | (ids >= keys)).any():
+        raise InputError("slots and key_ids must index the ring")
+    cap = len(sl) * len(ids)
+    slot_out = np.empty(cap, dtype=np.int64)
+    key_out = np.empty(cap, dtype=np.int64)
+    bits = np.empty((cap, code.k), dtype=np.uint8)
+    tried, got = kernels._exact_decode_ring(
+        code.rows, code.m, code.g_table, code.rank_table, code.max_slices, code.perm,
+        red, red_have, known, int(need), sl, ids, slot_out, key_out, bits,
+    )  # fmt: skip
+    return slot_out[:got], key_out[:got], bits[:got], int(tried)
+
+
 def warm_up(code: RateCompatibleCode, value_bits: int, is_float: bool) -> None:
     """Compile (or load from cache) the kernel, so the first real frame pays nothing."""
     x = np.zeros((2, code.k), dtype=np.uint8)
@@ -201,3 +236,8 @@ def warm_up(code: RateCompatibleCode, value_bits: int, is_float: bool) -> None:
         value_bits,
         is_float,
     )
+    # and the on-arrival exact decode (decode_exact_ring)
+    r = np.zeros((1, code.n, 1, -(-code.m // 8)), dtype=np.uint8)
+    rh = np.ones((1, code.n, 1), dtype=bool)
+    one = np.zeros(1, dtype=np.int64)
+    decode_exact_ring(code, r, rh, np.zeros((1, 1), dtype=bool), code.n, one, one)

@@ -342,6 +342,7 @@ class StreamDecoder:
         if self._rebuilding:  # lost on the link, recovered by the erasure code
             self.stats.keys_lost += len(key_ids) - dup
             self.stats.keys_recovered += len(key_ids) - dup
+        exact_slots: list[int] = []
         for i, d in enumerate(self.config.offsets):
             if pkt.header.absent >> i & 1:
                 continue
@@ -351,9 +352,11 @@ class StreamDecoder:
             s2 = self._slot(tgt)
             _write_redundancy(self._red, self._red_have, s2, i, key_ids, frags.redundancy[i])
             if self._exact_need and tgt >= self.next_out and self._sent_before(tgt, t):
-                self._recover_exact(s2, key_ids)
+                exact_slots.append(s2)
             elif self._copies and tgt >= self.next_out and self._sent_before(tgt, t):
                 self._recover_copies(s2, i, key_ids)
+        if exact_slots:  # every frame this packet's syndromes may complete, in one call
+            self._recover_exact(exact_slots, key_ids)
         self.stage_s["ring"] += _time.perf_counter() - t_ring
         if self._fec is not None:
             self._fec_data(t, int(key_ids[0]), pkt)
@@ -654,22 +657,23 @@ class StreamDecoder:
         self.stats.decode_failures += int((~ok).sum())
         self._accept(slot, cand[ok], vals[ok])
 
-    def _recover_exact(self, slot: int, key_ids: NDArray[np.int64]) -> None:
+    def _recover_exact(self, slots: list[int], key_ids: NDArray[np.int64]) -> None:
         """``rc``: a lost key (its packet was due before this one) whose syndromes now pin
         it down is decoded at once (exact, no estimate needed), so the frames decoded before
-        its own deadline interpolate from it too."""
-        enough = self._red_have[slot][:, key_ids].sum(axis=0) >= self._exact_need
-        cand = key_ids[enough & ~self._have[slot, key_ids]]
-        if not len(cand):
-            return
-        res = self._syndromes.decode_exact(
-            cand, self._red[slot][:, cand], self._red_have[slot][:, cand]
-        )
-        self.stats.keys_lost += len(cand)  # counted here: its frame will find it known
-        self.stats.decode_attempts += res.attempts
-        self.stats.decode_failures += res.failures
-        if res.ok.any():
-            self._accept(slot, cand[res.ok], res.values[res.ok])
+        its own deadline interpolate from it too. Every slot of one packet in one kernel
+        call: a table lookup and XOR of rows per key (codec.ldpc.ml.decode_exact_ring)."""
+        sl, ks, vals, tried = self._syndromes.decode_exact_ring(
+            self._red, self._red_have, self._have, self._exact_need,
+            np.array(slots, dtype=np.int64), key_ids,
+        )  # fmt: skip
+        self.stats.keys_lost += tried  # counted here: its frame will find it known
+        self.stats.decode_attempts += tried
+        self.stats.decode_failures += tried - len(ks)
+        if len(ks):
+            self._vals[sl, ks] = vals
+            self._have[sl, ks] = True
+            self._status[sl, ks] = JointStatus.RECOVERED
+            self.stats.keys_recovered += len(ks)
 
     def _accept(self, slot: int, rows: NDArray[np.int64], vals: FloatArray) -> None:
         self._vals[slot, rows] = vals

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..ldpc import LdpcCode
-from ..ldpc.ml import INCONSISTENT, NO_ESTIMATE, MlParams, decode_ml
+from ..ldpc.ml import INCONSISTENT, NO_ESTIMATE, MlParams, decode_exact_ring, decode_ml
 from .config import StreamConfig
 
 FloatArray = NDArray[np.float64]
@@ -151,6 +151,27 @@ class SyndromeDecoder:
         vals = self._values(keys, res.bits)
         good = res.ok & np.isfinite(vals).all(axis=1)
         return Recovered(good, vals, n, int((~good).sum()))
+
+    def decode_exact_ring(
+        self,
+        red: NDArray[np.uint8],
+        red_have: NDArray[np.bool_],
+        known: NDArray[np.bool_],
+        need: int,
+        slots: NDArray[np.int64],
+        key_ids: NDArray[np.int64],
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray, int]:
+        """``rc``: :meth:`decode_exact` of the keys ``key_ids`` of every ring slot in
+        ``slots`` in one kernel call (a decoder's ring: ``red (R, n_off, K, bytes)``,
+        ``red_have (R, n_off, K)``, ``known (R, K)``; keys known, or with fewer than ``need``
+        syndromes, are skipped). Returns the slot, key and value of each key recovered, and
+        the keys tried."""
+        sl, ks, bits, tried = decode_exact_ring(
+            self.config.mother, red, red_have, known, need, slots, key_ids
+        )
+        vals = self._values(ks, bits)
+        good = np.isfinite(vals).all(axis=1)
+        return sl[good], ks[good], vals[good], tried
 
     def _values(self, keys: NDArray[np.int64], bits: NDArray[np.uint8]) -> FloatArray:
         rot = self.rot[keys]

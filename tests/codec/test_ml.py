@@ -17,6 +17,7 @@ from codec.ldpc.ml import (
     ML,
     NO_ESTIMATE,
     MlParams,
+    decode_exact_ring,
     decode_ml,
 )
 from codec.ldpc.mother import RateCompatibleCode, irreducible_polynomial, stacks_to_full_rank
@@ -145,6 +146,58 @@ def test_enough_slices_give_the_exact_key_whatever_the_estimate() -> None:
         code, have, z, np.zeros((n, 48)), est, sigma, quant, np.zeros(n, bool), 16, False
     )
     np.testing.assert_array_equal(res.bits, bits)
+
+
+@pytest.mark.parametrize("k, m, n", [(48, 32, 3), (48, 16, 4), (96, 32, 4)])
+def test_ring_exact_decode_is_decode_ml_exact(k: int, m: int, n: int) -> None:
+    """decode_exact_ring (the on-arrival decode: packed syndromes read in place from a
+    decoder's ring) gives exactly the keys decode_ml calls EXACT, and skips the rest: too
+    few slices, contradicting syndromes, keys already known."""
+    code = RateCompatibleCode(k, m, n, seed=2)
+    rng = np.random.default_rng(k + m + n)
+    ring, keys, nbytes = 5, 40, -(-m // 8)
+    bits = rng.integers(0, 2, (ring, keys, k), dtype=np.uint8)
+    red = np.zeros((ring, n, keys, nbytes + 1), dtype=np.uint8)  # a spare byte, as the wire's
+    for s in range(ring):
+        for i in range(n):
+            red[s, i, :, :nbytes] = np.packbits(code.syndrome(i, bits[s]), axis=1)
+    red_have = rng.random((ring, n, keys)) < 0.6
+    sent = red.copy()
+    red[rng.random(red.shape) < 0.01] ^= 0x10  # a few contradicting syndromes
+    known = rng.random((ring, keys)) < 0.2
+    need = code.slices_for_exact
+    slots = np.array([3, 0, 4], dtype=np.int64)
+    ids = rng.permutation(keys)[:30].astype(np.int64)
+    sl, ks, got, tried = decode_exact_ring(code, red, red_have, known, need, slots, ids)
+    want = {}
+    n_tried = 0
+    for s in slots:
+        for key in ids:
+            if known[s, key] or red_have[s, :, key].sum() < need:
+                continue
+            n_tried += 1
+            z = np.unpackbits(red[s, :, key], axis=1)[None, :, :m]
+            res = decode_ml(
+                code, red_have[s, :, key][None], z, np.zeros((1, k)), np.zeros((1, 3)),
+                np.ones((1, 3)), np.array([[0.0, 1.0, 0.0]]), np.zeros(1, bool), k // 3, False,
+            )  # fmt: skip
+            if res.status[0] == EXACT:
+                want[(int(s), int(key))] = res.bits[0]
+    assert tried == n_tried and 0 < len(want) <= n_tried
+    if need * m > k:  # stacked rows to spare: some flipped syndromes contradict the others
+        assert len(want) < n_tried
+    assert sorted(zip(sl.tolist(), ks.tolist())) == sorted(want)
+    for s, key, row in zip(sl, ks, got):
+        np.testing.assert_array_equal(row, want[(int(s), int(key))])
+        # the key sent, unless a syndrome it was decoded from was flipped
+        used = np.flatnonzero(red_have[s, :, key])[: code.max_slices]
+        clean = (red[s, used, key, :nbytes] == sent[s, used, key, :nbytes]).all()
+        if clean:
+            np.testing.assert_array_equal(row, bits[s, key])
+    with pytest.raises(InputError):
+        decode_exact_ring(code, red, red_have, known, need, np.array([ring]), ids)
+    with pytest.raises(InputError):
+        decode_exact_ring(code, red[:, :, :-1], red_have, known, need, slots, ids)
 
 
 def test_free_bits_without_estimate_are_rejected_and_contradictions_caught() -> None:
