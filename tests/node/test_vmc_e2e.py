@@ -162,6 +162,10 @@ def test_vmc_sender_to_positions(nodes: Nodes, data_dir: Path, preset: str, max_
         link,
         "--preset",
         preset,
+        # slack for a loaded machine: a frame stamped by the player's clock maps to its own
+        # tick while it arrives within this lag plus half a period (latency is not tested here)
+        "--source-lag-ms",
+        "150",
         "--source-timeout",
         "1",
         "--quiet",
