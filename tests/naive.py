@@ -568,3 +568,29 @@ def write_packet(
     have[slot, key_ids[new]] = True
     status[slot, key_ids[new]] = got
     return int((~new).sum())
+
+
+def bone_anchors(
+    keys: IntArray,
+    known: NDArray[np.bool_],
+    frame: FloatArray,
+    parent: IntArray,
+    bone: FloatArray,
+    children: list[IntArray],
+) -> tuple[FloatArray, FloatArray, IntArray]:
+    """Up to two known joints a rigid bone away from each key: its parent, then children.
+    Stands for ``codec.stream._frame_kernels._bone_anchors``."""
+    n = len(keys)
+    anc, alen = np.zeros((n, 2, 3)), np.zeros((n, 2))
+    cnt = np.zeros(n, dtype=np.int64)
+    for r, key in enumerate(keys):
+        p = parent[key]
+        if p >= 0 and known[p]:
+            anc[r, 0], alen[r, 0], cnt[r] = frame[p], bone[key], 1
+        for ch in children[key]:
+            if cnt[r] == 2:
+                break
+            if known[ch]:
+                anc[r, cnt[r]], alen[r, cnt[r]] = frame[ch], bone[ch]
+                cnt[r] += 1
+    return anc, alen, cnt

@@ -138,45 +138,63 @@ def decode_ml(
     # free, and never scores them otherwise)
     est_a = np.where(usable[:, None], est_a, 0.0)
     sig_a = np.where(usable[:, None], sig_a, 1.0)
-    bits = np.zeros((b, k), dtype=np.uint8)
-    status = np.zeros(b, dtype=np.int8)
-    post = np.zeros(b)
-    free = np.zeros(b, dtype=np.int32)
-    cand = np.zeros(b, dtype=np.int32)
-    period = np.where(q[:, 1] > 0, q[:, 2] / np.where(q[:, 1] > 0, q[:, 1], 1.0), 0.0)
-    kernels._ml_decode_batch(
-        code.rows,
-        m,
-        code.g_table,
-        code.rank_table,
-        code.null_table,
+    step = np.where(q[:, 1] > 0, q[:, 1], 1.0)
+    period = np.where(q[:, 1] > 0, q[:, 2] / step, 0.0)
+    return decode_ml_prepared(
+        code,
         np.ascontiguousarray(have, dtype=np.bool_),
         np.ascontiguousarray(z, dtype=np.uint8),
         llr_a,
         est_a,
         sig_a,
         np.ascontiguousarray(q[:, 0]),
-        np.ascontiguousarray(np.where(q[:, 1] > 0, q[:, 1], 1.0)),
-        np.ascontiguousarray(period),
-        value_bits,
-        bool(is_float),
+        step,
+        period,
         np.ascontiguousarray(usable, dtype=np.bool_),
+        value_bits,
+        is_float,
+        params,
         np.ascontiguousarray(anchors, dtype=np.float64),
         np.ascontiguousarray(anchor_len, dtype=np.float64),
         np.ascontiguousarray(n_anchor, dtype=np.int64),
-        float(params.bone_sd),
-        code.max_slices,
-        float(params.cost_max),
-        int(params.max_candidates),
-        float(params.nu),
-        float(params.p_accept),
-        float(params.z_max),
-        bits,
-        status,
-        post,
-        free,
-        cand,
     )
+
+
+def decode_ml_prepared(
+    code: RateCompatibleCode,
+    have: NDArray[np.bool_],
+    z: NDArray[np.uint8],
+    llr_a: NDArray[np.float64],
+    est: NDArray[np.float64],
+    sigma: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    step: NDArray[np.float64],
+    period: NDArray[np.float64],
+    usable: NDArray[np.bool_],
+    value_bits: int,
+    is_float: bool,
+    params: MlParams,
+    anchors: NDArray[np.float64],
+    anchor_len: NDArray[np.float64],
+    n_anchor: NDArray[np.int64],
+) -> MlResult:
+    """:func:`decode_ml` on inputs it has checked and laid out (the decoder's hot path, which
+    prepares them once per frame): C-contiguous arrays of the kernel's dtypes, ``llr_a`` in
+    the kernel's bit order (column ``perm[j]`` is key bit ``j``), ``est`` 0 and ``sigma`` 1
+    where not ``usable``, the quantiser as ``lo``, ``step`` (> 0) and ``period`` in steps."""
+    b, k = llr_a.shape
+    bits = np.zeros((b, k), dtype=np.uint8)
+    status = np.zeros(b, dtype=np.int8)
+    post = np.zeros(b)
+    free = np.zeros(b, dtype=np.int32)
+    cand = np.zeros(b, dtype=np.int32)
+    kernels._ml_decode_batch(
+        code.rows, code.m, code.g_table, code.rank_table, code.null_table, have, z, llr_a,
+        est, sigma, lo, step, period, value_bits, bool(is_float), usable, anchors, anchor_len,
+        n_anchor, float(params.bone_sd), code.max_slices, float(params.cost_max),
+        int(params.max_candidates), float(params.nu), float(params.p_accept),
+        float(params.z_max), bits, status, post, free, cand,
+    )  # fmt: skip
     return MlResult(np.ascontiguousarray(bits[:, code.perm]), status, post, free, cand)
 
 

@@ -218,6 +218,7 @@ class RateCompatibleCode:
         self._h_t = [
             np.ascontiguousarray(self.h[i * m : (i + 1) * m].T, dtype=np.float64) for i in range(n)
         ]
+        self._h_all_t = np.ascontiguousarray(self.h.T, dtype=np.float64)  # every slice at once
         self.slices = tuple(SyndromeSlice(self, i) for i in range(n))
         # every set of slices the decoder stacks, solved once (kernels._build_tables)
         self.max_slices = self.slices_for_exact if self.guaranteed else n
@@ -245,6 +246,15 @@ class RateCompatibleCode:
             raise InputError(f"x_k must have shape (B, {self.k}), got {np.shape(x_k)}")
         z = (x.astype(np.float64) @ self._h_t[i]).astype(np.int64) & 1
         return np.asarray(z, dtype=np.uint8)
+
+    def packed_syndromes(self, x_k: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """Every slice's syndromes of keys ``x_k (B, k)``, packed as the wire carries them:
+        ``(B, n, ceil(m / 8))`` (one product for all slices: what the encoder sends)."""
+        x = np.asarray(x_k)
+        if x.dtype != np.uint8 or x.ndim != 2 or x.shape[1] != self.k:
+            raise InputError(f"x_k must be uint8 0/1 bits of shape (B, {self.k}), got {x.shape}")
+        z = ((x.astype(np.float64) @ self._h_all_t).astype(np.int64) & 1).astype(np.uint8)
+        return np.packbits(z.reshape(len(x), self.n, self.m), axis=2)
 
 
 class SyndromeSlice:

@@ -85,3 +85,31 @@ def _write_redundancy(red, red_have, slot, offset, key_ids, new_red):
         c = key_ids[i]
         red[slot, offset, c] = new_red[i]
         red_have[slot, offset, c] = True
+
+
+@jit
+def _bone_anchors(keys, known, frame, parent, bone, child_ptr, child_idx, anc, alen, cnt):
+    """Up to two known joints a rigid bone away from each key of ``keys``: its keyed parent
+    (``parent``, ``bone``: the key's bone), then its children in key order (``child_idx
+    [child_ptr[key]:child_ptr[key + 1]]``, each with its own bone). ``anc (L, 2, 3)`` and
+    ``alen (L, 2)`` start at zero; ``cnt (L,)`` is written. ``tests/naive.py``:
+    ``bone_anchors``."""
+    for r in range(keys.shape[0]):
+        key = keys[r]
+        c = 0
+        p = parent[key]
+        if p >= 0 and known[p]:
+            for a in range(3):
+                anc[r, 0, a] = frame[p, a]
+            alen[r, 0] = bone[key]
+            c = 1
+        for q in range(child_ptr[key], child_ptr[key + 1]):
+            if c == 2:
+                break
+            ch = child_idx[q]
+            if known[ch]:
+                for a in range(3):
+                    anc[r, c, a] = frame[ch, a]
+                alen[r, c] = bone[ch]
+                c += 1
+        cnt[r] = c

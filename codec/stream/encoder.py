@@ -113,11 +113,16 @@ class StreamEncoder:
         raw, bits = pack_values(c, keys)
         self._values[slot] = raw
         # redundancy that protects frame t rides with frame t - D_L; computed once, here
+        # (rc: every offset's slice in one product)
+        rc = c.strategy == "ildpc" and c.syndrome_code == "rc"
+        packed = c.mother.packed_syndromes(bits) if rc else None
         for i, d in enumerate(c.offsets):
             if t - d < 0:
                 continue
             dst = (t - d) % self._ring
-            if c.strategy == "ildpc":
+            if packed is not None:
+                self._red[dst, i] = packed[:, i]
+            elif c.strategy == "ildpc":
                 z = c.codes[i].syndrome(bits)
                 self._red[dst, i] = np.packbits(z, axis=1)
             else:

@@ -26,8 +26,17 @@ from typing import cast
 import numpy as np
 from numpy.typing import NDArray
 
+from ..errors import InputError
 from ..ldpc import LdpcCode
-from ..ldpc.ml import INCONSISTENT, NO_ESTIMATE, MlParams, decode_exact_ring, decode_ml
+from ..ldpc.ml import (
+    INCONSISTENT,
+    NO_ESTIMATE,
+    MlParams,
+    decode_exact_ring,
+    decode_ml,
+    decode_ml_prepared,
+)
+from ._frame_kernels import _bone_anchors
 from .config import StreamConfig
 
 FloatArray = NDArray[np.float64]
@@ -88,6 +97,19 @@ class SyndromeDecoder:
                 self.parent[i] = key_of[p]
                 self.bone[i] = float(np.linalg.norm(sk.offsets[j]))
         self.children = [np.flatnonzero(self.parent == i) for i in range(c.n_keys)]
+        self._child_ptr = np.cumsum([0] + [len(ch) for ch in self.children]).astype(np.int64)
+        self._child_idx = np.concatenate([np.zeros(0, np.int64), *self.children]).astype(np.int64)
+        # rc, laid out once for the kernel (codec.ldpc.ml.decode_ml_prepared): the quantiser
+        # in steps, the LLRs' column order, the slices that pin a key down (no LLRs needed)
+        step = np.where(quant[:, 1] > 0, quant[:, 1], 1.0)
+        self._lo = np.ascontiguousarray(quant[:, 0])
+        self._step = step
+        self._period = np.where(quant[:, 1] > 0, quant[:, 2] / step, 0.0)
+        self._need = c.n_keys + 1  # (ldpc: every key with an estimate takes LLRs)
+        if c.strategy == "ildpc" and c.syndrome_code == "rc":
+            self._inv_perm = np.argsort(c.mother.perm)
+            if c.mother.guaranteed:
+                self._need = c.mother.slices_for_exact
 
     def decode(
         self,
@@ -112,15 +134,17 @@ class SyndromeDecoder:
             # an angle estimate may be unwrapped past the range: bring it back in
             est[rot] = (est[rot] + 180.0) % 360.0 - 180.0
         t_llr = time.perf_counter()
-        llr = np.empty((len(keys), self.config.key_bits))
+        # no neighbour at all: the prior is flat over the range, every bit is 50/50 (LLR 0);
+        # a key its syndromes pin down (rc) needs none either (its LLRs are never read)
+        llr = np.zeros((len(keys), self.config.key_bits))
+        want = ok_est & (have.sum(axis=0) < self._need)
         tq, aq = self.config.quantizer, self.config.angle_quantizer
-        if (~rot).any():
-            llr[~rot] = tq.llrs(est[~rot], sigma[~rot])
-        if rot.any():
-            llr[rot] = aq.llrs(est[rot], sigma[rot])
+        pos_rows, rot_rows = want & ~rot, want & rot
+        if pos_rows.any():
+            llr[pos_rows] = tq.llrs(est[pos_rows], sigma[pos_rows])
+        if rot_rows.any():
+            llr[rot_rows] = aq.llrs(est[rot_rows], sigma[rot_rows])
         self.llr_s += time.perf_counter() - t_llr
-        # no neighbour at all: the prior is flat over the range, every bit is 50/50 (LLR 0)
-        llr[~ok_est] = 0.0
         if self.config.syndrome_code == "rc":
             if known is None or frame is None:
                 known, frame = np.zeros(self.config.n_keys, dtype=bool), np.zeros((0, 3))
@@ -191,16 +215,12 @@ class SyndromeDecoder:
         n = len(keys)
         anc, alen = np.zeros((n, 2, 3)), np.zeros((n, 2))
         cnt = np.zeros(n, dtype=np.int64)
-        for r, key in enumerate(keys):
-            p = self.parent[key]
-            if p >= 0 and known[p]:
-                anc[r, 0], alen[r, 0], cnt[r] = frame[p], self.bone[key], 1
-            for ch in self.children[key]:
-                if cnt[r] == 2:
-                    break
-                if known[ch]:
-                    anc[r, cnt[r]], alen[r, cnt[r]] = frame[ch], self.bone[ch]
-                    cnt[r] += 1
+        _bone_anchors(
+            keys, known, frame, self.parent, self.bone, self._child_ptr, self._child_idx,
+            anc, alen, cnt,
+        )  # fmt: skip
+        if not np.isfinite(anc).all():
+            raise InputError("anchors must be finite")
         return anc, alen, cnt
 
     def _decode_rc(
@@ -222,30 +242,29 @@ class SyndromeDecoder:
         if not len(rows):
             return Recovered(ok, values, 0, 0)
         attempted = len(rows)
+        # laid out once for every pass: the kernel's bit order, estimates 0 and sigmas 1
+        # where there is none (as decode_ml does)
         z = np.unpackbits(red, axis=2)[:, :, : code.m].transpose(1, 0, 2)
+        have_t = have.T
+        llr_a = llr[:, self._inv_perm]
+        sig = np.where(ok_est[:, None], sigma * ML_SIGMA_SCALE, 1.0)
+        est = np.where(ok_est[:, None], est, 0.0)
+        if not (np.isfinite(est).all() and np.isfinite(sig).all() and (sig > 0).all()):
+            raise InputError("llr, est and sigma must be finite (sigma > 0) where usable")
+        vbits, is_float = self.config.key_bits // 3, self.is_float
         known = known.copy()
         frame = frame.copy() if len(frame) else np.zeros((self.config.n_keys, 3))
         tried = np.full(len(keys), -1, dtype=np.int64)  # anchors a key was last tried with
         for _ in range(ANCHOR_PASSES):
-            anc, alen, cnt = self._anchors(keys[rows], known, frame)
-            res = decode_ml(
-                code,
-                np.ascontiguousarray(have[:, rows].T),
-                np.ascontiguousarray(z[rows]),
-                llr[rows],
-                est[rows],
-                sigma[rows] * ML_SIGMA_SCALE,
-                self.quant[keys[rows]],
-                ok_est[rows],
-                self.config.key_bits // 3,
-                self.is_float,
-                ML_PARAMS,
-                anc,
-                alen,
-                cnt,
-            )
+            kr = keys[rows]
+            anc, alen, cnt = self._anchors(kr, known, frame)
+            res = decode_ml_prepared(
+                code, np.ascontiguousarray(have_t[rows]), np.ascontiguousarray(z[rows]),
+                llr_a[rows], est[rows], sig[rows], self._lo[kr], self._step[kr],
+                self._period[kr], ok_est[rows], vbits, is_float, ML_PARAMS, anc, alen, cnt,
+            )  # fmt: skip
             tried[rows] = cnt
-            vals = self._values(keys[rows], res.bits)
+            vals = self._values(kr, res.bits)
             good = res.ok & np.isfinite(vals).all(axis=1)
             ok[rows[good]] = True
             values[rows[good]] = vals[good]

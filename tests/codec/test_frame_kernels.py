@@ -14,7 +14,12 @@ from codec.errors import ConfigError, InputError
 from codec.quantize import Quantizer
 from codec.skeleton import Skeleton, forward_kinematics
 from codec.stream import PRESETS, preset
-from codec.stream._frame_kernels import _finish_frame, _write_keys, _write_redundancy
+from codec.stream._frame_kernels import (
+    _bone_anchors,
+    _finish_frame,
+    _write_keys,
+    _write_redundancy,
+)
 from codec.stream.encoder import pack_values, unpack_values
 from node.sources import load_motion
 from tests import naive
@@ -223,3 +228,29 @@ def test_ring_writes_equal_fancy_indexing() -> None:
         want[4][slot, off, ids] = True
         for a, b in zip([vals, have, status, red, red_have], want):
             assert np.array_equal(a, b)
+
+
+def test_bone_anchors_equal_the_oracle() -> None:
+    """The rc decoder's side information (known joints a rigid bone away) on a real rig,
+    with known keys at random: parent first, then children in key order, at most two."""
+    from codec.stream.syndromes import SyndromeDecoder
+
+    motion = load_motion(str(DATA / "003_01.bvh")) if (DATA / "003_01.bvh").exists() else FLIP
+    dec = SyndromeDecoder(preset("default", motion.skeleton))
+    n_keys = len(dec.parent)
+    assert (dec.parent >= 0).any()
+    rng = np.random.default_rng(5)
+    frame = rng.normal(size=(n_keys, 3))
+    for _ in range(20):
+        known = rng.random(n_keys) < rng.random()
+        keys = rng.permutation(n_keys)[: rng.integers(1, n_keys)].astype(np.int64)
+        anc, alen = np.zeros((len(keys), 2, 3)), np.zeros((len(keys), 2))
+        cnt = np.zeros(len(keys), dtype=np.int64)
+        _bone_anchors(
+            keys, known, frame, dec.parent, dec.bone, dec._child_ptr, dec._child_idx,
+            anc, alen, cnt,
+        )  # fmt: skip
+        want = naive.bone_anchors(keys, known, frame, dec.parent, dec.bone, dec.children)
+        np.testing.assert_array_equal(anc, want[0])
+        np.testing.assert_array_equal(alen, want[1])
+        np.testing.assert_array_equal(cnt, want[2])
