@@ -226,7 +226,9 @@ def _ml_decode_batch(
     rank_table,
     null_table,
     have,
-    z,
+    red,
+    sel,
+    keyq,
     llr,
     est,
     sigma,
@@ -252,10 +254,13 @@ def _ml_decode_batch(
     free_out,
     cand_out,
 ):
-    """Decode every key ``b`` of the batch from the slices ``have[b]`` marks (``z[b, i]``:
-    slice ``i``'s ``m`` syndrome bits; the first ``max_slices`` of them are used) and its
-    estimate; see the module docstring."""
-    n_keys, n_slices = have.shape
+    """Decode the keys ``b = sel[o]`` (output row ``o``) of a batch from the slices
+    ``have[:, b]`` marks (``red[i, b]``: slice ``i``'s ``m`` syndrome bits, packed MSB first;
+    the first ``max_slices`` of them are used) and the estimate ``llr[b]``, ``est[b]``,
+    ``sigma[b]`` (``usable[b]``), with the quantiser ``lo``, ``step``, ``period`` of entry
+    ``keyq[b]`` and the anchors ``anchors[o]``; see the module docstring."""
+    n_slices = have.shape[0]
+    n_keys = sel.shape[0]
     k = llr.shape[1]
     basis = np.zeros((k, 2), dtype=np.uint64)
     piv = np.zeros(k, dtype=np.int64)
@@ -266,16 +271,18 @@ def _ml_decode_batch(
     buf_u = np.zeros(1, dtype=np.uint32)
     buf_f = buf_u.view(np.float32)
     vals = np.zeros(3)
-    for b in range(n_keys):
+    for o in range(n_keys):
+        b = sel[o]
+        qi = keyq[b]
         mask = 0
         used = 0
         for i in range(n_slices):
-            if have[b, i] and used < max_slices:
+            if have[i, b] and used < max_slices:
                 mask |= 1 << i
                 used += 1
-        free_out[b] = k
-        cand_out[b] = 0
-        post_out[b] = 0.0
+        free_out[o] = k
+        cand_out[o] = 0
+        post_out[o] = 0.0
         # one key with these syndromes, and whether it has them all
         x[0] = 0
         x[1] = 0
@@ -283,7 +290,7 @@ def _ml_decode_batch(
         for i in range(n_slices):
             if (mask >> i) & 1:
                 for t in range(m):
-                    if z[b, i, t]:
+                    if (red[i, b, t >> 3] >> (7 - (t & 7))) & 1:
                         x[0] ^= g_table[mask, r, 0]
                         x[1] ^= g_table[mask, r, 1]
                     r += 1
@@ -293,22 +300,22 @@ def _ml_decode_batch(
                 for t in range(m):
                     row = i * m + t
                     par = _parity(rows[row, 0] & x[0]) ^ _parity(rows[row, 1] & x[1])
-                    if par != np.uint64(z[b, i, t]):
+                    if par != np.uint64((red[i, b, t >> 3] >> (7 - (t & 7))) & 1):
                         consistent = False
         f = k - rank_table[mask] if mask else k
-        free_out[b] = f
+        free_out[o] = f
         if not consistent:
-            status_out[b] = INCONSISTENT
+            status_out[o] = INCONSISTENT
             continue
         if f == 0:
-            status_out[b] = EXACT
-            post_out[b] = 1.0
-            cand_out[b] = 1
+            status_out[o] = EXACT
+            post_out[o] = 1.0
+            cand_out[o] = 1
             for j in range(k):
-                bits_out[b, j] = _bit(x, j)
+                bits_out[o, j] = _bit(x, j)
             continue
         if not usable[b]:
-            status_out[b] = NO_ESTIMATE
+            status_out[o] = NO_ESTIMATE
             continue
         # the null space reduced on the most reliable bits: those become its coordinates
         for t in range(f):
@@ -361,13 +368,13 @@ def _ml_decode_batch(
             is_float,
             est[b],
             sigma[b],
-            lo[b],
-            step[b],
-            period[b],
+            lo[qi],
+            step[qi],
+            period[qi],
             nu,
-            anchors[b],
-            anchor_len[b],
-            n_anchor[b],
+            anchors[o],
+            anchor_len[o],
+            n_anchor[o],
             bone_sd,
             vals,
             buf_u,
@@ -395,13 +402,13 @@ def _ml_decode_batch(
                     is_float,
                     est[b],
                     sigma[b],
-                    lo[b],
-                    step[b],
-                    period[b],
+                    lo[qi],
+                    step[qi],
+                    period[qi],
                     nu,
-                    anchors[b],
-                    anchor_len[b],
-                    n_anchor[b],
+                    anchors[o],
+                    anchor_len[o],
+                    n_anchor[o],
                     bone_sd,
                     vals,
                     buf_u,
@@ -413,8 +420,12 @@ def _ml_decode_batch(
                     best_x[0] = x[0]
                     best_x[1] = x[1]
                 if s > -np.inf:
-                    hi = max(lse, s)
-                    lse = hi + math.log(math.exp(lse - hi) + math.exp(s - hi))
+                    # log(e^lse + e^s) from the larger, whose exp(0) is exactly 1.0: the
+                    # same numbers as hi + log(exp(lse - hi) + exp(s - hi)), one exp fewer
+                    if s > lse:
+                        lse = s + math.log(math.exp(lse - s) + 1.0)
+                    else:
+                        lse = lse + math.log(1.0 + math.exp(s - lse))
                 if count > max_cand:
                     overflow = True
                     break
@@ -428,20 +439,20 @@ def _ml_decode_batch(
             x[0] ^= basis[j, 0]
             x[1] ^= basis[j, 1]
             start = back + 1
-        cand_out[b] = count
+        cand_out[o] = count
         for j in range(k):
-            bits_out[b, j] = _bit(best_x, j)
+            bits_out[o, j] = _bit(best_x, j)
         if overflow or best == -np.inf:
-            status_out[b] = AMBIGUOUS
+            status_out[o] = AMBIGUOUS
             continue
         post = math.exp(best - lse)
-        post_out[b] = post
+        post_out[o] = post
         if post < p_accept:
-            status_out[b] = AMBIGUOUS
+            status_out[o] = AMBIGUOUS
         elif best_worst > z_max:
-            status_out[b] = IMPLAUSIBLE
+            status_out[o] = IMPLAUSIBLE
         else:
-            status_out[b] = ML
+            status_out[o] = ML
 
 
 @jit

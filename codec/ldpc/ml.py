@@ -140,10 +140,13 @@ def decode_ml(
     sig_a = np.where(usable[:, None], sig_a, 1.0)
     step = np.where(q[:, 1] > 0, q[:, 1], 1.0)
     period = np.where(q[:, 1] > 0, q[:, 2] / step, 0.0)
+    every = np.arange(b, dtype=np.int64)
     return decode_ml_prepared(
         code,
-        np.ascontiguousarray(have, dtype=np.bool_),
-        np.ascontiguousarray(z, dtype=np.uint8),
+        np.ascontiguousarray(np.asarray(have, dtype=np.bool_).T),
+        np.ascontiguousarray(np.packbits(np.asarray(z, dtype=np.uint8), axis=2).transpose(1, 0, 2)),
+        every,
+        every,
         llr_a,
         est_a,
         sig_a,
@@ -163,7 +166,9 @@ def decode_ml(
 def decode_ml_prepared(
     code: RateCompatibleCode,
     have: NDArray[np.bool_],
-    z: NDArray[np.uint8],
+    red: NDArray[np.uint8],
+    sel: NDArray[np.int64],
+    keyq: NDArray[np.int64],
     llr_a: NDArray[np.float64],
     est: NDArray[np.float64],
     sigma: NDArray[np.float64],
@@ -178,20 +183,24 @@ def decode_ml_prepared(
     anchor_len: NDArray[np.float64],
     n_anchor: NDArray[np.int64],
 ) -> MlResult:
-    """:func:`decode_ml` on inputs it has checked and laid out (the decoder's hot path, which
-    prepares them once per frame): C-contiguous arrays of the kernel's dtypes, ``llr_a`` in
-    the kernel's bit order (column ``perm[j]`` is key bit ``j``), ``est`` 0 and ``sigma`` 1
-    where not ``usable``, the quantiser as ``lo``, ``step`` (> 0) and ``period`` in steps."""
-    b, k = llr_a.shape
+    """:func:`decode_ml` of the keys ``sel`` of a batch laid out once (the decoder's hot
+    path: every anchor pass of a frame reads the same arrays), on inputs it has checked:
+    C-contiguous arrays of the kernel's dtypes; ``have (n, L)`` and ``red (n, L, bytes)``
+    the slices as the wire carries them (packed, MSB first); per key of the batch ``llr_a
+    (L, k)`` in the kernel's bit order (column ``perm[j]`` is key bit ``j``), ``est`` and
+    ``sigma (L, 3)`` (0 and 1 where not ``usable (L,)``) and ``keyq (L,)``, its entry of the
+    quantiser tables ``lo``, ``step`` (> 0) and ``period`` (in steps); per key decoded
+    (``sel (B,)``) its anchors."""
+    b, k = len(sel), code.k
     bits = np.zeros((b, k), dtype=np.uint8)
     status = np.zeros(b, dtype=np.int8)
     post = np.zeros(b)
     free = np.zeros(b, dtype=np.int32)
     cand = np.zeros(b, dtype=np.int32)
     kernels._ml_decode_batch(
-        code.rows, code.m, code.g_table, code.rank_table, code.null_table, have, z, llr_a,
-        est, sigma, lo, step, period, value_bits, bool(is_float), usable, anchors, anchor_len,
-        n_anchor, float(params.bone_sd), code.max_slices, float(params.cost_max),
+        code.rows, code.m, code.g_table, code.rank_table, code.null_table, have, red, sel,
+        keyq, llr_a, est, sigma, lo, step, period, value_bits, bool(is_float), usable, anchors,
+        anchor_len, n_anchor, float(params.bone_sd), code.max_slices, float(params.cost_max),
         int(params.max_candidates), float(params.nu), float(params.p_accept),
         float(params.z_max), bits, status, post, free, cand,
     )  # fmt: skip

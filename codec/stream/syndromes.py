@@ -244,8 +244,8 @@ class SyndromeDecoder:
         attempted = len(rows)
         # laid out once for every pass: the kernel's bit order, estimates 0 and sigmas 1
         # where there is none (as decode_ml does)
-        z = np.unpackbits(red, axis=2)[:, :, : code.m].transpose(1, 0, 2)
-        have_t = have.T
+        red = np.ascontiguousarray(red, dtype=np.uint8)
+        have = np.ascontiguousarray(have, dtype=np.bool_)
         llr_a = llr[:, self._inv_perm]
         sig = np.where(ok_est[:, None], sigma * ML_SIGMA_SCALE, 1.0)
         est = np.where(ok_est[:, None], est, 0.0)
@@ -259,9 +259,8 @@ class SyndromeDecoder:
             kr = keys[rows]
             anc, alen, cnt = self._anchors(kr, known, frame)
             res = decode_ml_prepared(
-                code, np.ascontiguousarray(have_t[rows]), np.ascontiguousarray(z[rows]),
-                llr_a[rows], est[rows], sig[rows], self._lo[kr], self._step[kr],
-                self._period[kr], ok_est[rows], vbits, is_float, ML_PARAMS, anc, alen, cnt,
+                code, have, red, rows, keys, llr_a, est, sig, self._lo, self._step,
+                self._period, ok_est, vbits, is_float, ML_PARAMS, anc, alen, cnt,
             )  # fmt: skip
             tried[rows] = cnt
             vals = self._values(kr, res.bits)
