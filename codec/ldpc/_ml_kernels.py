@@ -518,3 +518,26 @@ def _exact_decode_ring(
                 bits_out[n, j] = _bit(x, perm[j])
             n += 1
     return tried, n
+
+
+@jit
+def _packed_syndromes(bits, rows_nat, n, m, out):
+    """Every slice's syndromes of keys ``bits (B, k)`` (0/1, key order) into ``out (B, n,
+    ceil(m / 8))``, packed MSB first: the parity of each mother row (``rows_nat``, packed in
+    key order: bit ``j`` is key bit ``j``) AND the packed key."""
+    k = bits.shape[1]
+    x = np.zeros(2, dtype=np.uint64)
+    for b in range(bits.shape[0]):
+        x[0] = 0
+        x[1] = 0
+        for j in range(k):
+            if bits[b, j]:
+                x[j >> 6] |= _ONE << np.uint64(j & 63)
+        for i in range(n):
+            for t in range(0, m, 8):
+                acc = 0
+                for u in range(t, min(t + 8, m)):
+                    row = i * m + u
+                    p = _parity(rows_nat[row, 0] & x[0]) ^ _parity(rows_nat[row, 1] & x[1])
+                    acc |= int(p) << (7 - (u - t))
+                out[b, i, t >> 3] = acc

@@ -218,7 +218,11 @@ class RateCompatibleCode:
         self._h_t = [
             np.ascontiguousarray(self.h[i * m : (i + 1) * m].T, dtype=np.float64) for i in range(n)
         ]
-        self._h_all_t = np.ascontiguousarray(self.h.T, dtype=np.float64)  # every slice at once
+        # the rows packed in key order (bit j: key bit j), for the encoder's kernel
+        self._rows_nat = np.zeros((n * m, 2), dtype=np.uint64)
+        for r in range(n * m):
+            for c in np.flatnonzero(self.h[r]):
+                self._rows_nat[r, c >> 6] |= np.uint64(1) << np.uint64(c & 63)
         self.slices = tuple(SyndromeSlice(self, i) for i in range(n))
         # every set of slices the decoder stacks, solved once (kernels._build_tables)
         self.max_slices = self.slices_for_exact if self.guaranteed else n
@@ -250,11 +254,14 @@ class RateCompatibleCode:
     def packed_syndromes(self, x_k: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """Every slice's syndromes of keys ``x_k (B, k)``, packed as the wire carries them:
         ``(B, n, ceil(m / 8))`` (one product for all slices: what the encoder sends)."""
-        x = np.asarray(x_k)
+        x = np.ascontiguousarray(x_k)
         if x.dtype != np.uint8 or x.ndim != 2 or x.shape[1] != self.k:
             raise InputError(f"x_k must be uint8 0/1 bits of shape (B, {self.k}), got {x.shape}")
-        z = ((x.astype(np.float64) @ self._h_all_t).astype(np.int64) & 1).astype(np.uint8)
-        return np.packbits(z.reshape(len(x), self.n, self.m), axis=2)
+        if x.max(initial=0) > 1:
+            raise InputError("x_k must hold 0/1 bits")
+        out = np.empty((len(x), self.n, -(-self.m // 8)), dtype=np.uint8)
+        _ml_kernels._packed_syndromes(x, self._rows_nat, self.n, self.m, out)
+        return out
 
 
 class SyndromeSlice:

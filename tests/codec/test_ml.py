@@ -321,3 +321,19 @@ def test_inputs_are_checked() -> None:
             decode_ml(code, **{**ok, name: bad}, value_bits=16, is_float=False)  # type: ignore[arg-type]
     with pytest.raises(InputError):
         decode_ml(code, **ok, value_bits=15, is_float=False)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("k, m, n", [(48, 32, 3), (96, 32, 4), (48, 12, 8), (48, 20, 3)])
+def test_packed_syndromes_are_every_slice_packed(k: int, m: int, n: int) -> None:
+    """The encoder's one-call syndromes (every slice, packed as the wire carries them) are
+    the dense products of each slice (tests/naive.py), packed MSB first."""
+    code = RateCompatibleCode(k, m, n, seed=3)
+    x = np.random.default_rng(k + m).integers(0, 2, (40, k), dtype=np.uint8)
+    want = np.stack(
+        [np.packbits(naive.syndrome(code.slices[i].h, x), axis=1) for i in range(n)], axis=1
+    )
+    np.testing.assert_array_equal(code.packed_syndromes(x), want)
+    with pytest.raises(InputError):
+        code.packed_syndromes(x * 2)
+    with pytest.raises(InputError):
+        code.packed_syndromes(x[:, :-1])
