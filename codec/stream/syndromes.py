@@ -246,7 +246,7 @@ class SyndromeDecoder:
         # where there is none (as decode_ml does)
         red = np.ascontiguousarray(red, dtype=np.uint8)
         have = np.ascontiguousarray(have, dtype=np.bool_)
-        llr_a = llr[:, self._inv_perm]
+        llr_a = np.ascontiguousarray(llr[:, self._inv_perm])  # (fancy indexing: F order)
         sig = np.where(ok_est[:, None], sigma * ML_SIGMA_SCALE, 1.0)
         est = np.where(ok_est[:, None], est, 0.0)
         if not (np.isfinite(est).all() and np.isfinite(sig).all() and (sig > 0).all()):
