@@ -521,23 +521,16 @@ def _exact_decode_ring(
 
 
 @jit
-def _packed_syndromes(bits, rows_nat, n, m, out):
-    """Every slice's syndromes of keys ``bits (B, k)`` (0/1, key order) into ``out (B, n,
-    ceil(m / 8))``, packed MSB first: the parity of each mother row (``rows_nat``, packed in
-    key order: bit ``j`` is key bit ``j``) AND the packed key."""
+def _packed_syndromes(bits, col_bytes, out):
+    """Every slice's syndromes of keys ``bits (B, k)`` (0/1, key order) into ``out (B,
+    n * ceil(m / 8))``, packed MSB first as the wire carries them: the XOR of the packed
+    syndromes of the key's set bits (``col_bytes[j]``: those of key bit ``j`` alone)."""
     k = bits.shape[1]
-    x = np.zeros(2, dtype=np.uint64)
+    nb = col_bytes.shape[1]
     for b in range(bits.shape[0]):
-        x[0] = 0
-        x[1] = 0
+        for q in range(nb):
+            out[b, q] = 0
         for j in range(k):
             if bits[b, j]:
-                x[j >> 6] |= _ONE << np.uint64(j & 63)
-        for i in range(n):
-            for t in range(0, m, 8):
-                acc = 0
-                for u in range(t, min(t + 8, m)):
-                    row = i * m + u
-                    p = _parity(rows_nat[row, 0] & x[0]) ^ _parity(rows_nat[row, 1] & x[1])
-                    acc |= int(p) << (7 - (u - t))
-                out[b, i, t >> 3] = acc
+                for q in range(nb):
+                    out[b, q] ^= col_bytes[j, q]

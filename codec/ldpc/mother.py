@@ -218,11 +218,10 @@ class RateCompatibleCode:
         self._h_t = [
             np.ascontiguousarray(self.h[i * m : (i + 1) * m].T, dtype=np.float64) for i in range(n)
         ]
-        # the rows packed in key order (bit j: key bit j), for the encoder's kernel
-        self._rows_nat = np.zeros((n * m, 2), dtype=np.uint64)
-        for r in range(n * m):
-            for c in np.flatnonzero(self.h[r]):
-                self._rows_nat[r, c >> 6] |= np.uint64(1) << np.uint64(c & 63)
+        # per key bit, the packed syndromes of that bit alone (the encoder XORs them)
+        self._col_bytes = np.ascontiguousarray(
+            np.packbits(self.h.T.reshape(k, n, m), axis=2).reshape(k, -1)
+        )
         self.slices = tuple(SyndromeSlice(self, i) for i in range(n))
         # every set of slices the decoder stacks, solved once (kernels._build_tables)
         self.max_slices = self.slices_for_exact if self.guaranteed else n
@@ -259,9 +258,9 @@ class RateCompatibleCode:
             raise InputError(f"x_k must be uint8 0/1 bits of shape (B, {self.k}), got {x.shape}")
         if x.max(initial=0) > 1:
             raise InputError("x_k must hold 0/1 bits")
-        out = np.empty((len(x), self.n, -(-self.m // 8)), dtype=np.uint8)
-        _ml_kernels._packed_syndromes(x, self._rows_nat, self.n, self.m, out)
-        return out
+        out = np.empty((len(x), self._col_bytes.shape[1]), dtype=np.uint8)
+        _ml_kernels._packed_syndromes(x, self._col_bytes, out)
+        return out.reshape(len(x), self.n, -1)
 
 
 class SyndromeSlice:
