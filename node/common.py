@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 from codec.errors import ConfigError
 from codec.skeleton import Motion
@@ -157,3 +159,29 @@ class StatusLine:
     def done(self) -> None:
         if self.enabled:
             print(file=sys.stderr)
+
+
+class StopSignals:
+    """SIGINT, SIGTERM and SIGHUP end a node's loop the same way, so every exit path writes
+    what it has: the handlers only set ``by`` (the signal's name), which the loop checks at
+    least once a tick; the previous handlers come back on exit."""
+
+    SIGNALS = tuple(
+        getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)
+    )
+
+    def __init__(self) -> None:
+        self.by: str | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> StopSignals:
+        for s in self.SIGNALS:
+            self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: object) -> None:
+        self.by = signal.Signals(signum).name
+
+    def __exit__(self, *exc: object) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)

@@ -12,15 +12,14 @@ from __future__ import annotations
 
 import argparse
 import queue
-import signal
 import sys
 import time
-from typing import Any, Protocol
+from typing import Protocol
 
 from codec.auth import load_key
 from codec.skeleton import Skeleton
 
-from .common import StatusLine, link_budget, write_ready_file
+from .common import StatusLine, StopSignals, link_budget, write_ready_file
 from .sender import Sender, live_preset, print_summary, show_status
 from .vmc_source import LiveFrame
 
@@ -44,31 +43,6 @@ class LiveSource(Protocol):
     def frame_at(self, tick: float) -> tuple[LiveFrame | None, bool]: ...
     def counts(self) -> dict[str, int]: ...
     def close(self) -> None: ...
-
-
-class _Stop:
-    """SIGINT, SIGTERM and SIGHUP end the live loop cleanly (the handlers only set a flag,
-    which the loop reads every tick)."""
-
-    SIGNALS = tuple(
-        getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)
-    )
-
-    def __init__(self) -> None:
-        self.by: str | None = None
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> _Stop:
-        for s in self.SIGNALS:
-            self._old[s] = signal.signal(s, self._handle)
-        return self
-
-    def _handle(self, signum: int, frame: object) -> None:
-        self.by = signal.Signals(signum).name
-
-    def __exit__(self, *exc: object) -> None:
-        for s, old in self._old.items():
-            signal.signal(s, old)
 
 
 def open_source(spec: str, lag_s: float = 0.0) -> LiveSource:
@@ -111,7 +85,7 @@ def _run(args: argparse.Namespace, src: LiveSource, key: bytes | None) -> int:
     print(f"waiting for frames from {src.url}", file=sys.stderr)
     write_ready_file(args.ready_file, src.url)  # listening: what is sent from now on counts
     ended_by = None
-    with _Stop() as stop:
+    with StopSignals() as stop:
         while src.skeleton is None and stop.by is None and not src.ended:
             if args.duration is not None and time.monotonic() - start >= args.duration:
                 print(

@@ -5,12 +5,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
 
 from codec.auth import Verifier, load_key
 from codec.stream import ReceiverStats, StreamReceiver
@@ -18,7 +16,7 @@ from sim.synth import builtin_skeleton
 from transports import Transport, open_transport
 from transports.errors import TransportError
 
-from .common import StatusLine, add_ready_file_arg, positive, write_ready_file
+from .common import StatusLine, StopSignals, add_ready_file_arg, positive, write_ready_file
 from .sinks import FileRecorder, check_writable
 from .view import open_view
 from .vmc_sink import add_vmc_args, open_vmc_sink
@@ -108,31 +106,6 @@ def status_text(st: ReceiverStats) -> str:
     )
 
 
-class _Stop:
-    """SIGTERM and SIGHUP end the loop like Ctrl-C does, so every exit path writes what it
-    has (the handlers only set a flag: the loop checks it at least every IDLE_WAIT_S)."""
-
-    SIGNALS = tuple(
-        getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)
-    )
-
-    def __init__(self) -> None:
-        self.by: str | None = None
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> _Stop:
-        for s in self.SIGNALS:
-            self._old[s] = signal.signal(s, self._handle)
-        return self
-
-    def _handle(self, signum: int, frame: object) -> None:
-        self.by = signal.Signals(signum).name
-
-    def __exit__(self, *exc: object) -> None:
-        for s, old in self._old.items():
-            signal.signal(s, old)
-
-
 def run(args: argparse.Namespace) -> int:
     key = load_key(args.key) if args.key else None
     # outputs are checked for writability before the link opens
@@ -159,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     first_frame_at: float | None = None
     ended_by = "end"
     catch_up_s = CATCH_UP_SHARE * args.deadline_ms / 1000
-    with _Stop() as stop:
+    with StopSignals() as stop:
         try:
             while not recorder.full and stop.by is None:
                 now = time.monotonic()
