@@ -233,6 +233,7 @@ class StreamDecoder:
             # bits back to values (both compiled inside the first playout otherwise)
             c.quantizer.llrs(np.zeros((1, 3)), np.full((1, 3), 0.01))
             c.quantizer.from_bits(np.zeros((1, 3 * c.quantizer.bits), dtype=np.uint8))
+            self._syndromes.warm_up()
         self._curves.estimate(0, self.back, self.ahead, np.zeros(1, dtype=np.int64))
         c.layout.poses_from_keys(self._last_out[None], self._plan)
         # the values of every fragment that arrives (scripts/cold_start.py found it compiling

@@ -208,6 +208,14 @@ class SyndromeDecoder:
                 out[rot] = aq.from_bits(bits[rot])
         return out
 
+    def warm_up(self) -> None:
+        """Compile (or load) the rc step's own kernels beyond the ML kernel's (which the
+        mother code warms): the bone anchors (scripts/cold_start.py found them compiling
+        inside the first ``default`` stream's playout, a 0.28 s frame on an empty cache)."""
+        if self.config.syndrome_code == "rc":
+            k = self.config.n_keys
+            self._anchors(np.zeros(1, dtype=np.int64), np.zeros(k, dtype=bool), np.zeros((k, 3)))
+
     def _anchors(
         self, keys: NDArray[np.int64], known: NDArray[np.bool_], frame: FloatArray
     ) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
