@@ -140,6 +140,44 @@ def _popcount(v):
 
 
 @jit
+def _reduce(a, r, cols, tr, tw, piv):
+    """Gauss-Jordan elimination over GF(2) of the first ``r`` rows of ``a (., 2)`` (96-bit
+    rows in two words), visiting the columns in the order ``cols``; the first ``tw`` words of
+    each row of ``tr`` follow the row operations (which original rows each row combines).
+    Writes each pivot row's column into ``piv`` and returns the rank."""
+    rank = 0
+    for oi in range(cols.shape[0]):
+        if rank == r:
+            break
+        c = cols[oi]
+        w, sh = c >> 6, np.uint64(c & 63)
+        p = -1
+        for i in range(rank, r):
+            if (a[i, w] >> sh) & _ONE:
+                p = i
+                break
+        if p < 0:
+            continue
+        for q in range(2):
+            tmp = a[p, q]
+            a[p, q] = a[rank, q]
+            a[rank, q] = tmp
+        for q in range(tw):
+            tmp = tr[p, q]
+            tr[p, q] = tr[rank, q]
+            tr[rank, q] = tmp
+        for i in range(r):
+            if i != rank and (a[i, w] >> sh) & _ONE:
+                a[i, 0] ^= a[rank, 0]
+                a[i, 1] ^= a[rank, 1]
+                for q in range(tw):
+                    tr[i, q] ^= tr[rank, q]
+        piv[rank] = c
+        rank += 1
+    return rank
+
+
+@jit
 def _build_tables(rows, m, n, max_slices, g_out, rank_out, null_out):
     """For every set of at most ``max_slices`` slices (mask ``s``): ``g_out[s, r]``, the key
     bits a 1 in stacked syndrome bit ``r`` contributes to a solution; ``rank_out[s]``; and
@@ -151,6 +189,7 @@ def _build_tables(rows, m, n, max_slices, g_out, rank_out, null_out):
     tr = np.zeros((r_max, tw), dtype=np.uint64)  # which stacked rows each row combines
     pivot_col = np.zeros(r_max, dtype=np.int64)
     is_pivot = np.zeros(k, dtype=np.bool_)
+    cols = np.arange(k)  # natural column order: the pivots are the lowest bits they can be
     for s in range(1, 1 << n):
         if _popcount(s) > max_slices:
             continue
@@ -164,36 +203,10 @@ def _build_tables(rows, m, n, max_slices, g_out, rank_out, null_out):
                         tr[r, q] = 0
                     tr[r, r >> 6] = _ONE << np.uint64(r & 63)
                     r += 1
+        rank = _reduce(a, r, cols, tr, tw, pivot_col)
         is_pivot[:] = False
-        rank = 0
-        for c in range(k):
-            if rank == r:
-                break
-            w, sh = c >> 6, np.uint64(c & 63)
-            p = -1
-            for i in range(rank, r):
-                if (a[i, w] >> sh) & _ONE:
-                    p = i
-                    break
-            if p < 0:
-                continue
-            for q in range(2):
-                tmp = a[p, q]
-                a[p, q] = a[rank, q]
-                a[rank, q] = tmp
-            for q in range(tw):
-                tmp = tr[p, q]
-                tr[p, q] = tr[rank, q]
-                tr[rank, q] = tmp
-            for i in range(r):
-                if i != rank and (a[i, w] >> sh) & _ONE:
-                    a[i, 0] ^= a[rank, 0]
-                    a[i, 1] ^= a[rank, 1]
-                    for q in range(tw):
-                        tr[i, q] ^= tr[rank, q]
-            pivot_col[rank] = c
-            is_pivot[c] = True
-            rank += 1
+        for i in range(rank):
+            is_pivot[pivot_col[i]] = True
         rank_out[s] = rank
         # x[pivot_col[i]] = (row combination tr[i]) . z, the free bits at 0
         for j in range(r):
@@ -264,6 +277,7 @@ def _ml_decode_batch(
     k = llr.shape[1]
     basis = np.zeros((k, 2), dtype=np.uint64)
     piv = np.zeros(k, dtype=np.int64)
+    no_track = np.zeros((1, 1), dtype=np.uint64)  # the null space's reduction tracks nothing
     cost = np.zeros(k)
     pick = np.zeros(k + 1, dtype=np.int64)
     x = np.zeros(2, dtype=np.uint64)
@@ -327,30 +341,9 @@ def _ml_decode_batch(
                 basis[t, 1] = 0
                 basis[t, t >> 6] = _ONE << np.uint64(t & 63)
         order = np.argsort(-np.abs(llr[b]))
-        rank = 0
-        for oi in range(k):
-            if rank == f:
-                break
-            c = order[oi]
-            w, sh = c >> 6, np.uint64(c & 63)
-            p = -1
-            for i in range(rank, f):
-                if (basis[i, w] >> sh) & _ONE:
-                    p = i
-                    break
-            if p < 0:
-                continue
-            for q in range(2):
-                tmp = basis[p, q]
-                basis[p, q] = basis[rank, q]
-                basis[rank, q] = tmp
-            for i in range(f):
-                if i != rank and (basis[i, w] >> sh) & _ONE:
-                    basis[i, 0] ^= basis[rank, 0]
-                    basis[i, 1] ^= basis[rank, 1]
-            piv[rank] = c
-            cost[rank] = abs(llr[b, c])
-            rank += 1
+        rank = _reduce(basis, f, order, no_track, 0, piv)
+        for t in range(rank):
+            cost[t] = abs(llr[b, piv[t]])
         # start where the coordinates agree with the estimate's hard decision
         for t in range(f):
             c = piv[t]
