@@ -33,7 +33,6 @@ from ..ldpc.ml import (
     NO_ESTIMATE,
     MlParams,
     decode_exact_ring,
-    decode_ml,
     decode_ml_prepared,
 )
 from ._frame_kernels import _bone_anchors
@@ -151,31 +150,6 @@ class SyndromeDecoder:
             return self._decode_rc(keys, red, have, est, sigma, llr, ok_est, known, frame)
         return self._decode_ldpc(keys, red, have, est, sigma, llr)
 
-    def decode_exact(
-        self, keys: NDArray[np.int64], red: NDArray[np.uint8], have: NDArray[np.bool_]
-    ) -> Recovered:
-        """``rc``: the keys whose syndromes leave no bit free, needing no estimate (the others
-        come back not ok)."""
-        n = len(keys)
-        code = self.config.mother
-        z = np.unpackbits(red, axis=2)[:, :, : code.m].transpose(1, 0, 2)
-        res = decode_ml(
-            code,
-            np.ascontiguousarray(have.T),
-            np.ascontiguousarray(z),
-            np.zeros((n, code.k)),
-            np.zeros((n, 3)),
-            np.ones((n, 3)),
-            self.quant[keys],
-            np.zeros(n, dtype=bool),
-            self.config.key_bits // 3,
-            self.is_float,
-            ML_PARAMS,
-        )
-        vals = self._values(keys, res.bits)
-        good = res.ok & np.isfinite(vals).all(axis=1)
-        return Recovered(good, vals, n, int((~good).sum()))
-
     def decode_exact_ring(
         self,
         red: NDArray[np.uint8],
@@ -185,11 +159,11 @@ class SyndromeDecoder:
         slots: NDArray[np.int64],
         key_ids: NDArray[np.int64],
     ) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray, int]:
-        """``rc``: :meth:`decode_exact` of the keys ``key_ids`` of every ring slot in
-        ``slots`` in one kernel call (a decoder's ring: ``red (R, n_off, K, bytes)``,
-        ``red_have (R, n_off, K)``, ``known (R, K)``; keys known, or with fewer than ``need``
-        syndromes, are skipped). Returns the slot, key and value of each key recovered, and
-        the keys tried."""
+        """``rc``: the keys ``key_ids`` whose syndromes leave no bit free (exact without an
+        estimate), of every ring slot in ``slots``, in one kernel call (a decoder's ring:
+        ``red (R, n_off, K, bytes)``, ``red_have (R, n_off, K)``, ``known (R, K)``; keys
+        known, or with fewer than ``need`` syndromes, are skipped). Returns the slot, key and
+        value of each key recovered, and the keys tried."""
         sl, ks, bits, tried = decode_exact_ring(
             self.config.mother, red, red_have, known, need, slots, key_ids
         )
