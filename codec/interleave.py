@@ -74,6 +74,17 @@ class Schedule:
         block, slot = divmod(rel, self.window)
         return block * self.window + int(self.perm[slot])
 
+    def lead_in_at(self, tick: int) -> int | None:
+        """``j`` when ``tick`` is the send tick of frame ``-j`` (``1 <= j <= lead``): a
+        LEAD_IN frame before the stream (codec.wire), in the ticks before the first block
+        where block ``-1`` (and earlier) would be sent; else ``None``."""
+        rel = tick - (self.window - 1) - self.lead
+        if rel >= 0 or tick < 0:
+            return None
+        block, slot = divmod(rel, self.window)
+        f = block * self.window + int(self.perm[slot])
+        return -f if -self.lead <= f < 0 else None
+
     @property
     def latency_frames(self) -> int:
         """Capture-to-playout delay of every frame, in frame periods: the wait for its block

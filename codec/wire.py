@@ -7,9 +7,11 @@ check is rejected whole, never half-used (aiortc's ``RtpPacket`` is the model).
 
 Packet (all integers little-endian)::
 
-    0     1  version (bits 4-7, 2) | type (bits 0-3: 1 DATA, 2 CONFIG, 3 FEC)
+    0     1  version (bits 4-7, 2) | type (bits 0-3: 1 DATA, 2 CONFIG, 3 FEC, 4 LEAD_IN)
     1     1  absent-redundancy mask: bit i set, the fragments carry no redundancy for
-             offset i (frame t + D_L was never captured: the stream ended first); DATA only
+             offset i, and its slot is left out of every fragment (DATA: frame t + D_L
+             was never captured, the stream ended first; LEAD_IN: D_L < j, below); DATA
+             and LEAD_IN only
     2     4  session id (random per sender start)
     6     2  sequence number (the receiver extends it to 64 bits, RFC 3550 A.1)
     8     1  config generation
@@ -36,8 +38,15 @@ DATA payload: ``count`` fragments of the config's fixed :class:`FragmentLayout`:
     1  2  key time (frame index mod the largest multiple of D_I under 65536; extended by
           the receiver)
     3  v  the key's three values (float32 or packed Gray-coded fixed point)
-    .. r  per redundancy offset: the syndrome of the same key at frame t + D_L
-          (ceil(m / 8) bytes) or, for the duplicate strategy, a copy of its values
+    .. r  per redundancy offset not flagged absent: the syndrome of the same key at frame
+          t + D_L (ceil(m / 8) bytes) or, for the duplicate strategy, a copy of its values
+
+LEAD_IN payload: the same fragments without values, for the frame t = -j before the stream's
+first frame (its key time field holds j, 1 <= j <= the config's largest offset): the
+redundancy of frames D_L - j that no frame carries, since frame D_L - j - D_L < 0 was never
+captured. A sender puts them out in the ticks its lead leaves idle before the first block,
+on the schedule's own send times for frame -j, so the first frames of a session are as
+well protected as the rest, at the bytes the stream's end leaves out (its absent slots).
 
 FEC payload (:class:`FecShare`, the ``fec`` strategy; header count and mask 0): one parity
 share of an interleaving block's data packets (zfec, :mod:`codec.stream.fec`)::
@@ -76,6 +85,7 @@ class PacketType(enum.IntEnum):
     DATA = 1
     CONFIG = 2
     FEC = 3  # a parity share of the fec strategy
+    LEAD_IN = 4  # redundancy of a session's first frames, ahead of them (the Fragments docs)
 
 
 HEADER = struct.Struct("<BBIHBB")  # version|type, absent mask, session, seq, generation, count
@@ -118,8 +128,8 @@ class PacketHeader:
     session: int
     seq: int  # 16 bits on the wire
     generation: int = 0
-    count: int = 0  # DATA: fragments; CONFIG: segment index
-    absent: int = 0  # DATA: offsets whose redundancy the fragments do not carry
+    count: int = 0  # DATA, LEAD_IN: fragments; CONFIG: segment index
+    absent: int = 0  # DATA, LEAD_IN: offsets whose redundancy the fragments do not carry
 
     @classmethod
     def parse(cls, data: bytes) -> PacketHeader:
@@ -200,8 +210,9 @@ class Packet:
 class FragmentLayout:
     """The fixed size of one key's fragment, given by the stream config.
 
-    ``n_keys`` bounds the key ids; ``value_bytes`` holds a key's three values;
-    ``redundancy_bytes`` is one offset's slot (a syndrome or a copy).
+    ``n_keys`` bounds the key ids; ``value_bytes`` holds a key's three values (0: a LEAD_IN
+    packet's fragments, which carry none); ``redundancy_bytes`` is one offset's slot (a
+    syndrome or a copy). A slot flagged absent in the packet header is left out.
     """
 
     n_keys: int
@@ -217,16 +228,25 @@ class FragmentLayout:
                 f"fragments carry 0 to {MAX_REDUNDANCY_OFFSETS} redundancy slots, "
                 f"got {self.n_offsets}"
             )
-        if self.value_bytes < 1 or self.redundancy_bytes < 0:
+        if self.value_bytes < 0 or self.redundancy_bytes < 0:
             raise FragmentError("fragment field sizes must be positive")
 
-    def redundancy_at(self, i: int) -> int:
-        """Where offset ``i``'s slot starts inside a fragment."""
-        return KEY_HEAD.size + self.value_bytes + i * self.redundancy_bytes
+    def lead_in(self) -> FragmentLayout:
+        """The layout of a LEAD_IN packet's fragments: the same slots, no values."""
+        return FragmentLayout(self.n_keys, 0, self.n_offsets, self.redundancy_bytes)
+
+    def present(self, absent: int = 0) -> list[int]:
+        """The offsets whose slots a fragment holds under the header's ``absent`` mask."""
+        return [i for i in range(self.n_offsets) if not absent >> i & 1]
+
+    def size_for(self, absent: int = 0) -> int:
+        """One fragment's bytes under the header's ``absent`` mask."""
+        return KEY_HEAD.size + self.value_bytes + len(self.present(absent)) * self.redundancy_bytes
 
     @cached_property
     def size(self) -> int:
-        return self.redundancy_at(self.n_offsets)
+        """A fragment with every slot (a DATA packet before the stream's end)."""
+        return self.size_for(0)
 
     def per_packet(self, max_packet_size: int) -> int:
         """How many fragments fit in a packet of ``max_packet_size`` bytes."""
@@ -235,29 +255,40 @@ class FragmentLayout:
 
 @dataclass(frozen=True, eq=False)
 class Fragments:
-    """The fragments of one DATA packet, as arrays (one numpy view per packet rather than an
-    object per key: the receive path parses every packet of every frame).
+    """The fragments of one DATA (or LEAD_IN) packet, as arrays (one numpy view per packet
+    rather than an object per key: the receive path parses every packet of every frame).
 
-    All fragments of a packet belong to one frame, so they share ``key_time``.
+    All fragments of a packet belong to one frame, so they share ``key_time``. Slots of
+    offsets flagged ``absent`` are not on the wire; here they read as zeros.
     """
 
     key_ids: NDArray[np.int64]  # (n,)
-    key_time: int  # frame index mod 2^16
+    key_time: int  # frame index mod 2^16 (LEAD_IN: j, the frame -j)
     values: NDArray[np.uint8]  # (n, value_bytes)
     redundancy: NDArray[np.uint8]  # (n_offsets, n, redundancy_bytes)
+    absent: int = 0  # the header's mask: the offsets whose slots are left out
 
     @classmethod
-    def parse(cls, payload: bytes, count: int, layout: FragmentLayout) -> Fragments:
-        """``count`` fragments of ``layout`` from a DATA packet's payload."""
+    def parse(
+        cls, payload: bytes, count: int, layout: FragmentLayout, absent: int = 0
+    ) -> Fragments:
+        """``count`` fragments of ``layout`` from a packet's payload, whose header flags the
+        slots in ``absent`` as left out."""
         if count == 0:
             raise FragmentError("data packet holds no fragments")
-        want = count * layout.size
+        if absent >> layout.n_offsets:
+            raise FragmentError(
+                f"absent mask {absent:#04x} flags offsets the stream does not have "
+                f"({layout.n_offsets})"
+            )
+        size = layout.size_for(absent)
+        want = count * size
         if len(payload) != want:
             raise FragmentError(
                 f"data packet payload is {len(payload)} bytes, expected {want} "
-                f"({count} fragments of {layout.size})"
+                f"({count} fragments of {size})"
             )
-        raw = np.frombuffer(payload, dtype=np.uint8).reshape(count, layout.size)
+        raw = np.frombuffer(payload, dtype=np.uint8).reshape(count, size)
         key_ids = raw[:, 0].astype(np.int64)
         if int(key_ids.max()) >= layout.n_keys:
             raise FragmentError(f"key id out of range (the stream has {layout.n_keys} keys)")
@@ -265,11 +296,12 @@ class Fragments:
         if (t16 != t16[0]).any():
             raise FragmentError("mixed key times in one data packet")
         vb, rb = layout.value_bytes, layout.redundancy_bytes
-        red = np.empty((layout.n_offsets, count, rb), dtype=np.uint8)
-        for i in range(layout.n_offsets):
-            lo = layout.redundancy_at(i)
+        red = np.zeros((layout.n_offsets, count, rb), dtype=np.uint8)
+        lo = KEY_HEAD.size + vb
+        for i in layout.present(absent):
             red[i] = raw[:, lo : lo + rb]
-        return cls(key_ids, int(t16[0]), raw[:, KEY_HEAD.size : KEY_HEAD.size + vb], red)
+            lo += rb
+        return cls(key_ids, int(t16[0]), raw[:, KEY_HEAD.size : KEY_HEAD.size + vb], red, absent)
 
     def pack(self) -> bytes:
         n = len(self.key_ids)
@@ -277,7 +309,8 @@ class Fragments:
         head[:, 0] = self.key_ids
         head[:, 1] = self.key_time & 0xFF
         head[:, 2] = (self.key_time >> 8) & 0xFF
-        parts = [head, self.values, *self.redundancy]
+        slots = [r for i, r in enumerate(self.redundancy) if not self.absent >> i & 1]
+        parts = [head, self.values.reshape(n, -1), *slots]
         return np.concatenate(parts, axis=1).tobytes()
 
     __bytes__ = pack

@@ -134,7 +134,9 @@ def _frame_of(packet: bytes, config: StreamConfig) -> int | None:
     p = Packet.parse(packet)
     if p.kind != PacketType.DATA:
         return None
-    return Fragments.parse(p.payload, p.header.count, config.fragment_layout).key_time
+    return Fragments.parse(
+        p.payload, p.header.count, config.fragment_layout, p.header.absent
+    ).key_time
 
 
 # the breakdown's stages: the receive session's packet handling (header, CRC, routing), the

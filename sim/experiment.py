@@ -51,6 +51,7 @@ class StreamRun:
     realised_burst: float
     take: NDArray[np.int64]  # (F,) which take (sender start) each frame came from
     stats: ReceiverStats
+    bytes_sent: int = 0  # every packet the sender put out, config packets included
 
 
 def simulate_stream(
@@ -79,10 +80,12 @@ def simulate_stream(
     rx = StreamReceiver(margin_s=0.0, start_frame=0 if join_at is None else None)
     out: list[OutputFrame] = []
     lost_flags: list[bool] = []
+    sent = [0]
     starts = [0]  # motion frame at which each sender start began
 
     def send(packets: Iterable[bytes], t: int, now: float) -> None:
         for p in packets:
+            sent[0] += len(p)
             lost = loss.lost_at(now)  # packet-counted models ignore the time
             lost_flags.append(lost)
             if not lost and (join_at is None or t >= join_at):
@@ -125,6 +128,7 @@ def simulate_stream(
         stats.mean_burst,
         np.array([o.take for o in out], dtype=np.int64),
         rx.stats(),
+        sent[0],
     )
 
 
@@ -174,6 +178,7 @@ class CaseResult:
     frame_ms_p99: float
     wrong_share: float = 0.0
     genie_mpjpe_mm: float = float("nan")
+    sent_bytes_per_frame: float = 0.0  # what the stream really sent, over the clip's frames
 
 
 _motions: dict[str, Motion] = {}
@@ -203,6 +208,7 @@ def run_case(case: Case, overrides: dict[str, object] | None = None) -> CaseResu
         float(np.percentile(run.decode_ms, 99)),
         wrong_share(run, motion),
         genie_mpjpe(motion, cfg, loss, run) if case.genie else float("nan"),
+        run.bytes_sent / motion.n_frames,
     )
 
 
@@ -286,6 +292,7 @@ def summarise(results: list[CaseResult]) -> list[dict[str, object]]:
                 "lost_share": float(np.mean([r.metrics.lost_share for r in rs])),
                 "realised_loss": float(np.mean([r.realised_loss for r in rs])),
                 "bytes_per_frame": rs[0].bytes_per_frame,
+                "sent_bytes_per_frame": float(np.mean([r.sent_bytes_per_frame for r in rs])),
                 "delay_s": rs[0].delay_s,
                 "frame_ms_p99": float(np.max([r.frame_ms_p99 for r in rs])),
                 "wrong_share": float(np.mean([r.wrong_share for r in rs])),

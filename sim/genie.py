@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from codec.skeleton import Motion, positions
 from codec.stream import JointStatus, StreamConfig
-from codec.wire import PACKET_OVERHEAD, Packet, PacketHeader
+from codec.wire import PACKET_OVERHEAD, Fragments, Packet, PacketHeader, PacketType
 
 from .channel import LossModel, TraceReplay
 
@@ -90,7 +90,10 @@ def _restored(
         pkt = Packet.parse(p)
         t = int.from_bytes(pkt.payload[1:3], "little")  # key time: frame < 2^16 here
         grp = pkt.payload[0] // per
-        out.add((t, grp))
+        if pkt.kind == PacketType.LEAD_IN:
+            t = -t  # frame -j before the stream: redundancy only
+        else:
+            out.add((t, grp))
         out.update((t + d, grp) for i, d in enumerate(g.offsets) if not pkt.header.absent >> i & 1)
     return out
 
@@ -127,10 +130,14 @@ def genie_mpjpe(motion: Motion, config: StreamConfig, recorder: Recorder, run: S
         now = i / g.fps
         for p in tick:
             pkt = Packet.parse(p)
+            if pkt.kind != PacketType.DATA:  # lead-in: what it protects comes as DATA
+                continue
             if (int.from_bytes(pkt.payload[1:3], "little"), pkt.payload[0] // per) in restored:
                 h = pkt.header
+                f = Fragments.parse(pkt.payload, h.count, g.fragment_layout, h.absent)
                 bare = PacketHeader(h.kind, h.session, h.seq, h.generation, h.count, none)
-                rx.handle(Packet(bare, pkt.payload).pack(), now)
+                payload = Fragments(f.key_ids, f.key_time, f.values, f.redundancy, none).pack()
+                rx.handle(Packet(bare, payload).pack(), now)
         out += rx.poll(now)
     out += rx.finish(motion.n_frames)
     idx = np.array([o.index for o in out], dtype=np.int64)

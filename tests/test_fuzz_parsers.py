@@ -95,6 +95,34 @@ def test_decoder_never_raises_and_never_takes_garbage(junk: list[bytes]) -> None
 
 
 @settings(max_examples=max(100, N // 3), deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 0xFFFF), st.integers(0, 0xFF), st.integers(0, 40)), max_size=20
+    )
+)
+def test_crafted_lead_in_packets_touch_only_the_first_frames(
+    packets: list[tuple[int, int, int]],
+) -> None:
+    """LEAD_IN packets with a valid CRC and any lead-in index, absent mask and fragment
+    count: refused unless the index is one the config allows, and never a key value, nor
+    a syndrome of a frame past the config's largest offset."""
+    lay = CFG.fragment_layout
+    dec = StreamDecoder(CFG, session_id=1, margin_s=0.0, start_frame=0)
+    for i, (j, absent, count) in enumerate(packets):
+        n = max(count, 1)
+        red = np.full((len(CFG.offsets), n, CFG.redundancy_bytes), 0xA5, dtype=np.uint8)
+        frags = Fragments(np.arange(n) % CFG.n_keys, j, np.zeros((n, 0), np.uint8), red, absent)
+        payload = frags.pack() if count else b""
+        pkt = Packet(PacketHeader(PacketType.LEAD_IN, 1, i, 0, count, absent), payload)
+        ok = dec.push(pkt.pack(), 0.0)
+        present = [CFG.offsets[o] for o in lay.present(absent)] if absent < 1 << 3 else []
+        assert ok == (count > 0 and bool(present) and 1 <= j <= min(present, default=0))
+    assert not dec._have.any()  # values come in DATA packets only
+    sl = np.flatnonzero(dec._red_have.any(axis=(1, 2)))
+    assert (dec._frame_of[sl] >= 0).all() and (dec._frame_of[sl] < CFG.lead).all()
+
+
+@settings(max_examples=max(100, N // 3), deadline=None)
 @given(st.lists(st.binary(min_size=1, max_size=120), max_size=30))
 def test_receive_session_never_raises_on_garbage(junk: list[bytes]) -> None:
     rx = StreamReceiver(margin_s=0.0)
@@ -150,5 +178,6 @@ def test_encoder_output_always_parses() -> None:
     for p in [p for k in keys for p in enc.push(k)] + enc.flush():
         pkt = Packet.parse(p)
         if pkt.kind == PacketType.DATA:
-            n += len(Fragments.parse(pkt.payload, pkt.header.count, CFG.fragment_layout).key_ids)
+            h = pkt.header
+            n += len(Fragments.parse(pkt.payload, h.count, CFG.fragment_layout, h.absent).key_ids)
     assert n == len(keys) * CFG.n_keys  # every key of every frame, once

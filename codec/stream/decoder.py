@@ -264,7 +264,8 @@ class StreamDecoder:
         """:meth:`push` for a packet already parsed (the receive session parses each once)."""
         t_in = _time.perf_counter()
         fec = pkt.kind == PacketType.FEC and self._fec is not None
-        if pkt.kind != PacketType.DATA and not fec:
+        lead_in = pkt.kind == PacketType.LEAD_IN
+        if pkt.kind != PacketType.DATA and not fec and not lead_in:
             return False
         if self.session_id is None and not fec:
             self.session_id = pkt.session
@@ -276,12 +277,30 @@ class StreamDecoder:
             return False
         if fec:
             return self._fec_parity(pkt)
+        layout = self.config.fragment_layout
         try:
-            frags = Fragments.parse(pkt.payload, pkt.header.count, self.config.fragment_layout)
+            frags = Fragments.parse(
+                pkt.payload,
+                pkt.header.count,
+                layout.lead_in() if lead_in else layout,
+                pkt.header.absent,
+            )
         except FragmentError as e:
             self.stats.rejected[_reason(e)] += 1
             return False
         key_ids = frags.key_ids
+        if lead_in:
+            # frame -j before the stream: it protects frames D_L - j >= 0 and carries no
+            # values; every check below takes its first protected frame (``fit``)
+            j = frags.key_time
+            present = [self.config.offsets[i] for i in layout.present(pkt.header.absent)]
+            if not present or not 1 <= j <= min(present):
+                self.stats.rejected["lead-in frame out of range"] += 1
+                return False
+            t, fit = -j, min(present) - j
+            vals = np.zeros((0, 3))
+            send_t = float(self.config.schedule.send_tick(t)) / self.config.fps
+            return self._push_fragments(pkt, frags, t, fit, send_t, vals, arrival, t_in)
         vals = unpack_values(self.config, key_ids, frags.values)
         if not np.isfinite(vals).all():
             # float32 keys can carry NaN or Inf: refused before they touch any state, so they
@@ -297,14 +316,31 @@ class StreamDecoder:
         if t < 0:
             self.stats.rejected["negative frame index"] += 1
             return False
+        send_t = float(self.config.schedule.send_tick(t)) / self.config.fps
+        return self._push_fragments(pkt, frags, t, t, send_t, vals, arrival, t_in)
+
+    def _push_fragments(
+        self,
+        pkt: Packet,
+        frags: Fragments,
+        t: int,
+        fit: int,
+        send_t: float,
+        vals: FloatArray,
+        arrival: float,
+        t_in: float,
+    ) -> bool:
+        """Frame ``t``'s fragments into the ring, once they fit the clock and the playout
+        window; ``fit`` is the frame they are checked as (``t``, or a LEAD_IN packet's first
+        protected frame), ``send_t`` when the sender's schedule sent them."""
+        key_ids = frags.key_ids
         # range checks next: a key time outside the playout window, or one the sender cannot
         # have reached yet by the clock, touches no state (not the anchor, not the ring)
         c = self.config
-        send_t = float(c.schedule.send_tick(t)) / c.fps
-        misfit = self._misfit(t, send_t, arrival)
+        misfit = self._misfit(fit, send_t, arrival)
         # a packet for a frame already played fits the ring but not the clock: it is kept,
         # and votes that the clock is wrong (genuine packets beat their deadline)
-        late = misfit is None and self.next_out is not None and t < self.next_out
+        late = misfit is None and self.next_out is not None and fit < self.next_out
         if not self._replaying and (misfit is not None or late or self._vote_since is not None):
             if misfit is not None or late:
                 self._misfits.append((pkt, arrival, arrival - send_t))
@@ -319,36 +355,39 @@ class StreamDecoder:
             self._anchor = off
         if self._anchor0 is None:
             self._anchor0 = off
-        if self._ref_frame is None or t > self._ref_frame or not anchored:
-            self._ref_frame = t
+        if self._ref_frame is None or fit > self._ref_frame or not anchored:
+            self._ref_frame = fit
         if self.next_out is None:
             # a late join: start at the block of the first packet, but never at a frame whose
             # deadline has already passed (those are skipped, not played late)
             first_due = int(
                 np.ceil((arrival - self._anchor - self.margin_s) * c.fps - c.latency_frames)
             )
-            self.next_out = max(0, t - t % c.schedule.window, first_due)
-        if not anchored and self._misfit(t, send_t, arrival) is not None:
-            return self._count_misfit("late" if t < self.next_out else "too far")
+            # (a LEAD_IN packet: the session's start is frame 0)
+            block = fit - fit % c.schedule.window if t >= 0 else 0
+            self.next_out = max(0, block, first_due)
+        if not anchored and self._misfit(fit, send_t, arrival) is not None:
+            return self._count_misfit("late" if fit < self.next_out else "too far")
         t_ring = _time.perf_counter()
         self.stage_s["parse"] += t_ring - t_in
-        slot = self._slot(t)
         self.stats.fragments += len(key_ids)
-        if t < self.next_out:
+        if fit < self.next_out:
             self.stats.late += 1
-        # a packet a fec group rebuilt holds recovered keys, not received ones
-        got = JointStatus.RECOVERED if self._rebuilding else JointStatus.RECEIVED
-        dup = _write_keys(self._vals, self._have, self._status, slot, key_ids, vals, int(got))
-        self.stats.duplicates += dup
-        if self._rebuilding:  # lost on the link, recovered by the erasure code
-            self.stats.keys_lost += len(key_ids) - dup
-            self.stats.keys_recovered += len(key_ids) - dup
+        if t >= 0:  # a LEAD_IN frame has no keys of its own
+            slot = self._slot(t)
+            # a packet a fec group rebuilt holds recovered keys, not received ones
+            got = JointStatus.RECOVERED if self._rebuilding else JointStatus.RECEIVED
+            dup = _write_keys(self._vals, self._have, self._status, slot, key_ids, vals, int(got))
+            self.stats.duplicates += dup
+            if self._rebuilding:  # lost on the link, recovered by the erasure code
+                self.stats.keys_lost += len(key_ids) - dup
+                self.stats.keys_recovered += len(key_ids) - dup
         exact_slots: list[int] = []
         for i, d in enumerate(self.config.offsets):
             if pkt.header.absent >> i & 1:
                 continue
             tgt = t + d
-            if tgt >= self.next_out + self.ring - self.back - 1:
+            if tgt < 0 or tgt >= self.next_out + self.ring - self.back - 1:
                 continue
             s2 = self._slot(tgt)
             _write_redundancy(self._red, self._red_have, s2, i, key_ids, frags.redundancy[i])

@@ -67,10 +67,19 @@ class StreamEncoder:
     Call :meth:`push` once per captured frame (its key values, ``(K, 3)``); it returns the
     packets due at that frame period, which belong to an earlier frame whenever interleaving
     or redundancy offsets delay the stream. :meth:`flush` drains the rest at the end.
+
+    ``lead_in``: the redundancy of the first frames, which no frame carries (frame t's
+    rides with frame t - D_L), goes out in LEAD_IN packets of the frames -1 .. -D_L before
+    the stream, in the ticks the lead leaves idle (codec.wire); off, those frames have
+    less protection than the rest (what the stream did before them).
     """
 
     def __init__(
-        self, config: StreamConfig, session_id: int | None = None, generation: int = 0
+        self,
+        config: StreamConfig,
+        session_id: int | None = None,
+        generation: int = 0,
+        lead_in: bool = True,
     ) -> None:
         self.config = config
         self.session_id = secrets.randbits(32) if session_id is None else session_id & 0xFFFFFFFF
@@ -86,6 +95,12 @@ class StreamEncoder:
             (self._ring, len(config.offsets), k, config.redundancy_bytes), dtype=np.uint8
         )
         self._key_ids = np.arange(k, dtype=np.int64)
+        # the redundancy of frames D_L - j, for the lead-in frame -j (row j - 1)
+        self._lead_in = lead_in and config.lead > 0
+        self._lead_red = np.zeros(
+            (config.lead if self._lead_in else 0, len(config.offsets), k, config.redundancy_bytes),
+            dtype=np.uint8,
+        )
         # fec: the parity shares of the block being sent (computed at its first send tick)
         self._fec = FecLayout.of(config) if config.strategy == "fec" else None
         self._parity: tuple[int, list[bytes]] | None = None
@@ -117,16 +132,17 @@ class StreamEncoder:
         rc = c.strategy == "ildpc" and c.syndrome_code == "rc"
         packed = c.mother.packed_syndromes(bits) if rc else None
         for i, d in enumerate(c.offsets):
-            if t - d < 0:
+            if t - d < 0 and not self._lead_in:
                 continue
-            dst = (t - d) % self._ring
+            # before the stream's start: the lead-in frame t - d's (codec.wire LEAD_IN)
+            dst = self._lead_red[d - t - 1] if t - d < 0 else self._red[(t - d) % self._ring]
             if packed is not None:
-                self._red[dst, i] = packed[:, i]
+                dst[i] = packed[:, i]
             elif c.strategy == "ildpc":
                 z = c.codes[i].syndrome(bits)
-                self._red[dst, i] = np.packbits(z, axis=1)
+                dst[i] = np.packbits(z, axis=1)
             else:
-                self._red[dst, i] = raw
+                dst[i] = raw
         self.n_pushed += 1
         out = self._packets_for_tick(self._tick)
         self._tick += 1
@@ -156,7 +172,8 @@ class StreamEncoder:
         c = self.config
         f = c.schedule.frame_at_tick(tick)
         if f is None:
-            return []
+            j = c.schedule.lead_in_at(tick) if self._lead_in else None
+            return [] if j is None else self._lead_in_packets(j)
         parity = self._parity_packets(tick, f) if self._fec is not None else []
         if f >= self.n_pushed:
             return parity
@@ -166,29 +183,40 @@ class StreamEncoder:
         payloads, absent = self._payloads(f)
         return [self._packet(PacketType.DATA, n, p, absent) for n, p in payloads]
 
+    def _lead_in_packets(self, j: int) -> list[bytes]:
+        """The LEAD_IN packets of frame -j: the redundancy of frames D_L - j >= 0."""
+        c = self.config
+        # an offset below j protects no frame from here; one past the stream's end neither
+        absent = sum(1 << i for i, d in enumerate(c.offsets) if d < j or d - j >= self.n_pushed)
+        if absent == (1 << len(c.offsets)) - 1:
+            return []
+        values = np.zeros((c.n_keys, 0), dtype=np.uint8)
+        return [
+            self._packet(PacketType.LEAD_IN, n, p, absent)
+            for n, p in self._fragments(j, values, self._lead_red[j - 1], absent)
+        ]
+
     def _payloads(self, f: int) -> tuple[list[tuple[int, bytes]], int]:
         """Frame ``f``'s DATA payloads (fragment count, bytes) and their absent mask."""
         c = self.config
         slot = f % self._ring
-        red = self._red[slot]
-        # frame t + D_L was never captured (the stream ended): zeros, flagged absent
-        ended = [i for i, d in enumerate(c.offsets) if f + d >= self.n_pushed]
-        if ended:
-            red = red.copy()
-            red[ended] = 0
-        absent = sum(1 << i for i in ended)
+        # frame t + D_L was never captured (the stream ended): flagged absent, left out
+        absent = sum(1 << i for i, d in enumerate(c.offsets) if f + d >= self.n_pushed)
+        key_time = f % c.key_time_modulus
+        return self._fragments(key_time, self._values[slot], self._red[slot], absent), absent
+
+    def _fragments(
+        self, key_time: int, values: NDArray[np.uint8], red: NDArray[np.uint8], absent: int
+    ) -> list[tuple[int, bytes]]:
+        """A frame's keys cut into packets' payloads: (fragment count, bytes) each."""
+        c = self.config
         out: list[tuple[int, bytes]] = []
         per = c.keys_per_packet
         for lo in range(0, c.n_keys, per):
             hi = min(lo + per, c.n_keys)
-            frags = Fragments(
-                self._key_ids[lo:hi],
-                f % c.key_time_modulus,
-                self._values[slot, lo:hi],
-                red[:, lo:hi],
-            )
+            frags = Fragments(self._key_ids[lo:hi], key_time, values[lo:hi], red[:, lo:hi], absent)
             out.append((hi - lo, frags.pack()))
-        return out, absent
+        return out
 
     def _parity_packets(self, tick: int, f: int) -> list[bytes]:
         """fec: the parity packets due with the block's frame sent at ``tick``."""

@@ -10,7 +10,7 @@ from codec.skeleton import positions, resample
 from codec.stream import PRESETS, JointStatus, StreamConfig, StreamDecoder, StreamEncoder, preset
 from codec.wire import PACKET_OVERHEAD
 from node.sources import load_motion
-from sim.channel import NoLoss, TraceReplay, parse_loss
+from sim.channel import LossModel, NoLoss, parse_loss
 from sim.experiment import simulate_stream
 from sim.synth import builtin_motion
 
@@ -72,24 +72,34 @@ def test_can_fd_packets_fit_64_bytes() -> None:
     assert cfg.keys_per_packet == (64 - PACKET_OVERHEAD) // cfg.fragment_size
 
 
-def _outage_pattern(
-    cfg: StreamConfig, outage_s: float, start_s: float, n_frames: int
-) -> TraceReplay:
+class _Outage(LossModel):
+    """Lose every packet sent in the ticks ``[a, b)`` of the send schedule."""
+
+    def __init__(self, a: int, b: int, fps: float) -> None:
+        self.a, self.b, self.fps = a, b, fps
+
+    def lost(self) -> bool:
+        return False
+
+    def lost_at(self, t: float) -> bool:
+        return self.a <= round(t * self.fps) < self.b
+
+    @property
+    def expected_loss(self) -> float:
+        return 0.0
+
+
+def _outage_pattern(cfg: StreamConfig, outage_s: float, start_s: float) -> _Outage:
     """Lose every packet sent between start and start + outage (per the send schedule)."""
-    per_tick = cfg.packets_per_frame
-    ticks = n_frames + 3 * cfg.window + cfg.lead
-    lost = np.zeros(ticks * per_tick + 4096, dtype=bool)
     a = int(start_s * cfg.fps) + cfg.window + cfg.lead
-    b = a + int(outage_s * cfg.fps)
-    lost[a * per_tick : b * per_tick] = True
-    return TraceReplay(lost)
+    return _Outage(a, a + int(outage_s * cfg.fps), cfg.fps)
 
 
 @pytest.mark.parametrize("name", ["simple", "paper", "default"])
 def test_total_loss_for_5_s_holds_then_recovers(name: str) -> None:
     m = resample(builtin_motion("jump", seconds=25.0), 30)  # stays in the capture volume
     cfg = preset(name, m.skeleton)
-    pattern = _outage_pattern(cfg, 5.0, 2.0, m.n_frames)
+    pattern = _outage_pattern(cfg, 5.0, 2.0)
     run = simulate_stream(m, cfg, pattern)
     ref = positions(m)[run.frame_index]
     assert np.isfinite(run.positions).all()
@@ -100,10 +110,13 @@ def test_total_loss_for_5_s_holds_then_recovers(name: str) -> None:
         assert held.sum() >= 4.0 * cfg.fps  # no interleaving: the outage is held, not invented
     # holding means the pose stays put: the last pose before the outage, then (once the
     # first key after it is in sight but nothing before is within reach) that key's pose
+    # (per run of held frames: keys recovered from syndromes sent before the outage may
+    # split the outage into several runs)
     hs = np.flatnonzero(held)
-    if len(hs) > 1:
-        jumps = np.abs(np.diff(run.positions[hs], axis=0)).max(axis=(1, 2)) > 1e-9
-        assert jumps.sum() <= 1
+    for run_hs in np.split(hs, np.flatnonzero(np.diff(hs) > 1) + 1):
+        if len(run_hs) > 1:
+            jumps = np.abs(np.diff(run.positions[run_hs], axis=0)).max(axis=(1, 2)) > 1e-9
+            assert jumps.sum() <= 1
     # frames sent during the outage; one window after the last of them, all is exact again
     a = int(2.0 * cfg.fps) + cfg.window + cfg.lead
     b = a + int(5.0 * cfg.fps)

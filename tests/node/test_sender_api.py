@@ -78,9 +78,10 @@ def test_readme_example_runs_against_a_real_receiver() -> None:
     assert isinstance(tx, Sender) and tx.frames == 60 and tx.packets_sent == 0
     rx2 = StreamReceiver(margin_s=0.0)
     frames: list[OutputFrame] = []
-    for i, pkt in enumerate(radio):  # one frame period per data packet group is enough here
-        rx2.handle(pkt, i / 30 / tx.config.packets_per_frame)
-        frames += rx2.poll(i / 30 / tx.config.packets_per_frame)
+    for i, tick in enumerate(radio):  # each frame period's packets at its period
+        for pkt in tick:
+            rx2.handle(pkt, i / 30)
+        frames += rx2.poll(i / 30)
     frames += rx2.finish(60)
     assert [f.index for f in frames[:60]] == list(range(60))
     err2 = np.linalg.norm(np.array([f.positions for f in frames[:60]]) - ref, axis=-1) * 1000

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from codec.stream import JointStatus, preset
-from codec.wire import Packet
+from codec.wire import Packet, PacketType
 from node.sources import load_motion
 from sim.channel import TraceReplay, parse_loss
 from sim.experiment import Case, _init_worker, evaluate, run_case, simulate_stream
@@ -44,9 +44,13 @@ def test_genie_stream_carries_the_same_key_groups(name: str) -> None:
     rec = Recorder(parse_loss("none"))
     simulate_stream(FLIP, cfg, rec)
     assert len(sent) == len(rec.decisions)  # the run's packets, one for one
+    data = [got for got in sent if got[0][0] >= 0]
     assert all(
-        len(got) == 1 + len(cfg.offsets) or got[0][0] + cfg.lead >= FLIP.n_frames for got in sent
+        len(got) == 1 + len(cfg.offsets) or got[0][0] + cfg.lead >= FLIP.n_frames for got in data
     )
+    # the lead-in (frames -j before the stream): only redundancy, of frames D_L - j >= 0
+    lead = [got[1:] for got in sent if got[0][0] < 0]
+    assert sorted({t for got in lead for t, _ in got}) == list(range(cfg.lead))
     # strategies that are their own genie
     assert genie_config(preset("default-fec", FLIP.skeleton)) is None
     assert genie_config(preset("interleaved", FLIP.skeleton)) is None
@@ -66,6 +70,8 @@ def _carried(cfg: object) -> list[list[tuple[int, int]]]:
     for p in (p for tick in ticks for p in tick):
         pkt = Packet.parse(p)
         t, k = int.from_bytes(pkt.payload[1:3], "little"), int(pkt.payload[0])
+        if pkt.kind == PacketType.LEAD_IN:
+            t = -t  # frame -j: it carries no keys of its own
         red = [(t + d, k) for i, d in enumerate(g.offsets) if not pkt.header.absent >> i & 1]
         out.append([(t, k), *red])
     return out
