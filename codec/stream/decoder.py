@@ -219,6 +219,11 @@ class StreamDecoder:
         self._fec = FecReceiver(c) if c.strategy == "fec" else None
         self._copies = c.strategy == "duplicate"
         self._rebuilding = False
+        # no frame plays before the session's first DATA packet: a LEAD_IN packet sets the
+        # clock, but a frame due before any key value came would show the rest pose (pop
+        # waits, then plays the overdue frames from that key on, as a late first packet
+        # always did)
+        self._keys_seen = False
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -316,6 +321,7 @@ class StreamDecoder:
         if t < 0:
             self.stats.rejected["negative frame index"] += 1
             return False
+        self._keys_seen = True  # (even one that does not fit the clock: the data has begun)
         send_t = float(self.config.schedule.send_tick(t)) / self.config.fps
         return self._push_fragments(pkt, frags, t, t, send_t, vals, arrival, t_in)
 
@@ -539,7 +545,7 @@ class StreamDecoder:
         and all of them with ``skip_stale`` off, for packets replayed on their own
         timeline.)"""
         out: list[OutputFrame] = []
-        if self.next_out is None or self._anchor is None:
+        if self.next_out is None or self._anchor is None or not self._keys_seen:
             return out
         c = self.config
         latest = int(np.floor((now - self._anchor - self.margin_s) * c.fps)) - c.latency_frames

@@ -14,6 +14,7 @@ import pytest
 
 from codec.errors import FragmentError
 from codec.interleave import Schedule
+from codec.skeleton import positions
 from codec.stream import (
     JointStatus,
     OutputFrame,
@@ -181,3 +182,25 @@ def test_bad_lead_in_packets_are_refused_by_name() -> None:
     assert dec.stats.rejected["lead-in frame out of range"] == 3
     assert dec.push(packet(d0 + 1, 0b001), 0.0)  # the same with offset d0's slot absent
     assert len(lay.present(0b001)) == len(cfg.offsets) - 1
+
+
+def test_no_frame_plays_before_the_sessions_first_key() -> None:
+    """A LEAD_IN packet sets the clock, but while every DATA packet is lost there is no
+    value to show: the frames due meanwhile wait (rather than show the rest pose at the
+    origin) and play from the first key that arrives."""
+    cfg = preset("live", WALK.skeleton, fps=WALK.fps)
+    dec = StreamDecoder(cfg, session_id=5, margin_s=0.0, start_frame=0)
+    first_data = 20  # every DATA packet sent before this tick is lost
+    played_at: dict[int, int] = {}
+    truth = positions(WALK)
+    for tick, raw in _stream(cfg, True):
+        for o in dec.pop(tick / cfg.fps):
+            played_at[o.index] = tick
+            assert np.abs(o.positions - truth[o.index]).max() < 1.0
+        pkt = Packet.parse(raw)
+        if pkt.kind == PacketType.DATA and tick < first_data:
+            continue
+        dec.push_packet(pkt, tick / cfg.fps)
+    assert min(played_at.values()) >= first_data
+    assert sorted(played_at) == list(range(len(played_at)))  # from frame 0, none skipped
+    assert len(played_at) > first_data
