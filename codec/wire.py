@@ -41,12 +41,16 @@ DATA payload: ``count`` fragments of the config's fixed :class:`FragmentLayout`:
     .. r  per redundancy offset not flagged absent: the syndrome of the same key at frame
           t + D_L (ceil(m / 8) bytes) or, for the duplicate strategy, a copy of its values
 
-LEAD_IN payload: the same fragments without values, for the frame t = -j before the stream's
-first frame (its key time field holds j, 1 <= j <= the config's largest offset): the
-redundancy of frames D_L - j that no frame carries, since frame D_L - j - D_L < 0 was never
-captured. A sender puts them out in the ticks its lead leaves idle before the first block,
-on the schedule's own send times for frame -j, so the first frames of a session are as
-well protected as the rest, at the bytes the stream's end leaves out (its absent slots).
+LEAD_IN payload (:class:`LeadIn`): the redundancy of frames that no frame carries, since
+frame D_L - j's carrier, frame -j, lies before the stream. A sender puts them out in the
+ticks its lead leaves idle before the first block, on the schedule's own send times for
+frame -j (1 <= j <= the config's largest offset), so a session's first frames are as well
+protected as the rest, at the bytes the stream's end leaves out (its absent slots)::
+
+    0  2  j: the packet stands for frame -j
+    2  1  first key id; the packet holds keys first .. first + count - 1
+    3  .. per key, per redundancy offset not flagged absent (the offsets below j are):
+          the syndrome or copy of the key at frame D_L - j
 
 FEC payload (:class:`FecShare`, the ``fec`` strategy; header count and mask 0): one parity
 share of an interleaving block's data packets (zfec, :mod:`codec.stream.fec`)::
@@ -210,9 +214,9 @@ class Packet:
 class FragmentLayout:
     """The fixed size of one key's fragment, given by the stream config.
 
-    ``n_keys`` bounds the key ids; ``value_bytes`` holds a key's three values (0: a LEAD_IN
-    packet's fragments, which carry none); ``redundancy_bytes`` is one offset's slot (a
-    syndrome or a copy). A slot flagged absent in the packet header is left out.
+    ``n_keys`` bounds the key ids; ``value_bytes`` holds a key's three values;
+    ``redundancy_bytes`` is one offset's slot (a syndrome or a copy). A slot flagged absent
+    in the packet header is left out.
     """
 
     n_keys: int
@@ -228,12 +232,8 @@ class FragmentLayout:
                 f"fragments carry 0 to {MAX_REDUNDANCY_OFFSETS} redundancy slots, "
                 f"got {self.n_offsets}"
             )
-        if self.value_bytes < 0 or self.redundancy_bytes < 0:
+        if self.value_bytes < 1 or self.redundancy_bytes < 0:
             raise FragmentError("fragment field sizes must be positive")
-
-    def lead_in(self) -> FragmentLayout:
-        """The layout of a LEAD_IN packet's fragments: the same slots, no values."""
-        return FragmentLayout(self.n_keys, 0, self.n_offsets, self.redundancy_bytes)
 
     def present(self, absent: int = 0) -> list[int]:
         """The offsets whose slots a fragment holds under the header's ``absent`` mask."""
@@ -255,15 +255,15 @@ class FragmentLayout:
 
 @dataclass(frozen=True, eq=False)
 class Fragments:
-    """The fragments of one DATA (or LEAD_IN) packet, as arrays (one numpy view per packet
-    rather than an object per key: the receive path parses every packet of every frame).
+    """The fragments of one DATA packet, as arrays (one numpy view per packet rather than an
+    object per key: the receive path parses every packet of every frame).
 
     All fragments of a packet belong to one frame, so they share ``key_time``. Slots of
     offsets flagged ``absent`` are not on the wire; here they read as zeros.
     """
 
     key_ids: NDArray[np.int64]  # (n,)
-    key_time: int  # frame index mod 2^16 (LEAD_IN: j, the frame -j)
+    key_time: int  # frame index mod 2^16
     values: NDArray[np.uint8]  # (n, value_bytes)
     redundancy: NDArray[np.uint8]  # (n_offsets, n, redundancy_bytes)
     absent: int = 0  # the header's mask: the offsets whose slots are left out
@@ -312,6 +312,61 @@ class Fragments:
         slots = [r for i, r in enumerate(self.redundancy) if not self.absent >> i & 1]
         parts = [head, self.values.reshape(n, -1), *slots]
         return np.concatenate(parts, axis=1).tobytes()
+
+    __bytes__ = pack
+
+
+LEAD_HEAD = struct.Struct("<HB")  # j (the frame -j), first key id
+
+
+@dataclass(frozen=True, eq=False)
+class LeadIn:
+    """One LEAD_IN packet's payload: the redundancy that frame ``-j`` (before the stream)
+    carries for keys ``first .. first + n - 1`` of frames ``D_L - j``. Its fields read as
+    :class:`Fragments`' do (``key_ids``, ``redundancy``; ``key_time`` is ``j``)."""
+
+    key_time: int  # j
+    first: int
+    redundancy: NDArray[np.uint8]  # (n_offsets, n, redundancy_bytes); absent slots zeros
+    absent: int = 0
+
+    @property
+    def key_ids(self) -> NDArray[np.int64]:
+        return np.arange(self.first, self.first + self.redundancy.shape[1], dtype=np.int64)
+
+    @classmethod
+    def parse(cls, payload: bytes, count: int, layout: FragmentLayout, absent: int) -> LeadIn:
+        """A LEAD_IN payload of ``count`` keys of ``layout`` under the header's mask."""
+        if count == 0:
+            raise FragmentError("lead-in packet holds no keys")
+        if absent >> layout.n_offsets:
+            raise FragmentError(
+                f"absent mask {absent:#04x} flags offsets the stream does not have "
+                f"({layout.n_offsets})"
+            )
+        present = layout.present(absent)
+        rb = layout.redundancy_bytes
+        want = LEAD_HEAD.size + count * len(present) * rb
+        if len(payload) != want:
+            raise FragmentError(
+                f"lead-in packet payload is {len(payload)} bytes, expected {want} "
+                f"({count} keys of {len(present)} slots)"
+            )
+        j, first = LEAD_HEAD.unpack_from(payload)
+        if first + count > layout.n_keys:
+            raise FragmentError(f"key id out of range (the stream has {layout.n_keys} keys)")
+        raw = np.frombuffer(payload, dtype=np.uint8, offset=LEAD_HEAD.size)
+        raw = raw.reshape(count, len(present) * rb)
+        red = np.zeros((layout.n_offsets, count, rb), dtype=np.uint8)
+        for n, i in enumerate(present):
+            red[i] = raw[:, n * rb : (n + 1) * rb]
+        return cls(j, first, red, absent)
+
+    def pack(self) -> bytes:
+        n = self.redundancy.shape[1]
+        slots = [r for i, r in enumerate(self.redundancy) if not self.absent >> i & 1]
+        body = np.concatenate(slots, axis=1) if slots else np.zeros((n, 0), np.uint8)
+        return LEAD_HEAD.pack(self.key_time & 0xFFFF, self.first & 0xFF) + body.tobytes()
 
     __bytes__ = pack
 

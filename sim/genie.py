@@ -88,11 +88,11 @@ def _restored(
         if lost:
             continue
         pkt = Packet.parse(p)
-        t = int.from_bytes(pkt.payload[1:3], "little")  # key time: frame < 2^16 here
-        grp = pkt.payload[0] // per
-        if pkt.kind == PacketType.LEAD_IN:
-            t = -t  # frame -j before the stream: redundancy only
+        if pkt.kind == PacketType.LEAD_IN:  # frame -j before the stream: redundancy only
+            t, grp = -int.from_bytes(pkt.payload[0:2], "little"), pkt.payload[2] // per
         else:
+            t = int.from_bytes(pkt.payload[1:3], "little")  # key time: frame < 2^16 here
+            grp = pkt.payload[0] // per
             out.add((t, grp))
         out.update((t + d, grp) for i, d in enumerate(g.offsets) if not pkt.header.absent >> i & 1)
     return out

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from codec.errors import FragmentError, MotionFormatError
 from codec.formats import read_amc, read_asf, read_bvh
 from codec.stream import StreamConfig, StreamDecoder, StreamEncoder, StreamReceiver, preset
-from codec.wire import Fragments, Packet, PacketHeader, PacketType
+from codec.wire import Fragments, LeadIn, Packet, PacketHeader, PacketType
 from sim.synth import builtin_motion, builtin_skeleton
 from transports import cobs
 from transports.errors import MalformedFrame
@@ -111,12 +111,13 @@ def test_crafted_lead_in_packets_touch_only_the_first_frames(
     for i, (j, absent, count) in enumerate(packets):
         n = max(count, 1)
         red = np.full((len(CFG.offsets), n, CFG.redundancy_bytes), 0xA5, dtype=np.uint8)
-        frags = Fragments(np.arange(n) % CFG.n_keys, j, np.zeros((n, 0), np.uint8), red, absent)
-        payload = frags.pack() if count else b""
+        first = i % CFG.n_keys
+        payload = LeadIn(j, first, red, absent).pack() if count else b""
         pkt = Packet(PacketHeader(PacketType.LEAD_IN, 1, i, 0, count, absent), payload)
         ok = dec.push(pkt.pack(), 0.0)
         present = [CFG.offsets[o] for o in lay.present(absent)] if absent < 1 << 3 else []
-        assert ok == (count > 0 and bool(present) and 1 <= j <= min(present, default=0))
+        fits = first + count <= CFG.n_keys
+        assert ok == (count > 0 and fits and bool(present) and 1 <= j <= min(present, default=0))
     assert not dec._have.any()  # values come in DATA packets only
     sl = np.flatnonzero(dec._red_have.any(axis=(1, 2)))
     assert (dec._frame_of[sl] >= 0).all() and (dec._frame_of[sl] < CFG.lead).all()

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from ..curves import RingCurves
 from ..errors import FragmentError
-from ..wire import Fragments, Packet, PacketType, extend_frame
+from ..wire import Fragments, LeadIn, Packet, PacketType, extend_frame
 from ._frame_kernels import _finish_frame, _write_keys, _write_redundancy
 from .config import StreamConfig
 from .encoder import unpack_values
@@ -283,29 +283,27 @@ class StreamDecoder:
         if fec:
             return self._fec_parity(pkt)
         layout = self.config.fragment_layout
+        h = pkt.header
         try:
-            frags = Fragments.parse(
-                pkt.payload,
-                pkt.header.count,
-                layout.lead_in() if lead_in else layout,
-                pkt.header.absent,
-            )
+            if lead_in:
+                lead = LeadIn.parse(pkt.payload, h.count, layout, h.absent)
+            else:
+                frags = Fragments.parse(pkt.payload, h.count, layout, h.absent)
         except FragmentError as e:
             self.stats.rejected[_reason(e)] += 1
             return False
-        key_ids = frags.key_ids
         if lead_in:
             # frame -j before the stream: it protects frames D_L - j >= 0 and carries no
             # values; every check below takes its first protected frame (``fit``)
-            j = frags.key_time
-            present = [self.config.offsets[i] for i in layout.present(pkt.header.absent)]
+            j = lead.key_time
+            present = [self.config.offsets[i] for i in layout.present(h.absent)]
             if not present or not 1 <= j <= min(present):
                 self.stats.rejected["lead-in frame out of range"] += 1
                 return False
             t, fit = -j, min(present) - j
-            vals = np.zeros((0, 3))
             send_t = float(self.config.schedule.send_tick(t)) / self.config.fps
-            return self._push_fragments(pkt, frags, t, fit, send_t, vals, arrival, t_in)
+            return self._push_fragments(pkt, lead, t, fit, send_t, np.zeros((0, 3)), arrival, t_in)
+        key_ids = frags.key_ids
         vals = unpack_values(self.config, key_ids, frags.values)
         if not np.isfinite(vals).all():
             # float32 keys can carry NaN or Inf: refused before they touch any state, so they
@@ -328,7 +326,7 @@ class StreamDecoder:
     def _push_fragments(
         self,
         pkt: Packet,
-        frags: Fragments,
+        frags: Fragments | LeadIn,
         t: int,
         fit: int,
         send_t: float,

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from .._quantize_kernels import _pack_values, _unpack_values
 from ..errors import ConfigError
-from ..wire import ConfigSegment, FecShare, Fragments, Packet, PacketHeader, PacketType
+from ..wire import ConfigSegment, FecShare, Fragments, LeadIn, Packet, PacketHeader, PacketType
 from .config import StreamConfig
 from .fec import FecLayout
 
@@ -190,11 +190,12 @@ class StreamEncoder:
         absent = sum(1 << i for i, d in enumerate(c.offsets) if d < j or d - j >= self.n_pushed)
         if absent == (1 << len(c.offsets)) - 1:
             return []
-        values = np.zeros((c.n_keys, 0), dtype=np.uint8)
-        return [
-            self._packet(PacketType.LEAD_IN, n, p, absent)
-            for n, p in self._fragments(j, values, self._lead_red[j - 1], absent)
-        ]
+        red = self._lead_red[j - 1]
+        out = []
+        for lo in range(0, c.n_keys, c.keys_per_packet):
+            part = LeadIn(j, lo, red[:, lo : lo + c.keys_per_packet], absent)
+            out.append(self._packet(PacketType.LEAD_IN, len(part.key_ids), part.pack(), absent))
+        return out
 
     def _payloads(self, f: int) -> tuple[list[tuple[int, bytes]], int]:
         """Frame ``f``'s DATA payloads (fragment count, bytes) and their absent mask."""

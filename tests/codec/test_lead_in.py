@@ -23,7 +23,15 @@ from codec.stream import (
     StreamEncoder,
     preset,
 )
-from codec.wire import PACKET_OVERHEAD, FragmentLayout, Fragments, Packet, PacketHeader, PacketType
+from codec.wire import (
+    PACKET_OVERHEAD,
+    FragmentLayout,
+    Fragments,
+    LeadIn,
+    Packet,
+    PacketHeader,
+    PacketType,
+)
 from sim.synth import builtin_motion
 
 WALK = builtin_motion("walk", fps=30, seconds=8)
@@ -58,10 +66,18 @@ def test_absent_slots_are_left_out_of_the_fragments() -> None:
         Fragments.parse(raw, 5, lay, 0)  # the mask decides the size: nothing is guessed
     with pytest.raises(FragmentError, match="offsets the stream does not have"):
         Fragments.parse(raw, 5, lay, 0b1000)
-    # a LEAD_IN fragment carries no values
-    lead = lay.lead_in()
-    none = Fragments(np.arange(5), 3, np.zeros((5, 0), np.uint8), red, absent=0b001)
-    assert len(none.pack()) == 5 * (3 + 2 * 4) == 5 * lead.size_for(0b001)
+    # a LEAD_IN payload: j and the first key once, then only the slots present
+    lead = LeadIn(3, 2, red, absent=0b001)
+    raw = lead.pack()
+    assert len(raw) == 3 + 5 * 2 * 4
+    back_l = LeadIn.parse(raw, 5, lay, 0b001)
+    assert (back_l.key_time, list(back_l.key_ids)) == (3, [2, 3, 4, 5, 6])
+    assert np.array_equal(back_l.redundancy[1:], red[1:]) and not back_l.redundancy[0].any()
+    with pytest.raises(FragmentError, match="key id out of range"):
+        LeadIn.parse(raw, 5, FragmentLayout(6, 6, 3, 4), 0b001)
+    for cut in range(len(raw)):
+        with pytest.raises(FragmentError):
+            LeadIn.parse(raw[:cut], 5, lay, 0b001)
 
 
 def _stream(cfg: StreamConfig, lead_in: bool) -> list[tuple[int, bytes]]:
@@ -105,9 +121,9 @@ def test_lead_in_carries_what_the_stream_end_leaves_out(name: str) -> None:
     )
     assert left_out == slots * rb
     extra = sum(len(p) for _, p in with_lead) - sum(len(p) for _, p in without)
-    heads = len(lead_pkts) * PACKET_OVERHEAD + cfg.lead * cfg.n_keys * 3
+    heads = len(lead_pkts) * (PACKET_OVERHEAD + 3)
     assert extra == heads + left_out
-    assert heads < 0.05 * sum(len(p) for _, p in without)
+    assert heads < 0.01 * sum(len(p) for _, p in without)
 
 
 def _play(
@@ -165,14 +181,13 @@ def test_a_receiver_that_starts_on_a_lead_in_packet_plays_from_frame_0() -> None
 
 def test_bad_lead_in_packets_are_refused_by_name() -> None:
     cfg = preset("default", WALK.skeleton, fps=WALK.fps)
-    lay = cfg.fragment_layout.lead_in()
+    lay = cfg.fragment_layout
     k = 4
     red = np.zeros((len(cfg.offsets), k, cfg.redundancy_bytes), np.uint8)
 
     def packet(j: int, absent: int) -> bytes:
-        frags = Fragments(np.arange(k), j, np.zeros((k, 0), np.uint8), red, absent)
         head = PacketHeader(PacketType.LEAD_IN, 5, 0, 0, k, absent)
-        return Packet(head, frags.pack()).pack()
+        return Packet(head, LeadIn(j, 0, red, absent).pack()).pack()
 
     dec = StreamDecoder(cfg, session_id=5, margin_s=0.0, start_frame=0)
     d0 = cfg.offsets[0]

@@ -141,10 +141,9 @@ def test_fragments_reject_foreign_key_ids_and_mixed_times() -> None:
 def test_layout_sizes_and_limits() -> None:
     assert LAYOUT.size == 3 + 6 + 2 * 6
     assert LAYOUT.size_for(0b01) == 3 + 6 + 6  # an absent slot is left out
-    assert LAYOUT.lead_in().size_for(0) == 3 + 2 * 6  # a LEAD_IN fragment has no values
     assert LAYOUT.per_packet(64) == (64 - PACKET_OVERHEAD) // LAYOUT.size
     assert FragmentLayout(1, 1).per_packet(10_000) == 255  # the count is one byte
-    for bad in ({"n_keys": 0}, {"n_keys": 257}, {"n_offsets": 9}, {"value_bytes": -1}):
+    for bad in ({"n_keys": 0}, {"n_keys": 257}, {"n_offsets": 9}, {"value_bytes": 0}):
         with pytest.raises(FragmentError):
             FragmentLayout(**{"n_keys": 4, "value_bytes": 6, **bad})
 

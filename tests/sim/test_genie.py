@@ -70,8 +70,8 @@ def _carried(cfg: object) -> list[list[tuple[int, int]]]:
     for p in (p for tick in ticks for p in tick):
         pkt = Packet.parse(p)
         t, k = int.from_bytes(pkt.payload[1:3], "little"), int(pkt.payload[0])
-        if pkt.kind == PacketType.LEAD_IN:
-            t = -t  # frame -j: it carries no keys of its own
+        if pkt.kind == PacketType.LEAD_IN:  # frame -j: it carries no keys of its own
+            t, k = -int.from_bytes(pkt.payload[0:2], "little"), int(pkt.payload[2])
         red = [(t + d, k) for i, d in enumerate(g.offsets) if not pkt.header.absent >> i & 1]
         out.append([(t, k), *red])
     return out
