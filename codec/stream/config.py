@@ -484,7 +484,7 @@ def _presets() -> dict[str, dict[str, Any]]:
 _BASELINES: dict[str, tuple[str, dict[str, Any]]] = {
     "default-copy": (
         "default",
-        {"strategy": "duplicate", "interleaver": "spread", "window": 138, "offsets": (2, 25)},
+        {"strategy": "duplicate", "interleaver": "spread", "window": 140, "offsets": (12, 21)},
     ),
     "default-fec": (
         "default",
@@ -492,7 +492,7 @@ _BASELINES: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     "interactive-copy": (
         "interactive",
-        {"strategy": "duplicate", "interleaver": "random", "window": 11, "offsets": (1, 9)},
+        {"strategy": "duplicate", "interleaver": "spread", "window": 10, "offsets": (5, 10)},
     ),
     "interactive-fec": (
         "interactive",
