@@ -1,8 +1,11 @@
 """``bench decode``: the receive path's time for its worst frame.
 
-Every 6th frame loses all of its own packets while the packets carrying its redundancy
-arrive, so that frame needs the whole path: parse, deinterleave, interpolate every key,
-LDPC-decode every key, IK. Timed per frame period: the packets that arrive in it plus the
+Every n-th frame loses all of its own packets while packets carrying its redundancy arrive,
+so that frame needs the whole path: parse, deinterleave, interpolate every key,
+LDPC-decode every key, IK. n is chosen per config (:func:`worst_every`) so that as many of
+a target's redundancy carriers as possible are targets too, but not all: one slice left
+(the costliest rc decode, ML over a coset at playout) rather than two that pin the key down
+on arrival. Timed per frame period: the packets that arrive in it plus the
 ``poll`` that outputs the frame, through the receive session the render node runs, on the
 wall clock and on the thread's CPU clock (which a busy machine's other processes do not
 inflate), with the time of each stage of the path. With ``performers`` > 1, that many
@@ -144,12 +147,24 @@ def _frame_of(packet: bytes, config: StreamConfig) -> int | None:
 BREAKDOWN = ("packet", *STAGES, "session")
 
 
+def worst_every(offsets: tuple[int, ...]) -> int:
+    """The target period n (2-12) for ``offsets``: the most offsets divisible by it (those
+    carriers are lost with their target) while at least one is not; 6 when none is."""
+    best, hits = 6, 0
+    for n in range(2, 13):
+        k = sum(d % n == 0 for d in offsets)
+        if hits <= k < len(offsets) and k > 0:
+            best, hits = n, k
+    return best
+
+
 def time_worst_frames(
-    motion: Motion, cfg: StreamConfig, performers: int = 1, every: int = 6
+    motion: Motion, cfg: StreamConfig, performers: int = 1, every: int | None = None
 ) -> dict[str, Any]:
     """One case: the worst-frame pattern on ``motion`` with ``cfg``, ``performers`` sessions
     of it decoded by one receive session (as one render node with several performers)."""
     keys = cfg.layout.keys_from_motion(motion)
+    every = worst_every(cfg.offsets) if every is None else every
     # one performer each (a receiver ends a session that falls silent while a newer one of
     # the same performer is live: a sender restart)
     encs = [
@@ -263,7 +278,7 @@ def run_decode_bench(
     presets: list[str] | None = None,
     performers: int = 1,
     seconds: float = 40.0,
-    every: int = 6,
+    every: int | None = None,
     keys: int | None = None,
 ) -> dict[str, object]:
     """Every preset (or ``presets``; ``limits`` among them) on ``clip`` (looped to

@@ -403,14 +403,15 @@ def _presets() -> dict[str, dict[str, Any]]:
         # ours, broadcast (<= 10 s added delay; README "Coding gain": measured on clips other
         # than the evaluation clips): 16-bit Gray positions (half the paper's value bytes),
         # three rate-compatible syndromes of m = 32 of k = 48 bits (the bytes of two copies)
-        # at offsets 5, 33 and 60, decoded jointly by ML (any two are exact), a spread
-        # interleaver over 120 frames. Same bytes per frame as `paper`.
+        # at offsets 12, 16 and 21, decoded jointly by ML (any two are exact), a spread
+        # interleaver over 140 frames (10.0 s; chosen with the lead-in on the tuning clips,
+        # where it beat 5, 33, 60 over 120 at 74 %/35, 50 %/10 and 30 %/5).
         "default": {
             "strategy": "ildpc",
             "representation": "positions",
             "interleaver": "spread",
-            "window": 120,
-            "offsets": (5, 33, 60),
+            "window": 140,
+            "offsets": (12, 16, 21),
             "syndrome_bits": 32,
             "check_bits": 0,
             "syndrome_code": "rc",

@@ -250,7 +250,9 @@ def test_fec_presets_match_their_class(data_dir: Path) -> None:
                 b = preset(f"{cls}-{kind}", sk)
                 assert b.bytes_per_frame >= ref.bytes_per_frame
                 assert b.latency_frames <= limit[cls]
-                # live-fec: a block is whole frames, and 2 frames is the longest that fits
-                if (cls, kind) != ("live", "fec"):
-                    assert b.latency_frames >= ref.latency_frames
+                # fec: a block is whole frames and its delay 2 D_I - 1 is odd, so the
+                # longest within the class is its largest odd number of frames (default:
+                # 299 against default's 300; live: 3 against 4)
+                longest = limit[cls] - 1 + limit[cls] % 2 if kind == "fec" else limit[cls]
+                assert b.latency_frames >= min(ref.latency_frames, longest)
                 assert (b.quantizer, b.angle_quantizer) == (ref.quantizer, ref.angle_quantizer)

@@ -147,10 +147,9 @@ def test_grown_rig_streams_its_copies_like_the_originals() -> None:
 
 def test_receiver_cpu_counts_the_receive_session_only() -> None:
     from codec.stream import preset
-    from node.bench_decode import receiver_cpu
-    from node.sources import load_motion
+    from node.bench_decode import bench_motion, receiver_cpu
 
-    m = load_motion("builtin:flip", fps=30)
+    m, _ = bench_motion(None, 30.0, 20.0)  # longer than default's 10 s of delay
     cfg = preset("default", m.skeleton)
     r = receiver_cpu(m, cfg, "ge:0.3,5")
     assert r["cpu_s"] > 0 and r["stream_s"] > 0 and r["keys_per_frame"] == cfg.n_keys
