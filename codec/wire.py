@@ -235,6 +235,16 @@ class FragmentLayout:
         if self.value_bytes < 1 or self.redundancy_bytes < 0:
             raise FragmentError("fragment field sizes must be positive")
 
+    def check_absent(self, absent: int) -> list[int]:
+        """:meth:`present`, for a mask read off the wire: one that flags an offset the
+        stream does not have is refused."""
+        if absent >> self.n_offsets:
+            raise FragmentError(
+                f"absent mask {absent:#04x} flags offsets the stream does not have "
+                f"({self.n_offsets})"
+            )
+        return self.present(absent)
+
     def present(self, absent: int = 0) -> list[int]:
         """The offsets whose slots a fragment holds under the header's ``absent`` mask."""
         return [i for i in range(self.n_offsets) if not absent >> i & 1]
@@ -276,11 +286,7 @@ class Fragments:
         slots in ``absent`` as left out."""
         if count == 0:
             raise FragmentError("data packet holds no fragments")
-        if absent >> layout.n_offsets:
-            raise FragmentError(
-                f"absent mask {absent:#04x} flags offsets the stream does not have "
-                f"({layout.n_offsets})"
-            )
+        layout.check_absent(absent)
         size = layout.size_for(absent)
         want = count * size
         if len(payload) != want:
@@ -339,12 +345,7 @@ class LeadIn:
         """A LEAD_IN payload of ``count`` keys of ``layout`` under the header's mask."""
         if count == 0:
             raise FragmentError("lead-in packet holds no keys")
-        if absent >> layout.n_offsets:
-            raise FragmentError(
-                f"absent mask {absent:#04x} flags offsets the stream does not have "
-                f"({layout.n_offsets})"
-            )
-        present = layout.present(absent)
+        present = layout.check_absent(absent)
         rb = layout.redundancy_bytes
         want = LEAD_HEAD.size + count * len(present) * rb
         if len(payload) != want:
