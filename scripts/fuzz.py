@@ -20,7 +20,7 @@ from pathlib import Path
 from codec.errors import FragmentError, MotionFormatError
 from codec.formats import read_amc, read_asf, read_bvh
 from codec.stream import StreamConfig, StreamDecoder, StreamEncoder, preset
-from codec.wire import Fragments, Packet
+from codec.wire import Fragments, LeadIn, Packet, PacketType
 from sim.synth import builtin_motion
 from transports.errors import MalformedFrame
 from transports.serial import frame, unframe
@@ -75,8 +75,12 @@ def main() -> int:
                     p = Packet.parse(data)
                     if p.pack() != data:
                         accepted_bad += 1
-                    try:
-                        Fragments.parse(p.payload, p.header.count, cfg.fragment_layout)
+                    h, lay = p.header, cfg.fragment_layout
+                    try:  # the payload as the kind the header names (mutated lead-ins too)
+                        if p.kind == PacketType.LEAD_IN:
+                            LeadIn.parse(p.payload, h.count, lay, h.absent)
+                        else:
+                            Fragments.parse(p.payload, h.count, lay, h.absent)
                     except FragmentError:
                         pass
                 except FragmentError:
