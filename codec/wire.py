@@ -286,8 +286,9 @@ class Fragments:
         slots in ``absent`` as left out."""
         if count == 0:
             raise FragmentError("data packet holds no fragments")
-        layout.check_absent(absent)
-        size = layout.size_for(absent)
+        present = layout.check_absent(absent)
+        vb, rb = layout.value_bytes, layout.redundancy_bytes
+        size = KEY_HEAD.size + vb + len(present) * rb
         want = count * size
         if len(payload) != want:
             raise FragmentError(
@@ -301,10 +302,9 @@ class Fragments:
         t16 = raw[:, 1].astype(np.int64) | (raw[:, 2].astype(np.int64) << 8)
         if (t16 != t16[0]).any():
             raise FragmentError("mixed key times in one data packet")
-        vb, rb = layout.value_bytes, layout.redundancy_bytes
         red = np.zeros((layout.n_offsets, count, rb), dtype=np.uint8)
         lo = KEY_HEAD.size + vb
-        for i in layout.present(absent):
+        for i in present:
             red[i] = raw[:, lo : lo + rb]
             lo += rb
         return cls(key_ids, int(t16[0]), raw[:, KEY_HEAD.size : KEY_HEAD.size + vb], red, absent)
@@ -316,7 +316,7 @@ class Fragments:
         head[:, 1] = self.key_time & 0xFF
         head[:, 2] = (self.key_time >> 8) & 0xFF
         slots = [r for i, r in enumerate(self.redundancy) if not self.absent >> i & 1]
-        parts = [head, self.values.reshape(n, -1), *slots]
+        parts = [head, self.values, *slots]
         return np.concatenate(parts, axis=1).tobytes()
 
     __bytes__ = pack

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from codec.skeleton import Motion, positions
 from codec.stream import JointStatus, StreamConfig
-from codec.wire import PACKET_OVERHEAD, Fragments, Packet, PacketHeader, PacketType
+from codec.wire import PACKET_OVERHEAD, Fragments, LeadIn, Packet, PacketHeader, PacketType
 
 from .channel import LossModel, TraceReplay
 
@@ -89,7 +89,9 @@ def _restored(
             continue
         pkt = Packet.parse(p)
         if pkt.kind == PacketType.LEAD_IN:  # frame -j before the stream: redundancy only
-            t, grp = -int.from_bytes(pkt.payload[0:2], "little"), pkt.payload[2] // per
+            h = pkt.header
+            lead = LeadIn.parse(pkt.payload, h.count, g.fragment_layout, h.absent)
+            t, grp = -lead.key_time, lead.first // per
         else:
             t = int.from_bytes(pkt.payload[1:3], "little")  # key time: frame < 2^16 here
             grp = pkt.payload[0] // per

@@ -203,21 +203,19 @@ class StreamEncoder:
         slot = f % self._ring
         # frame t + D_L was never captured (the stream ended): flagged absent, left out
         absent = sum(1 << i for i, d in enumerate(c.offsets) if f + d >= self.n_pushed)
-        key_time = f % c.key_time_modulus
-        return self._fragments(key_time, self._values[slot], self._red[slot], absent), absent
-
-    def _fragments(
-        self, key_time: int, values: NDArray[np.uint8], red: NDArray[np.uint8], absent: int
-    ) -> list[tuple[int, bytes]]:
-        """A frame's keys cut into packets' payloads: (fragment count, bytes) each."""
-        c = self.config
         out: list[tuple[int, bytes]] = []
         per = c.keys_per_packet
         for lo in range(0, c.n_keys, per):
             hi = min(lo + per, c.n_keys)
-            frags = Fragments(self._key_ids[lo:hi], key_time, values[lo:hi], red[:, lo:hi], absent)
+            frags = Fragments(
+                self._key_ids[lo:hi],
+                f % c.key_time_modulus,
+                self._values[slot, lo:hi],
+                self._red[slot][:, lo:hi],
+                absent,
+            )
             out.append((hi - lo, frags.pack()))
-        return out
+        return out, absent
 
     def _parity_packets(self, tick: int, f: int) -> list[bytes]:
         """fec: the parity packets due with the block's frame sent at ``tick``."""

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from codec.stream import JointStatus, preset
-from codec.wire import Packet, PacketType
+from codec.wire import LeadIn, Packet, PacketType
 from node.sources import load_motion
 from sim.channel import TraceReplay, parse_loss
 from sim.experiment import Case, _init_worker, evaluate, run_case, simulate_stream
@@ -71,7 +71,9 @@ def _carried(cfg: object) -> list[list[tuple[int, int]]]:
         pkt = Packet.parse(p)
         t, k = int.from_bytes(pkt.payload[1:3], "little"), int(pkt.payload[0])
         if pkt.kind == PacketType.LEAD_IN:  # frame -j: it carries no keys of its own
-            t, k = -int.from_bytes(pkt.payload[0:2], "little"), int(pkt.payload[2])
+            h = pkt.header
+            lead = LeadIn.parse(pkt.payload, h.count, g.fragment_layout, h.absent)
+            t, k = -lead.key_time, lead.first
         red = [(t + d, k) for i, d in enumerate(g.offsets) if not pkt.header.absent >> i & 1]
         out.append([(t, k), *red])
     return out
