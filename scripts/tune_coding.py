@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from codec.quantize import Quantizer
-from codec.stream import JointStatus, syndromes
+from codec.stream import JointStatus, decoder, syndromes
 from codec.stream.config import preset
 from node.sources import load_motion
 from sim.channel import parse_loss
@@ -103,12 +103,16 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json")
     ap.add_argument(
-        "--ml", default="", help="ML decoder settings to try: p_accept=0.9,nu=0,sigma_scale=1"
+        "--ml",
+        default="",
+        help="ML decoder settings to try: p_accept=0.9,nu=0,sigma_scale=1,early=0",
     )
     a = ap.parse_args()
     for item in filter(None, a.ml.split(",")):
         k, v = item.split("=")
-        if k == "sigma_scale":
+        if k == "early":
+            decoder.EARLY_ML = bool(int(v))
+        elif k == "sigma_scale":
             syndromes.ML_SIGMA_SCALE = float(v)
         elif k == "passes":
             syndromes.ANCHOR_PASSES = int(v)

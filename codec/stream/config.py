@@ -160,9 +160,9 @@ class StreamConfig:
                     f"the skeleton has a ROTATION key: ildpc needs angle_quantizer.bits = "
                     f"quantizer.bits ({k // 3}), got {self.angle_quantizer.bits}"
                 )
-            if self.syndrome_code == "rc" and self.check_bits:
+            if self.has_mother and self.check_bits:
                 raise ConfigError("check_bits apply to syndrome_code ldpc only (rc has none)")
-            if self.syndrome_code == "rc" and k > MAX_RC_BITS:
+            if self.has_mother and k > MAX_RC_BITS:
                 raise ConfigError(f"syndrome_code rc takes keys of at most {MAX_RC_BITS} bits")
             if not 0 <= self.check_bits < self.syndrome_bits:
                 raise ConfigError(
@@ -273,10 +273,16 @@ class StreamConfig:
     def latency_s(self) -> float:
         return self.latency_frames / self.fps
 
+    @property
+    def has_mother(self) -> bool:
+        """Whether the offsets' syndromes are row slices of one mother code (``ildpc`` with
+        ``rc``), decoded jointly by ML."""
+        return self.strategy == "ildpc" and self.syndrome_code == "rc"
+
     @cached_property
     def mother(self) -> RateCompatibleCode:
         """``rc``: the mother code whose row slices are the offsets' syndromes."""
-        if self.strategy != "ildpc" or self.syndrome_code != "rc":
+        if not self.has_mother:
             raise ConfigError("only syndrome_code rc has a mother code")
         return RateCompatibleCode(
             self.key_bits, self.syndrome_bits, len(self.offsets), self.code_seed
@@ -288,7 +294,7 @@ class StreamConfig:
         so two syndromes add up) or a slice of the mother code (``rc``)."""
         if self.strategy != "ildpc":
             return ()
-        if self.syndrome_code == "rc":
+        if self.has_mother:
             return self.mother.slices
         return tuple(
             LdpcCode(

@@ -42,6 +42,10 @@ FloatArray = NDArray[np.float64]
 # Frames of history the curves look at: 3.2 s at 30 fps, longer than any outage the cubic
 # Bezier estimate is still worth more than a hold across.
 WINDOW_BACK = 96
+# Mother codes decode lost keys early, once their last packet was due (StreamDecoder.
+# _decode_early); a switch for measuring it.
+EARLY_ML = True
+END_TICK = 1 << 62  # flush: every packet is in
 # How far the playout clock may move earlier, in all, from where the session's first packet
 # put it, as a share of the playout margin: that packet's extra delay over the least-delayed
 # one. A packet earlier than that claims a frame the sender cannot have sent yet (a spoofed
@@ -135,7 +139,7 @@ def recover_budget(config: StreamConfig) -> int:
     q = config.quantizer
     llr = LLR_US_FLOAT32 if q.kind == "float32" else LLR_US_PER_FIXED_BIT * q.bits
     per_key = llr + len(config.offsets) * BLOCK_US[min(config.column_weight, 4)]
-    if config.syndrome_code == "rc":  # one joint ML decode per key (codec.stream.syndromes)
+    if config.has_mother:  # one joint ML decode per key (codec.stream.syndromes)
         per_key = llr + KEY_US_RC
     return max(1, int(DECODE_SHARE * 1e6 / config.fps / per_key))
 
@@ -224,6 +228,13 @@ class StreamDecoder:
         # waits, then plays the overdue frames from that key on, as a late first packet
         # always did)
         self._keys_seen = False
+        # mother codes: a frame's lost keys with syndromes are decoded once early, as soon as
+        # the last packet that could carry them was due (see _decode_early)
+        self._early = c.has_mother and EARLY_ML
+        self._carriers = np.array([0, *c.offsets], dtype=np.int64)  # u - these carry u
+        self._early_queue: deque[int] = deque()
+        self._early_tick = -(1 << 62)  # the last send tick scanned
+        self._early_flushed = 0  # flush: frames below this are queued
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -556,7 +567,9 @@ class StreamDecoder:
             dl = self.deadline(self.next_out)
             if dl is None or dl > now:
                 break
-            out.append(self._decode_frame(self.next_out))
+            # the last tick whose packets are in by now: frame t's deadline allows one
+            # period for the last packet of tick t + latency - 1 (Schedule.latency_frames)
+            out.append(self._decode_frame(self.next_out, latest + c.latency_frames - 1))
             self.next_out += 1
         return out
 
@@ -564,7 +577,7 @@ class StreamDecoder:
         """Decode every frame below ``up_to`` regardless of the clock (end of a recording)."""
         out = []
         while self.next_out is not None and self.next_out < up_to:
-            out.append(self._decode_frame(self.next_out))
+            out.append(self._decode_frame(self.next_out, END_TICK))  # everything sent
             self.next_out += 1
         return out
 
@@ -577,7 +590,8 @@ class StreamDecoder:
         self.stage_s[stage] += now - self._lap_t
         self._lap_t = now
 
-    def _decode_frame(self, t: int) -> OutputFrame:
+    def _decode_frame(self, t: int, tick: int) -> OutputFrame:
+        """Frame ``t``, decoded at send tick ``tick`` (the latest whose packets can be in)."""
         t0 = self._lap_t = _time.perf_counter()
         if self._fec is not None and self.session_id is not None:
             # a fec group whose last shares were lost is rebuilt when its block is due
@@ -589,6 +603,9 @@ class StreamDecoder:
         self.stats.keys_lost += len(lost)
         # every lost key's interpolation, once: recovering a key of this frame changes no
         # other key's curve, so the keys left to interpolation keep these estimates
+        if self._early:
+            self._decode_early(t, tick)
+            lost = np.flatnonzero(~self._have[slot])
         est, sigma, held = self._curves.estimate(t, self.back, self.ahead, lost)
         self._lap("interpolate")
         if len(lost) and c.offsets:
@@ -614,6 +631,51 @@ class StreamDecoder:
         ms = (self._lap_t - t0) * 1e3
         return OutputFrame(t, pos[0], rot[0], root[0], status, jstat, keys, ms)
 
+    def _last_tick(self, u: int) -> int:
+        """The send tick of the last packet that carries frame ``u``'s keys or redundancy."""
+        return int(self.config.schedule.send_tick(u - self._carriers).max())
+
+    def _decode_early(self, t: int, tick: int) -> None:
+        """Before frame ``t`` plays, at send tick ``tick`` (the last one whose packets can
+        have come): decode the lost keys of the later frames whose every packet (data and
+        redundancy) was due by then, once each, with the estimate the ring gives now.
+
+        Why: a key a lone syndrome recovers at its own deadline comes too late to anchor
+        the frames before it, which hold or extrapolate instead (a copy is taken on
+        arrival); decoded here it anchors them. Keys that fail are tried again at their
+        own deadline, with the better estimate. Bounded in real time: the frames completed
+        by each tick played are queued (at most 1 + offsets a tick, one on average), and
+        each call decodes at most a frame's worth of keys, so the early pass keeps up
+        without a frame that costs several frames' decoding. At the end of a recording
+        (``flush``: every packet is in, no deadline) every later frame is queued at once."""
+        c = self.config
+        q = self._early_queue
+        # (frame t plays now, so next_out is t: the ring holds frames below it + ring - back)
+        end = min(t + self.ahead, t + self.ring - self.back - 2)
+        flushing = tick >= END_TICK
+        if flushing:
+            q.extend(range(max(self._early_flushed, t + 1), end + 1))
+            self._early_flushed = max(self._early_flushed, end + 1)
+        else:
+            for tk in range(max(self._early_tick + 1, tick - c.schedule.window), tick + 1):
+                f = c.schedule.frame_at_tick(tk)
+                if f is not None:
+                    q.extend(u for u in f + self._carriers if self._last_tick(u) == tk)
+            self._early_tick = max(self._early_tick, tick)
+        keys_left = self.k
+        while q and (keys_left > 0 or flushing):
+            u = int(q.popleft())
+            if u <= t or u > end:
+                continue
+            slot = self._slot(u)
+            lost = np.flatnonzero(~self._have[slot])
+            if not len(lost) or not self._red_have[slot].any():
+                continue
+            est, sigma, _ = self._curves.estimate(u, self.back, self.ahead, lost)
+            before = self.stats.keys_recovered
+            keys_left -= self._recover(u, slot, lost, est, sigma)
+            self.stats.keys_lost += self.stats.keys_recovered - before  # (found known)
+
     def _rest_keys(self) -> FloatArray:
         """Key values of the rest pose, for keys never seen at all (start of a stream)."""
         from ..skeleton import Motion
@@ -630,14 +692,14 @@ class StreamDecoder:
 
     def _recover(
         self, t: int, slot: int, lost: NDArray[np.int64], est_lost: FloatArray, sd_lost: FloatArray
-    ) -> None:
+    ) -> int:
         """Recover the ``lost`` keys of frame ``t`` whose redundancy arrived (``est_lost``,
-        ``sd_lost``: their interpolation and its expected error)."""
+        ``sd_lost``: their interpolation and its expected error); returns the keys tried."""
         c = self.config
         red_have = self._red_have[slot][:, lost]  # (n_off, L)
         usable = np.flatnonzero(red_have.any(axis=0))
         if not len(usable):
-            return
+            return 0
         if c.strategy == "ildpc" and len(usable) > self.recover_budget:
             # a frame's decoding is bounded whatever the config asks: the keys past the
             # budget (in key order: root and trunk first) are interpolated instead
@@ -652,7 +714,7 @@ class StreamDecoder:
                     ok = np.isfinite(vals).all(axis=1)  # a float32 copy can carry NaN or Inf
                     self.stats.decode_failures += int((~ok).sum())
                     self._accept(slot, rows[ok], vals[ok])
-            return
+            return len(cand)
         # the ildpc step (codec.stream.syndromes): the syndromes that arrived for each key
         sigma = np.maximum(sd_lost[usable], self._floor[cand][:, None])
         have = self._red_have[slot][:, cand] & ~self._have[slot, cand][None]
@@ -669,6 +731,7 @@ class StreamDecoder:
         self.stats.decode_failures += res.failures
         if res.ok.any():
             self._accept(slot, cand[res.ok], res.values[res.ok])
+        return len(cand)
 
     @cached_property
     def _syndromes(self) -> SyndromeDecoder:
@@ -678,7 +741,7 @@ class StreamDecoder:
     def _exact_need(self) -> int:
         """``rc``: the syndromes that pin a key down (0: no early decoding)."""
         c = self.config
-        if c.strategy != "ildpc" or c.syndrome_code != "rc" or not c.mother.guaranteed:
+        if not c.has_mother or not c.mother.guaranteed:
             return 0
         return c.mother.slices_for_exact
 

@@ -129,8 +129,7 @@ class StreamEncoder:
         self._values[slot] = raw
         # redundancy that protects frame t rides with frame t - D_L; computed once, here
         # (rc: every offset's slice in one product)
-        rc = c.strategy == "ildpc" and c.syndrome_code == "rc"
-        packed = c.mother.packed_syndromes(bits) if rc else None
+        packed = c.mother.packed_syndromes(bits) if c.has_mother else None
         for i, d in enumerate(c.offsets):
             if t - d < 0 and not self._lead_in:
                 continue

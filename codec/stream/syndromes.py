@@ -105,7 +105,7 @@ class SyndromeDecoder:
         self._step = step
         self._period = np.where(quant[:, 1] > 0, quant[:, 2] / step, 0.0)
         self._need = c.n_keys + 1  # (ldpc: every key with an estimate takes LLRs)
-        if c.strategy == "ildpc" and c.syndrome_code == "rc":
+        if c.has_mother:
             self._inv_perm = np.argsort(c.mother.perm)
             if c.mother.guaranteed:
                 self._need = c.mother.slices_for_exact
@@ -144,7 +144,7 @@ class SyndromeDecoder:
         if rot_rows.any():
             llr[rot_rows] = aq.llrs(est[rot_rows], sigma[rot_rows])
         self.llr_s += time.perf_counter() - t_llr
-        if self.config.syndrome_code == "rc":
+        if self.config.has_mother:
             if known is None or frame is None:
                 known, frame = np.zeros(self.config.n_keys, dtype=bool), np.zeros((0, 3))
             return self._decode_rc(keys, red, have, est, sigma, llr, ok_est, known, frame)
@@ -186,7 +186,7 @@ class SyndromeDecoder:
         """Compile (or load) the rc step's own kernels beyond the ML kernel's (which the
         mother code warms): the bone anchors (scripts/cold_start.py found them compiling
         inside the first ``default`` stream's playout, a 0.28 s frame on an empty cache)."""
-        if self.config.syndrome_code == "rc":
+        if self.config.has_mother:
             k = self.config.n_keys
             self._anchors(np.zeros(1, dtype=np.int64), np.zeros(k, dtype=bool), np.zeros((k, 3)))
 

@@ -1,0 +1,75 @@
+"""Early decoding (``rc``): a lost key one syndrome slice can recover is decoded as soon as
+the last packet that could carry it was due, not at its own deadline, so the frames before
+it interpolate towards it instead of holding the last key they had (measured on the tuning
+clips: ``default`` at 74 %/35 went from 1.54x to 1.12x the copy baseline's MPJPE, since a
+copy was always taken on arrival)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from codec.stream import JointStatus, StreamDecoder, StreamEncoder, decoder, preset
+from codec.wire import Fragments, Packet, PacketHeader, PacketType
+from sim.synth import builtin_motion
+
+WALK = builtin_motion("walk", fps=30, seconds=20)
+A = 300  # the last frame whose keys arrive; frame A plays (tick A + latency) mid-stream
+U = A + 4  # a later frame of which one syndrome slice arrives, and nothing else
+
+
+def _play(early: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np.ndarray, np.ndarray]:
+    """WALK on ``default``: frames <= A arrive whole; of the later frames only one slice of
+    frame U (offset D_1, in frame U - D_1's packet) arrives. Returns the key status and
+    the keys of every frame played, each packet pushed at its send tick."""
+    monkeypatch.setattr(decoder, "EARLY_ML", early)
+    cfg = preset("default", WALK.skeleton, fps=WALK.fps)
+    d0 = cfg.offsets[0]
+    assert U - d0 <= A
+    enc = StreamEncoder(cfg, session_id=5)
+    keys = cfg.layout.keys_from_motion(WALK)
+    ticks = [enc.push(keys[t]) for t in range(WALK.n_frames)] + enc.flush_ticks()
+    dec = StreamDecoder(cfg, session_id=5, margin_s=0.0, start_frame=0)
+    lay, out = cfg.fragment_layout, []
+    for tick, packets in enumerate(ticks):
+        out += dec.pop(tick / cfg.fps)
+        for raw in packets:
+            pkt = Packet.parse(raw)
+            if pkt.kind != PacketType.DATA:
+                continue
+            h = pkt.header
+            f = Fragments.parse(pkt.payload, h.count, lay, h.absent)
+            if f.key_time > A:
+                continue
+            # only the redundancy of frames <= A, and frame U's slice at offset d0
+            absent = h.absent
+            for i, d in enumerate(cfg.offsets):
+                if f.key_time + d > A and not (i == 0 and f.key_time + d == U):
+                    absent |= 1 << i
+            head = PacketHeader(h.kind, h.session, h.seq, h.generation, h.count, absent)
+            body = Fragments(f.key_ids, f.key_time, f.values, f.redundancy, absent).pack()
+            assert dec.push_packet(Packet(head, body), tick / cfg.fps)
+    out += dec.flush(WALK.n_frames)
+    assert [o.index for o in out] == list(range(WALK.n_frames))
+    assert out[U].index < len(ticks) - cfg.latency_frames  # U plays mid-stream, not at flush
+    return np.array([o.key_status for o in out]), np.array([o.keys for o in out])
+
+
+def test_a_lone_slice_key_anchors_the_frames_before_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    truth = preset("default", WALK.skeleton, fps=WALK.fps).layout.keys_from_motion(WALK)
+    status, keys = {}, {}
+    for early in (True, False):
+        status[early], keys[early] = _play(early, monkeypatch)
+        assert (status[early][: A + 1] == JointStatus.RECEIVED).all()
+        # frame U comes back from its one slice either way, exactly
+        assert (status[early][U] == JointStatus.RECOVERED).all()
+        assert np.abs(keys[early][U] - truth[U]).max() < 1e-3
+        assert (status[early][U + 1 :] == JointStatus.HELD).all()
+    # decoded early, frame U was known when the frames between A and U played
+    between = slice(A + 1, U)
+    # (most keys: a fast limb's lone slice may fail early, when the frames just before A
+    # have not come yet, and be decoded at its own deadline with the better estimate)
+    assert (status[True][between] == JointStatus.INTERPOLATED).mean() > 0.9
+    assert (status[False][between] == JointStatus.HELD).all()
+    err = {e: np.linalg.norm(keys[e][between] - truth[between], axis=-1).mean() for e in keys}
+    assert err[True] < 0.5 * err[False]
