@@ -31,12 +31,13 @@ from numpy.typing import NDArray
 from ..curves import RingCurves
 from ..errors import FragmentError
 from ..wire import Fragments, LeadIn, Packet, PacketType, extend_frame
+from . import syndromes
 from ._frame_kernels import _finish_frame, _write_keys, _write_redundancy
 from .config import StreamConfig
 from .encoder import unpack_values
 from .fec import FecReceiver
 from .keys import JointStatus
-from .syndromes import KEY_US_RC, SyndromeDecoder
+from .syndromes import KEY_US_BASE, MIN_CANDIDATES, US_PER_CANDIDATE, SyndromeDecoder, key_us_rc
 
 FloatArray = NDArray[np.float64]
 # Frames of history the curves look at: 3.2 s at 30 fps, longer than any outage the cubic
@@ -132,15 +133,28 @@ BLOCK_US = {1: 9.0, 2: 9.0, 3: 9.0, 4: 32.0}
 DECODE_SHARE = 0.15
 
 
+def _llr_us(config: StreamConfig) -> float:
+    q = config.quantizer
+    return LLR_US_FLOAT32 if q.kind == "float32" else LLR_US_PER_FIXED_BIT * q.bits
+
+
+def rc_candidates(config: StreamConfig) -> int:
+    """``rc``: the candidates the ML search may score per key: as many as let every key of
+    a frame be decoded within DECODE_SHARE of its period, from MIN_CANDIDATES (the rest of
+    a big rig's keys are interpolated, as before) to ML_PARAMS.max_candidates. A 26-key rig
+    at 30 fps gets 256; 100 keys at 120 fps get 64."""
+    room = DECODE_SHARE * 1e6 / config.fps / config.n_keys - _llr_us(config) - KEY_US_BASE
+    most = syndromes.ML_PARAMS.max_candidates  # (read when called: scripts/tune_coding sets it)
+    return int(min(most, max(MIN_CANDIDATES, room // US_PER_CANDIDATE)))
+
+
 def recover_budget(config: StreamConfig) -> int:
     """How many lost keys of one frame are syndrome-decoded at most (the rest, in key
     order, are interpolated): DECODE_SHARE of the frame period over the modelled cost per
     key. Deterministic: it depends on the config only, never on the machine's load."""
-    q = config.quantizer
-    llr = LLR_US_FLOAT32 if q.kind == "float32" else LLR_US_PER_FIXED_BIT * q.bits
-    per_key = llr + len(config.offsets) * BLOCK_US[min(config.column_weight, 4)]
+    per_key = _llr_us(config) + len(config.offsets) * BLOCK_US[min(config.column_weight, 4)]
     if config.has_mother:  # one joint ML decode per key (codec.stream.syndromes)
-        per_key = llr + KEY_US_RC
+        per_key = _llr_us(config) + key_us_rc(rc_candidates(config))
     return max(1, int(DECODE_SHARE * 1e6 / config.fps / per_key))
 
 
@@ -603,14 +617,19 @@ class StreamDecoder:
         self.stats.keys_lost += len(lost)
         # every lost key's interpolation, once: recovering a key of this frame changes no
         # other key's curve, so the keys left to interpolation keep these estimates
+        budget = self.recover_budget
         if self._early:
-            self._decode_early(t, tick)
+            # a frame decodes at most recover_budget keys over both passes: the early pass
+            # may spend what frame t's own keys will not need
+            need = int(self._red_have[slot][:, lost].any(axis=0).sum()) if len(lost) else 0
+            used = self._decode_early(t, tick, max(budget - need, 0))
+            budget = budget if tick >= END_TICK else budget - used
             lost = np.flatnonzero(~self._have[slot])
         est, sigma, held = self._curves.estimate(t, self.back, self.ahead, lost)
         self._lap("interpolate")
         if len(lost) and c.offsets:
             llr_s = self._llr_s()
-            self._recover(t, slot, lost, est, sigma)
+            self._recover(t, slot, lost, est, sigma, budget)
             self._lap("decode")
             llr_s = self._llr_s() - llr_s  # the LLRs, a stage of their own
             self.stage_s["llr"] += llr_s
@@ -635,7 +654,7 @@ class StreamDecoder:
         """The send tick of the last packet that carries frame ``u``'s keys or redundancy."""
         return int(self.config.schedule.send_tick(u - self._carriers).max())
 
-    def _decode_early(self, t: int, tick: int) -> None:
+    def _decode_early(self, t: int, tick: int, budget: int) -> int:
         """Before frame ``t`` plays, at send tick ``tick`` (the last one whose packets can
         have come): decode the lost keys of the later frames whose every packet (data and
         redundancy) was due by then, once each, with the estimate the ring gives now.
@@ -645,9 +664,10 @@ class StreamDecoder:
         arrival); decoded here it anchors them. Keys that fail are tried again at their
         own deadline, with the better estimate. Bounded in real time: the frames completed
         by each tick played are queued (at most 1 + offsets a tick, one on average), and
-        each call decodes at most a frame's worth of keys, so the early pass keeps up
-        without a frame that costs several frames' decoding. At the end of a recording
-        (``flush``: every packet is in, no deadline) every later frame is queued at once."""
+        each call decodes at most ``budget`` keys (what frame ``t``'s own decoding leaves of
+        recover_budget), so no frame costs more than one full pass. At the end of a recording
+        (``flush``: every packet is in, no deadline) every later frame is queued at once,
+        unbounded. Returns the keys tried."""
         c = self.config
         q = self._early_queue
         # (frame t plays now, so next_out is t: the ring holds frames below it + ring - back)
@@ -662,7 +682,8 @@ class StreamDecoder:
                 if f is not None:
                     q.extend(u for u in f + self._carriers if self._last_tick(u) == tk)
             self._early_tick = max(self._early_tick, tick)
-        keys_left = self.k
+        keys_left = budget
+        used = 0
         while q and (keys_left > 0 or flushing):
             u = int(q.popleft())
             if u <= t or u > end:
@@ -673,8 +694,12 @@ class StreamDecoder:
                 continue
             est, sigma, _ = self._curves.estimate(u, self.back, self.ahead, lost)
             before = self.stats.keys_recovered
-            keys_left -= self._recover(u, slot, lost, est, sigma)
+            # (keys past the budget are not over it: their own deadline decodes them)
+            n = self._recover(u, slot, lost, est, sigma, self.k if flushing else keys_left, True)
+            keys_left -= n
+            used += n
             self.stats.keys_lost += self.stats.keys_recovered - before  # (found known)
+        return used
 
     def _rest_keys(self) -> FloatArray:
         """Key values of the rest pose, for keys never seen at all (start of a stream)."""
@@ -691,20 +716,29 @@ class StreamDecoder:
         return self.config.layout.keys_from_motion(rest)[0]
 
     def _recover(
-        self, t: int, slot: int, lost: NDArray[np.int64], est_lost: FloatArray, sd_lost: FloatArray
+        self,
+        t: int,
+        slot: int,
+        lost: NDArray[np.int64],
+        est_lost: FloatArray,
+        sd_lost: FloatArray,
+        budget: int,
+        early: bool = False,
     ) -> int:
         """Recover the ``lost`` keys of frame ``t`` whose redundancy arrived (``est_lost``,
-        ``sd_lost``: their interpolation and its expected error); returns the keys tried."""
+        ``sd_lost``: their interpolation and its expected error), ``ildpc``: at most
+        ``budget`` of them (``early``: the early pass, whose keys past it are not lost to
+        it); returns the keys tried."""
         c = self.config
         red_have = self._red_have[slot][:, lost]  # (n_off, L)
         usable = np.flatnonzero(red_have.any(axis=0))
         if not len(usable):
             return 0
-        if c.strategy == "ildpc" and len(usable) > self.recover_budget:
+        if c.strategy == "ildpc" and len(usable) > budget:
             # a frame's decoding is bounded whatever the config asks: the keys past the
             # budget (in key order: root and trunk first) are interpolated instead
-            self.stats.keys_over_budget += len(usable) - self.recover_budget
-            usable = usable[: self.recover_budget]
+            self.stats.keys_over_budget += 0 if early else len(usable) - budget
+            usable = usable[:budget]
         cand = lost[usable]
         if c.strategy == "duplicate":
             for i in range(len(c.offsets)):
@@ -735,7 +769,7 @@ class StreamDecoder:
 
     @cached_property
     def _syndromes(self) -> SyndromeDecoder:
-        return SyndromeDecoder(self.config)
+        return SyndromeDecoder(self.config, rc_candidates(self.config))
 
     @cached_property
     def _exact_need(self) -> int:

@@ -20,7 +20,7 @@ quantiser; their error wraps at a full turn when its range is one.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import cast
 
 import numpy as np
@@ -44,16 +44,26 @@ FloatArray = NDArray[np.float64]
 # interpolated estimate (a right decode lands outside it with probability ~2e-9 per value).
 PLAUSIBLE_SIGMAS = 6.0
 # The rc decoder's search and acceptance (see MlParams; fitted on clips other than the
-# evaluation clips: README "Coding gain").
-ML_PARAMS = MlParams(cost_max=30.0, max_candidates=64, nu=4.0, p_accept=0.9, z_max=12.0)
+# evaluation clips: README "Coding gain"). max_candidates is the most a key is given: with
+# early decoding, 64 -> 256 took default at 74 %/35 from 18.3 to 16.1 mm on the tuning
+# clips (1024: 16.0); a config whose frames would not fit the decode budget so gets fewer,
+# down to MIN_CANDIDATES (codec.stream.decoder.rc_candidates).
+ML_PARAMS = MlParams(cost_max=30.0, max_candidates=256, nu=4.0, p_accept=0.9, z_max=12.0)
+MIN_CANDIDATES = 64
 # Passes of rc decoding in a frame: keys recovered in one anchor their neighbours in the next.
 ANCHOR_PASSES = 3
 # The expected error of the interpolation is scaled by this for the ML likelihood.
 ML_SIGMA_SCALE = 1.0
 # Modelled time to decode one key with rc (decoder.recover_budget): the stacked solve, and
 # at worst max_candidates candidates scored (~0.25 us each; 59 us a key at 256 measured),
-# on the reference machine. 64 candidates keep a 100-key rig within budget at 30 fps.
-KEY_US_RC = 4.0 + 0.25 * ML_PARAMS.max_candidates
+# on the reference machine.
+KEY_US_BASE = 4.0
+US_PER_CANDIDATE = 0.25
+
+
+def key_us_rc(max_candidates: int) -> float:
+    """Modelled worst time (us) to decode one rc key searching ``max_candidates``."""
+    return KEY_US_BASE + US_PER_CANDIDATE * max_candidates
 
 
 @dataclass
@@ -67,8 +77,11 @@ class Recovered:
 class SyndromeDecoder:
     """Decodes lost keys of ``config`` (``ildpc``) from their syndromes."""
 
-    def __init__(self, config: StreamConfig) -> None:
+    def __init__(self, config: StreamConfig, max_candidates: int | None = None) -> None:
         self.config = c = config
+        # rc: the search's size (at most ML_PARAMS'; the decoder fits it to its budget)
+        most = ML_PARAMS.max_candidates
+        self.ml_params = replace(ML_PARAMS, max_candidates=min(max_candidates or most, most))
         self.rot = c.layout.is_rotation()
         tq, aq = c.quantizer, c.angle_quantizer
         self.is_float = tq.kind == "float32"
@@ -242,7 +255,7 @@ class SyndromeDecoder:
             anc, alen, cnt = self._anchors(kr, known, frame)
             res = decode_ml_prepared(
                 code, have, red, rows, keys, llr_a, est, sig, self._lo, self._step,
-                self._period, ok_est, vbits, is_float, ML_PARAMS, anc, alen, cnt,
+                self._period, ok_est, vbits, is_float, self.ml_params, anc, alen, cnt,
             )  # fmt: skip
             tried[rows] = cnt
             vals = self._values(kr, res.bits)
