@@ -110,7 +110,9 @@ def main() -> int:
     a = ap.parse_args()
     for item in filter(None, a.ml.split(",")):
         k, v = item.split("=")
-        if k == "early":
+        if k == "bone_tol":
+            syndromes.BONE_TOL = float(v)
+        elif k == "early":
             decoder.EARLY_ML = bool(int(v))
         elif k == "sigma_scale":
             syndromes.ML_SIGMA_SCALE = float(v)

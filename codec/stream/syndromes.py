@@ -50,6 +50,9 @@ PLAUSIBLE_SIGMAS = 6.0
 # down to MIN_CANDIDATES (codec.stream.decoder.rc_candidates).
 ML_PARAMS = MlParams(cost_max=30.0, max_candidates=256, nu=4.0, p_accept=0.9, z_max=12.0)
 MIN_CANDIDATES = 64
+# A decoded key more than this off a rigid bone's length from a known neighbour is
+# rejected (SyndromeDecoder._reject_broken_bones; 0: off). Values' unit (metres).
+BONE_TOL = 0.01
 # Passes of rc decoding in a frame: keys recovered in one anchor their neighbours in the next.
 ANCHOR_PASSES = 3
 # The expected error of the interpolation is scaled by this for the ML likelihood.
@@ -274,7 +277,39 @@ class SyndromeDecoder:
             rows = retry[now > tried[retry]]
             if not len(rows):
                 break
+        if BONE_TOL > 0 and ok.any():
+            self._reject_broken_bones(keys, ok, values, known, frame)
         return Recovered(ok, values, attempted, attempted - int(ok.sum()))
+
+    def _reject_broken_bones(
+        self,
+        keys: NDArray[np.int64],
+        ok: NDArray[np.bool_],
+        values: FloatArray,
+        known: NDArray[np.bool_],
+        frame: FloatArray,
+    ) -> None:
+        """Un-recover (in place) every decoded key that lies more than BONE_TOL off a rigid
+        bone's length from a known joint of its frame, and that joint too if it was decoded
+        here: one of the two is wrong. A key decoded before its neighbour was known had no
+        anchor; measured on 85_14-neo at 74 %/35, half of the wrong decodes broke a bone
+        by more than 3 cm, against 8 of 8711 right ones; on the tuning clips it took the wrong
+        share of `default` from 0.10 % to 0.02 % and MPJPE down at every point."""
+        row_of = {int(k): i for i, k in enumerate(keys)}
+        bad = np.zeros(len(keys), dtype=bool)
+        for i in np.flatnonzero(ok):
+            k = int(keys[i])
+            pairs = [(int(self.parent[k]), self.bone[k])] if self.parent[k] >= 0 else []
+            pairs += [(int(ch), self.bone[ch]) for ch in self.children[k]]
+            for j, length in pairs:
+                if not known[j]:
+                    continue
+                if abs(np.linalg.norm(values[i] - frame[j]) - length) > BONE_TOL:
+                    bad[i] = True
+                    r = row_of.get(j)
+                    if r is not None and ok[r]:
+                        bad[r] = True
+        ok &= ~bad
 
     def _decode_ldpc(
         self,

@@ -159,3 +159,32 @@ def test_known_bone_lengths_pick_the_right_key_where_the_estimate_cannot() -> No
         wrong += int((b.ok & ~(b.values == keys[lost]).all(axis=1)).sum())
     assert anchored > 1.5 * alone + 10
     assert wrong <= 0.005 * anchored + 1
+
+
+def test_a_decoded_key_off_a_rigid_bone_is_rejected_with_its_decoded_neighbour() -> None:
+    """A key decoded before its neighbour was known had no bone to check: afterwards, a key
+    more than BONE_TOL off its bone's length from a known joint is un-recovered, and so is
+    that joint if it was decoded in the same call (one of the two is wrong); a received
+    joint stays."""
+    motion = builtin_motion("walk")
+    cfg = preset("default", motion.skeleton)
+    dec = SyndromeDecoder(cfg)
+    keys = cfg.quantizer.round_trip(cfg.layout.keys_from_motion(motion)[10])
+    child = int(np.flatnonzero(dec.parent >= 0)[0])
+    parent = int(dec.parent[child])
+    known = np.ones(cfg.n_keys, dtype=bool)
+    along = keys[child] - keys[parent]
+    along /= np.linalg.norm(along)  # a shift along the bone changes its length as much
+    for shift, kept in ((0.0, True), (0.003, True), (0.05, False)):
+        ok = np.array([True])
+        dec._reject_broken_bones(np.array([child]), ok, keys[[child]] + shift * along, known, keys)
+        assert ok[0] == kept, shift
+    # both decoded here: the broken bone takes both out; an unbroken one neither
+    both = np.array([child, parent])
+    for shift, kept in ((0.05, False), (0.0, True)):
+        ok = np.array([True, True])
+        vals = keys[both] + [shift * along, np.zeros(3)]
+        frame = keys.copy()
+        frame[both] = vals
+        dec._reject_broken_bones(both, ok, vals, known, frame)
+        assert ok.tolist() == [kept, kept]
