@@ -110,7 +110,15 @@ def main() -> int:
     a = ap.parse_args()
     for item in filter(None, a.ml.split(",")):
         k, v = item.split("=")
-        if k == "bone_tol":
+        if k == "shift":
+            syndromes.SHIFT_ESTIMATES = bool(int(v))
+        elif k == "shift_min":
+            syndromes.SHIFT_MIN_KEYS = int(v)
+        elif k == "shift_scale":
+            syndromes.SHIFT_SIGMA_SCALE = float(v)
+        elif k == "passes":
+            syndromes.ANCHOR_PASSES = int(v)
+        elif k == "bone_tol":
             syndromes.BONE_TOL = float(v)
         elif k == "early":
             decoder.EARLY_ML = bool(int(v))

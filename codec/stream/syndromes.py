@@ -53,6 +53,12 @@ MIN_CANDIDATES = 64
 # A decoded key more than this off a rigid bone's length from a known neighbour is
 # rejected (SyndromeDecoder._reject_broken_bones; 0: off). Values' unit (metres).
 BONE_TOL = 0.01
+# Keys decoded in a pass correct the estimates of the keys that failed in it by their
+# median estimate error (SyndromeDecoder._shift_estimates), from SHIFT_MIN_KEYS decoded keys
+# on; the new sigma is SHIFT_SIGMA_SCALE times the robust spread of those errors.
+SHIFT_ESTIMATES = True
+SHIFT_MIN_KEYS = 3
+SHIFT_SIGMA_SCALE = 4.0
 # Passes of rc decoding in a frame: keys recovered in one anchor their neighbours in the next.
 ANCHOR_PASSES = 3
 # The expected error of the interpolation is scaled by this for the ML likelihood.
@@ -112,6 +118,7 @@ class SyndromeDecoder:
                 self.parent[i] = key_of[p]
                 self.bone[i] = float(np.linalg.norm(sk.offsets[j]))
         self.children = [np.flatnonzero(self.parent == i) for i in range(c.n_keys)]
+        self._bone_child = np.flatnonzero(self.parent >= 0)  # each rigid bone by its child
         self._child_ptr = np.cumsum([0] + [len(ch) for ch in self.children]).astype(np.int64)
         self._child_idx = np.concatenate([np.zeros(0, np.int64), *self.children]).astype(np.int64)
         # rc, laid out once for the kernel (codec.ldpc.ml.decode_ml_prepared): the quantiser
@@ -274,12 +281,49 @@ class SyndromeDecoder:
             if not len(retry):
                 break
             _, _, now = self._anchors(keys[retry], known, frame)
-            rows = retry[now > tried[retry]]
+            moved = self._shift_estimates(keys, rows[good], vals[good], retry, est, sig, llr_a)
+            rows = retry[(now > tried[retry]) | moved]
             if not len(rows):
                 break
         if BONE_TOL > 0 and ok.any():
             self._reject_broken_bones(keys, ok, values, known, frame)
         return Recovered(ok, values, attempted, attempted - int(ok.sum()))
+
+    def _shift_estimates(
+        self,
+        keys: NDArray[np.int64],
+        done: NDArray[np.int64],
+        done_vals: FloatArray,
+        retry: NDArray[np.int64],
+        est: FloatArray,
+        sig: FloatArray,
+        llr_a: FloatArray,
+    ) -> NDArray[np.bool_]:
+        """Correct the estimates of the keys ``retry`` (in place, with their sigmas and LLRs)
+        by the error the estimate of the keys just decoded (``done``, values ``done_vals``)
+        turned out to have: in an outage the interpolation's error is mostly the body's
+        own motion, common to its joints, so the median error of the decoded keys moves the
+        others' estimates, and the spread of those errors about it bounds their sigma.
+        Returns which of ``retry`` moved."""
+        moved = np.zeros(len(retry), dtype=bool)
+        pos = ~self.rot[keys[done]]
+        if not SHIFT_ESTIMATES or pos.sum() < SHIFT_MIN_KEYS:
+            return moved
+        err = done_vals[pos] - est[done[pos]]
+        delta = np.median(err, axis=0)
+        spread = 1.4826 * np.median(np.abs(err - delta), axis=0)  # robust sd
+        r = retry[~self.rot[keys[retry]]]
+        if not len(r) or np.abs(delta).max() < 0.5 * sig[r].min():
+            return moved
+        new_sig = np.minimum(
+            sig[r], np.maximum(SHIFT_SIGMA_SCALE * spread, self._step[keys[r]][:, None])
+        )
+        est[r] += delta
+        sig[r] = new_sig
+        tq = self.config.quantizer
+        llr_a[r] = tq.llrs(est[r], sig[r])[:, self._inv_perm]
+        moved[np.isin(retry, r)] = True
+        return moved
 
     def _reject_broken_bones(
         self,
@@ -295,20 +339,19 @@ class SyndromeDecoder:
         anchor; measured on 85_14-neo at 74 %/35, half of the wrong decodes broke a bone
         by more than 3 cm, against 8 of 8711 right ones; on the tuning clips it took the wrong
         share of `default` from 0.10 % to 0.02 % and MPJPE down at every point."""
-        row_of = {int(k): i for i, k in enumerate(keys)}
+        row = np.full(self.config.n_keys, -1, dtype=np.int64)
+        row[keys[ok]] = np.flatnonzero(ok)
+        cur = frame.copy()
+        cur[keys[ok]] = values[ok]
+        have = known.copy()
+        have[keys[ok]] = True
+        c, p, length = self._bone_child, self.parent[self._bone_child], self.bone[self._bone_child]
+        use = have[c] & have[p] & ((row[c] >= 0) | (row[p] >= 0))
+        c, p, length = c[use], p[use], length[use]
+        broken = np.abs(np.linalg.norm(cur[c] - cur[p], axis=1) - length) > BONE_TOL
         bad = np.zeros(len(keys), dtype=bool)
-        for i in np.flatnonzero(ok):
-            k = int(keys[i])
-            pairs = [(int(self.parent[k]), self.bone[k])] if self.parent[k] >= 0 else []
-            pairs += [(int(ch), self.bone[ch]) for ch in self.children[k]]
-            for j, length in pairs:
-                if not known[j]:
-                    continue
-                if abs(np.linalg.norm(values[i] - frame[j]) - length) > BONE_TOL:
-                    bad[i] = True
-                    r = row_of.get(j)
-                    if r is not None and ok[r]:
-                        bad[r] = True
+        for r in (row[c[broken]], row[p[broken]]):
+            bad[r[r >= 0]] = True
         ok &= ~bad
 
     def _decode_ldpc(

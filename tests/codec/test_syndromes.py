@@ -188,3 +188,33 @@ def test_a_decoded_key_off_a_rigid_bone_is_rejected_with_its_decoded_neighbour()
         frame[both] = vals
         dec._reject_broken_bones(both, ok, vals, known, frame)
         assert ok.tolist() == [kept, kept]
+
+
+def test_keys_decoded_in_a_pass_move_the_others_estimates_by_their_common_error() -> None:
+    """In an outage the interpolation is off mostly by the body's own motion: the median
+    error of the keys a pass decoded shifts the estimates of those that failed, whose sigma
+    shrinks to (a multiple of) the spread of those errors, and their LLRs follow."""
+    from codec.stream import syndromes
+
+    motion = builtin_motion("walk")
+    cfg = preset("default", motion.skeleton)
+    dec = SyndromeDecoder(cfg)
+    truth = cfg.layout.keys_from_motion(motion)[10]
+    rng = np.random.default_rng(2)
+    keys = np.arange(cfg.n_keys)
+    est = truth + [0.4, 0.0, -0.2] + rng.normal(0, 0.005, truth.shape)  # a whole-body lag
+    sig = np.full_like(est, 0.3)
+    llr = np.zeros((cfg.n_keys, cfg.key_bits))
+    done, retry = keys[:6], keys[6:]
+    moved = dec._shift_estimates(keys, done, truth[done], retry, est, sig, llr)
+    assert moved.all()
+    np.testing.assert_allclose(est[retry], truth[retry], atol=0.03)
+    assert (sig[retry] < 0.1).all() and (sig[done] == 0.3).all()
+    assert np.abs(llr[retry]).max() > 0 and not llr[done].any()
+    # too few keys decoded, or an error within the estimates' sigma: nothing moves
+    est2, sig2 = truth + 0.4, np.full_like(est, 0.3)
+    few = keys[: syndromes.SHIFT_MIN_KEYS - 1]
+    assert not dec._shift_estimates(keys, few, truth[few], retry, est2, sig2, llr).any()
+    est3 = truth + 0.05
+    assert not dec._shift_estimates(keys, done, truth[done], retry, est3, sig2, llr).any()
+    np.testing.assert_array_equal(est3[retry], truth[retry] + 0.05)
