@@ -114,6 +114,8 @@ def main() -> int:
             syndromes.SHIFT_ESTIMATES = bool(int(v))
         elif k == "shift_min":
             syndromes.SHIFT_MIN_KEYS = int(v)
+        elif k == "shift_floor":
+            syndromes.SHIFT_SIGMA_FLOOR = float(v)
         elif k == "shift_scale":
             syndromes.SHIFT_SIGMA_SCALE = float(v)
         elif k == "passes":

@@ -55,10 +55,14 @@ MIN_CANDIDATES = 64
 BONE_TOL = 0.01
 # Keys decoded in a pass correct the estimates of the keys that failed in it by their
 # median estimate error (SyndromeDecoder._shift_estimates), from SHIFT_MIN_KEYS decoded keys
-# on; the new sigma is SHIFT_SIGMA_SCALE times the robust spread of those errors.
+# on; the new sigma is SHIFT_SIGMA_SCALE times the robust spread of those errors, but at
+# least SHIFT_SIGMA_FLOOR of the old one (tuning clips, 12 seeds, 74 %/35: scale 1 / 2 / 4 /
+# 8 gave 11.1 / 10.9 / 10.5 / 10.4 mm, no shift 11.7; the floor 0.5 kept 10.3 mm with the
+# fewest wrong decodes).
 SHIFT_ESTIMATES = True
 SHIFT_MIN_KEYS = 3
 SHIFT_SIGMA_SCALE = 4.0
+SHIFT_SIGMA_FLOOR = 0.5
 # Passes of rc decoding in a frame: keys recovered in one anchor their neighbours in the next.
 ANCHOR_PASSES = 3
 # The expected error of the interpolation is scaled by this for the ML likelihood.
@@ -315,9 +319,8 @@ class SyndromeDecoder:
         r = retry[~self.rot[keys[retry]]]
         if not len(r) or np.abs(delta).max() < 0.5 * sig[r].min():
             return moved
-        new_sig = np.minimum(
-            sig[r], np.maximum(SHIFT_SIGMA_SCALE * spread, self._step[keys[r]][:, None])
-        )
+        floor = np.maximum(SHIFT_SIGMA_FLOOR * sig[r], self._step[keys[r]][:, None])
+        new_sig = np.minimum(sig[r], np.maximum(SHIFT_SIGMA_SCALE * spread, floor))
         est[r] += delta
         sig[r] = new_sig
         tq = self.config.quantizer

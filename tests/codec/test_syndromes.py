@@ -193,7 +193,7 @@ def test_a_decoded_key_off_a_rigid_bone_is_rejected_with_its_decoded_neighbour()
 def test_keys_decoded_in_a_pass_move_the_others_estimates_by_their_common_error() -> None:
     """In an outage the interpolation is off mostly by the body's own motion: the median
     error of the keys a pass decoded shifts the estimates of those that failed, whose sigma
-    shrinks to (a multiple of) the spread of those errors, and their LLRs follow."""
+    shrinks towards (a multiple of) the spread of those errors, and their LLRs follow."""
     from codec.stream import syndromes
 
     motion = builtin_motion("walk")
@@ -209,7 +209,9 @@ def test_keys_decoded_in_a_pass_move_the_others_estimates_by_their_common_error(
     moved = dec._shift_estimates(keys, done, truth[done], retry, est, sig, llr)
     assert moved.all()
     np.testing.assert_allclose(est[retry], truth[retry], atol=0.03)
-    assert (sig[retry] < 0.1).all() and (sig[done] == 0.3).all()
+    # (shrunk, to no less than SHIFT_SIGMA_FLOOR of what it was)
+    assert (sig[retry] < 0.2).all() and (sig[retry] >= syndromes.SHIFT_SIGMA_FLOOR * 0.3).all()
+    assert (sig[done] == 0.3).all()
     assert np.abs(llr[retry]).max() > 0 and not llr[done].any()
     # too few keys decoded, or an error within the estimates' sigma: nothing moves
     est2, sig2 = truth + 0.4, np.full_like(est, 0.3)
