@@ -58,11 +58,22 @@ def parse_candidate(text: str) -> tuple[str, str, dict[str, Any]]:
 
 
 def _motion(clip: str) -> Any:
+    """A tuning clip; ``NAME+pos``: the same motion with a position channel on every joint
+    (constant: its offset), as some exporters write (the shared 85_14-neo does)."""
     if clip not in _MOTIONS:
+        name, _, variant = clip.partition("+")
         skel = None
-        if clip.endswith(".amc"):
-            skel = DATA + {"135": "135-martialArts.asf"}[clip.split("_")[0]]
-        _MOTIONS[clip] = load_motion(DATA + clip, skeleton=skel, fps=30.0)
+        if name.endswith(".amc"):
+            skel = DATA + {"135": "135-martialArts.asf"}[name.split("_")[0]]
+        m = load_motion(DATA + name, skeleton=skel, fps=30.0)
+        if variant == "pos":
+            sk = m.skeleton
+            pos = ("Xposition", "Yposition", "Zposition")
+            chans = tuple(
+                ch if not ch or sk.has_position(j) else pos + ch for j, ch in enumerate(sk.channels)
+            )
+            m = replace(m, skeleton=replace(sk, channels=chans))
+        _MOTIONS[clip] = m
     return _MOTIONS[clip]
 
 

@@ -641,6 +641,8 @@ class StreamDecoder:
             self._vals[slot], self._status[slot], self._have[slot], lost, est, held,
             self._last_out, self._key_joint, self._parents, keys, status, jstat,
         )  # fmt: skip
+        if c.has_mother:  # bones of joints with position channels, from received keys
+            self._syndromes.observe(keys, status == JointStatus.RECEIVED)
         self.stats.keys_held += n_held
         self.stats.keys_interpolated += n_interp
         self._last_out = keys

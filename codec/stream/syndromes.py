@@ -63,6 +63,10 @@ SHIFT_ESTIMATES = True
 SHIFT_MIN_KEYS = 3
 SHIFT_SIGMA_SCALE = 4.0
 SHIFT_SIGMA_FLOOR = 0.5
+# A bone of a joint with position channels is rigid once LEARN_FRAMES received frames kept
+# its length within LEARN_TOL (metres: two quantised ends, at 0.5 mm steps, move it < 1 mm).
+LEARN_FRAMES = 5
+LEARN_TOL = 0.003
 # Passes of rc decoding in a frame: keys recovered in one anchor their neighbours in the next.
 ANCHOR_PASSES = 3
 # The expected error of the interpolation is scaled by this for the ML likelihood.
@@ -107,24 +111,36 @@ class SyndromeDecoder:
         self.turn = turn
         self.llr_s = 0.0  # seconds spent on LLRs, for the decoder's stage timers
         # rigid bones between keys (side information for rc): a TRANSLATION key's nearest
-        # keyed ancestor, when the joint has no position channel (its offset is fixed)
+        # keyed ancestor, when the joint has no position channel (its offset is fixed); a
+        # joint with position channels may move against its parent, and its bone counts
+        # only once the received frames show it rigid (observe)
         sk, lay = c.skeleton, c.layout
         key_of = {j: i for i, (j, t) in enumerate(zip(lay.joints, lay.types)) if not self.rot[i]}
         self.parent = np.full(c.n_keys, -1, dtype=np.int64)
         self.bone = np.zeros(c.n_keys)
+        cand_child, cand_parent = [], []
         for i, j in enumerate(lay.joints):
-            if self.rot[i] or sk.parents[j] < 0 or sk.has_position(j):
+            if self.rot[i] or sk.parents[j] < 0:
                 continue
             p = sk.parents[j]
             while p >= 0 and p not in key_of:
                 p = sk.parents[p]
-            if p >= 0:
+            if p < 0:
+                continue
+            if sk.has_position(j):
+                cand_child.append(i)
+                cand_parent.append(key_of[p])
+            else:
                 self.parent[i] = key_of[p]
                 self.bone[i] = float(np.linalg.norm(sk.offsets[j]))
-        self.children = [np.flatnonzero(self.parent == i) for i in range(c.n_keys)]
-        self._bone_child = np.flatnonzero(self.parent >= 0)  # each rigid bone by its child
-        self._child_ptr = np.cumsum([0] + [len(ch) for ch in self.children]).astype(np.int64)
-        self._child_idx = np.concatenate([np.zeros(0, np.int64), *self.children]).astype(np.int64)
+        # bones to learn: their length's count, sum, least and most over received frames
+        self._learn_c = np.array(cand_child, dtype=np.int64)
+        self._learn_p = np.array(cand_parent, dtype=np.int64)
+        self._learn_n = np.zeros(len(cand_child), dtype=np.int64)
+        self._learn_sum = np.zeros(len(cand_child))
+        self._learn_lo = np.full(len(cand_child), np.inf)
+        self._learn_hi = np.full(len(cand_child), -np.inf)
+        self._set_bones()
         # rc, laid out once for the kernel (codec.ldpc.ml.decode_ml_prepared): the quantiser
         # in steps, the LLRs' column order, the slices that pin a key down (no LLRs needed)
         step = np.where(quant[:, 1] > 0, quant[:, 1], 1.0)
@@ -136,6 +152,47 @@ class SyndromeDecoder:
             self._inv_perm = np.argsort(c.mother.perm)
             if c.mother.guaranteed:
                 self._need = c.mother.slices_for_exact
+
+    def _set_bones(self) -> None:
+        """The children lists the anchors read, from ``parent``."""
+        k = self.config.n_keys
+        self.children = [np.flatnonzero(self.parent == i) for i in range(k)]
+        self._bone_child = np.flatnonzero(self.parent >= 0)  # each rigid bone by its child
+        self._child_ptr = np.cumsum([0] + [len(ch) for ch in self.children]).astype(np.int64)
+        self._child_idx = np.concatenate([np.zeros(0, np.int64), *self.children]).astype(np.int64)
+
+    def observe(self, values: FloatArray, received: NDArray[np.bool_]) -> None:
+        """Learn the bones of joints with position channels from a frame's received keys
+        ``values (K, 3)`` (``received (K,)``): a bone whose length stayed within
+        LEARN_TOL over LEARN_FRAMES frames where both its ends arrived is used as rigid
+        (the shared 85_14-neo declares a position channel on every joint, all of them
+        constant); one that moves more is dropped for good."""
+        if not len(self._learn_c):
+            return
+        c, p = self._learn_c, self._learn_p
+        both = received[c] & received[p] & (self._learn_n >= 0)
+        if not both.any():
+            return
+        length = np.linalg.norm(values[c[both]] - values[p[both]], axis=1)
+        self._learn_n[both] += 1
+        self._learn_sum[both] += length
+        self._learn_lo[both] = np.minimum(self._learn_lo[both], length)
+        self._learn_hi[both] = np.maximum(self._learn_hi[both], length)
+        spread = self._learn_hi - self._learn_lo
+        broken = (self._learn_n > 0) & (spread > LEARN_TOL)
+        ready = (self._learn_n >= LEARN_FRAMES) & ~broken
+        changed = False
+        if broken.any():
+            changed |= bool((self.parent[c[broken]] >= 0).any())
+            self.parent[c[broken]] = -1
+            self._learn_n[broken] = -1  # (never again)
+        new = ready & (self.parent[c] < 0)
+        if new.any():
+            self.parent[c[new]] = p[new]
+            self.bone[c[new]] = self._learn_sum[new] / self._learn_n[new]
+            changed = True
+        if changed:
+            self._set_bones()
 
     def decode(
         self,

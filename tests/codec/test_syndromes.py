@@ -4,6 +4,8 @@ information."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -220,3 +222,42 @@ def test_keys_decoded_in_a_pass_move_the_others_estimates_by_their_common_error(
     est3 = truth + 0.05
     assert not dec._shift_estimates(keys, done, truth[done], retry, est3, sig2, llr).any()
     np.testing.assert_array_equal(est3[retry], truth[retry] + 0.05)
+
+
+def test_bones_of_joints_with_position_channels_are_learned_while_they_stay_rigid() -> None:
+    """A joint with position channels may move against its parent, so its bone is side
+    information only once received frames show it rigid (LEARN_FRAMES of them within
+    LEARN_TOL); a bone that stretches later is dropped for good."""
+    from codec.stream import syndromes
+
+    motion = builtin_motion("walk")
+    sk = motion.skeleton
+    pos = ("Xposition", "Yposition", "Zposition")
+    chans = tuple(
+        ch if not ch or sk.has_position(j) else pos + ch for j, ch in enumerate(sk.channels)
+    )
+    sk2 = Skeleton(sk.names, sk.parents, sk.offsets, chans)
+    cfg = preset("default", sk2)
+    dec = SyndromeDecoder(cfg)
+    learned = dec._learn_c
+    fixed = np.flatnonzero(dec.parent >= 0)  # End Sites: no channels, rigid from the start
+    assert len(learned) > 0 and (dec.parent[learned] < 0).all()
+    frames = cfg.layout.keys_from_motion(dataclasses.replace(motion, skeleton=sk2))
+    everything = np.ones(cfg.n_keys, dtype=bool)
+    for f in range(syndromes.LEARN_FRAMES - 1):
+        dec.observe(frames[f], everything)
+    assert (dec.parent[learned] < 0).all()
+    dec.observe(frames[syndromes.LEARN_FRAMES], everything)
+    np.testing.assert_array_equal(dec.parent[learned], dec._learn_p)
+    lengths = np.linalg.norm(frames[0][learned] - frames[0][dec._learn_p], axis=1)
+    np.testing.assert_allclose(dec.bone[learned], lengths, atol=1e-9)
+    assert set(dec._bone_child) == set(learned) | set(fixed)
+    # a key missing from a frame teaches nothing; a stretched bone is dropped, for good
+    stretched = frames[20].copy()
+    c = int(learned[0])
+    stretched[c] += 0.05 * (stretched[c] - stretched[dec.parent[c]])
+    dec.observe(stretched, everything)
+    assert dec.parent[c] < 0 and (dec.parent[learned[1:]] >= 0).all()
+    for f in range(30, 40):
+        dec.observe(frames[f], everything)
+    assert dec.parent[c] < 0
