@@ -625,6 +625,7 @@ class StreamDecoder:
             used = self._decode_early(t, tick, max(budget - need, 0))
             budget = budget if tick >= END_TICK else budget - used
             lost = np.flatnonzero(~self._have[slot])
+            self._lap("decode")  # (the early pass is decoding: bench decode's stages)
         est, sigma, held = self._curves.estimate(t, self.back, self.ahead, lost)
         self._lap("interpolate")
         if len(lost) and c.offsets:
