@@ -137,8 +137,6 @@ def main() -> int:
             decoder.EARLY_ML = bool(int(v))
         elif k == "sigma_scale":
             syndromes.ML_SIGMA_SCALE = float(v)
-        elif k == "passes":
-            syndromes.ANCHOR_PASSES = int(v)
         else:
             kind = int if k == "max_candidates" else float
             syndromes.ML_PARAMS = replace(syndromes.ML_PARAMS, **{k: kind(v)})  # type: ignore[arg-type]

@@ -22,6 +22,7 @@ from __future__ import annotations
 import re
 import time as _time
 from collections import Counter, deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -46,6 +47,8 @@ WINDOW_BACK = 96
 # Mother codes decode lost keys early, once their last packet was due (StreamDecoder.
 # _decode_early); a switch for measuring it.
 EARLY_ML = True
+# The early pass looks at most this many send ticks back (a frame period's scan is one).
+EARLY_SCAN_TICKS = 64
 END_TICK = 1 << 62  # flush: every packet is in
 # How far the playout clock may move earlier, in all, from where the session's first packet
 # put it, as a share of the playout margin: that packet's extra delay over the least-delayed
@@ -246,7 +249,8 @@ class StreamDecoder:
         # the last packet that could carry them was due (see _decode_early)
         self._early = c.has_mother and EARLY_ML
         self._carriers = np.array([0, *c.offsets], dtype=np.int64)  # u - these carry u
-        self._early_queue: deque[int] = deque()
+        # (bounded: at most 1 + offsets frames complete a tick, over the ticks it may hold)
+        self._early_queue: deque[int] = deque(maxlen=(len(c.offsets) + 1) * EARLY_SCAN_TICKS)
         self._early_tick = -(1 << 62)  # the last send tick scanned
         self._early_flushed = 0  # flush: frames below this are queued
         self._warm_up()
@@ -587,11 +591,14 @@ class StreamDecoder:
             self.next_out += 1
         return out
 
-    def flush(self, up_to: int) -> list[OutputFrame]:
-        """Decode every frame below ``up_to`` regardless of the clock (end of a recording)."""
+    def flush(self, up_to: int, early: bool = True) -> list[OutputFrame]:
+        """Decode every frame below ``up_to`` regardless of the clock (end of a recording:
+        everything is in, and the early pass decodes every later frame first, unbounded;
+        ``early`` off for a flush inside the live loop, which must stay bounded)."""
         out = []
+        tick = END_TICK if early else None
         while self.next_out is not None and self.next_out < up_to:
-            out.append(self._decode_frame(self.next_out, END_TICK))  # everything sent
+            out.append(self._decode_frame(self.next_out, tick))
             self.next_out += 1
         return out
 
@@ -604,8 +611,9 @@ class StreamDecoder:
         self.stage_s[stage] += now - self._lap_t
         self._lap_t = now
 
-    def _decode_frame(self, t: int, tick: int) -> OutputFrame:
-        """Frame ``t``, decoded at send tick ``tick`` (the latest whose packets can be in)."""
+    def _decode_frame(self, t: int, tick: int | None) -> OutputFrame:
+        """Frame ``t``, decoded at send tick ``tick`` (the latest whose packets can be in;
+        ``None``: no early pass)."""
         t0 = self._lap_t = _time.perf_counter()
         if self._fec is not None and self.session_id is not None:
             # a fec group whose last shares were lost is rebuilt when its block is due
@@ -618,7 +626,7 @@ class StreamDecoder:
         # every lost key's interpolation, once: recovering a key of this frame changes no
         # other key's curve, so the keys left to interpolation keep these estimates
         budget = self.recover_budget
-        if self._early:
+        if self._early and tick is not None:
             # a frame decodes at most recover_budget keys over both passes: the early pass
             # may spend what frame t's own keys will not need
             need = int(self._red_have[slot][:, lost].any(axis=0).sum()) if len(lost) else 0
@@ -653,6 +661,19 @@ class StreamDecoder:
         ms = (self._lap_t - t0) * 1e3
         return OutputFrame(t, pos[0], rot[0], root[0], status, jstat, keys, ms)
 
+    @staticmethod
+    def _early_frames(q: deque[int], todo: range, t: int, end: int) -> Iterator[int]:
+        """The frames the early pass takes next: ``todo`` (flush), else the queue's, in
+        order, each taken off it as it is handed out; one beyond ``end`` (not in the ring's
+        window yet) stops it and stays queued."""
+        yield from todo
+        while q:
+            if q[0] > end:
+                return
+            u = q.popleft()
+            if u > t:
+                yield u
+
     def _last_tick(self, u: int) -> int:
         """The send tick of the last packet that carries frame ``u``'s keys or redundancy."""
         return int(self.config.schedule.send_tick(u - self._carriers).max())
@@ -676,21 +697,31 @@ class StreamDecoder:
         # (frame t plays now, so next_out is t: the ring holds frames below it + ring - back)
         end = min(t + self.ahead, t + self.ring - self.back - 2)
         flushing = tick >= END_TICK
-        if flushing:
-            q.extend(range(max(self._early_flushed, t + 1), end + 1))
+        if flushing:  # every frame not yet looked at, in order (the queue's are among them)
+            q.clear()
+            todo = range(max(self._early_flushed, t + 1), end + 1)
             self._early_flushed = max(self._early_flushed, end + 1)
         else:
-            for tk in range(max(self._early_tick + 1, tick - c.schedule.window), tick + 1):
+            if tick < self._early_tick:  # the clock was set again: start over
+                q.clear()
+                self._early_tick = tick - 1
+            # the ticks since the last call, at most EARLY_SCAN_TICKS (after a stall the
+            # older frames are decoded at their deadlines)
+            for tk in range(max(self._early_tick + 1, tick - EARLY_SCAN_TICKS + 1), tick + 1):
                 f = c.schedule.frame_at_tick(tk)
                 if f is not None:
                     q.extend(u for u in f + self._carriers if self._last_tick(u) == tk)
-            self._early_tick = max(self._early_tick, tick)
+            self._early_tick = tick
+            while q and q[0] <= t:  # played already (or now): nothing to do early
+                q.popleft()
+            todo = range(0)
         keys_left = budget
         used = 0
-        while q and (keys_left > 0 or flushing):
-            u = int(q.popleft())
-            if u <= t or u > end:
-                continue
+        frames = self._early_frames(q, todo, t, end)
+        while keys_left > 0 or flushing:  # (asked for only while there is budget)
+            u = next(frames, None)
+            if u is None:
+                break
             slot = self._slot(u)
             lost = np.flatnonzero(~self._have[slot])
             if not len(lost) or not self._red_have[slot].any():

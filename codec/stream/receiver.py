@@ -562,11 +562,13 @@ class StreamReceiver:
         self._draining.append(s)
         if len(self._draining) > MAX_LIVE_SESSIONS:
             old = self._draining[0]
-            self._tail += self._drained(old, self._flush(old))
+            # (inside the live loop: bounded, without the early pass)
+            self._tail += self._drained(old, self._flush(old, early=False))
 
-    def _flush(self, s: _Session) -> list[OutputFrame]:
+    def _flush(self, s: _Session, early: bool = True) -> list[OutputFrame]:
         dec = s.decoder
-        frames = s.pending + (dec.flush(dec.last_frame + 1) if dec.last_frame is not None else [])
+        last = dec.last_frame
+        frames = s.pending + (dec.flush(last + 1, early) if last is not None else [])
         s.pending = []
         self._account(s, frames, None)
         return frames

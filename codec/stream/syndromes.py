@@ -98,7 +98,8 @@ class SyndromeDecoder:
         self.config = c = config
         # rc: the search's size (at most ML_PARAMS'; the decoder fits it to its budget)
         most = ML_PARAMS.max_candidates
-        self.ml_params = replace(ML_PARAMS, max_candidates=min(max_candidates or most, most))
+        size = most if max_candidates is None else max(1, min(max_candidates, most))
+        self.ml_params = replace(ML_PARAMS, max_candidates=size)
         self.rot = c.layout.is_rotation()
         tq, aq = c.quantizer, c.angle_quantizer
         self.is_float = tq.kind == "float32"
@@ -140,6 +141,11 @@ class SyndromeDecoder:
         self._learn_sum = np.zeros(len(cand_child))
         self._learn_lo = np.full(len(cand_child), np.inf)
         self._learn_hi = np.full(len(cand_child), -np.inf)
+        # a bone's length moves by up to 2 sqrt(3) steps with its quantised ends: a coarse
+        # quantiser (a config from the link) widens both tolerances
+        wobble = 2.0 * np.sqrt(3.0) * (tq.step if tq.kind == "fixed" else 0.0)
+        self._bone_tol = max(BONE_TOL, 2.0 * wobble)
+        self._learn_tol = max(LEARN_TOL, wobble)
         self._set_bones()
         # rc, laid out once for the kernel (codec.ldpc.ml.decode_ml_prepared): the quantiser
         # in steps, the LLRs' column order, the slices that pin a key down (no LLRs needed)
@@ -179,7 +185,7 @@ class SyndromeDecoder:
         self._learn_lo[both] = np.minimum(self._learn_lo[both], length)
         self._learn_hi[both] = np.maximum(self._learn_hi[both], length)
         spread = self._learn_hi - self._learn_lo
-        broken = (self._learn_n > 0) & (spread > LEARN_TOL)
+        broken = (self._learn_n > 0) & (spread > self._learn_tol)
         ready = (self._learn_n >= LEARN_FRAMES) & ~broken
         changed = False
         if broken.any():
@@ -342,7 +348,8 @@ class SyndromeDecoder:
             if not len(retry):
                 break
             _, _, now = self._anchors(keys[retry], known, frame)
-            moved = self._shift_estimates(keys, rows[good], vals[good], retry, est, sig, llr_a)
+            told = good & ok_est[rows]  # (a key decoded without an estimate says nothing)
+            moved = self._shift_estimates(keys, rows[told], vals[told], retry, est, sig, llr_a)
             rows = retry[(now > tried[retry]) | moved]
             if not len(rows):
                 break
@@ -393,12 +400,14 @@ class SyndromeDecoder:
         known: NDArray[np.bool_],
         frame: FloatArray,
     ) -> None:
-        """Un-recover (in place) every decoded key that lies more than BONE_TOL off a rigid
-        bone's length from a known joint of its frame, and that joint too if it was decoded
-        here: one of the two is wrong. A key decoded before its neighbour was known had no
-        anchor; measured on 85_14-neo at 74 %/35, half of the wrong decodes broke a bone
-        by more than 3 cm, against 8 of 8711 right ones; on the tuning clips it took the wrong
-        share of `default` from 0.10 % to 0.02 % and MPJPE down at every point."""
+        """Un-recover (in place) every decoded key that lies more than BONE_TOL (wider for a
+        coarse quantiser) off a rigid bone's length from a known joint of its frame, and
+        that joint too if it was decoded here: one of the two is wrong (a joint known before
+        the call, received or recovered, is trusted). A key decoded before its neighbour was
+        known had no anchor; measured on 85_14-neo at 74 %/35, half of the wrong decodes
+        broke a bone by more than 3 cm, against 8 of 8711 right ones; on the tuning clips it
+        took the wrong share of `default` from 0.10 % to 0.02 % and MPJPE down at every
+        point."""
         row = np.full(self.config.n_keys, -1, dtype=np.int64)
         row[keys[ok]] = np.flatnonzero(ok)
         cur = frame.copy()
@@ -408,7 +417,7 @@ class SyndromeDecoder:
         c, p, length = self._bone_child, self.parent[self._bone_child], self.bone[self._bone_child]
         use = have[c] & have[p] & ((row[c] >= 0) | (row[p] >= 0))
         c, p, length = c[use], p[use], length[use]
-        broken = np.abs(np.linalg.norm(cur[c] - cur[p], axis=1) - length) > BONE_TOL
+        broken = np.abs(np.linalg.norm(cur[c] - cur[p], axis=1) - length) > self._bone_tol
         bad = np.zeros(len(keys), dtype=bool)
         for r in (row[c[broken]], row[p[broken]]):
             bad[r[r >= 0]] = True

@@ -49,9 +49,10 @@ def _play(early: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np.ndarray, np.
             head = PacketHeader(h.kind, h.session, h.seq, h.generation, h.count, absent)
             body = Fragments(f.key_ids, f.key_time, f.values, f.redundancy, absent).pack()
             assert dec.push_packet(Packet(head, body), tick / cfg.fps)
+    popped = len(out)
     out += dec.flush(WALK.n_frames)
     assert [o.index for o in out] == list(range(WALK.n_frames))
-    assert out[U].index < len(ticks) - cfg.latency_frames  # U plays mid-stream, not at flush
+    assert popped > U  # U played at its deadline, in real time, not at the flush
     return np.array([o.key_status for o in out]), np.array([o.keys for o in out])
 
 
@@ -73,3 +74,20 @@ def test_a_lone_slice_key_anchors_the_frames_before_it(monkeypatch: pytest.Monke
     assert (status[False][between] == JointStatus.HELD).all()
     err = {e: np.linalg.norm(keys[e][between] - truth[between], axis=-1).mean() for e in keys}
     assert err[True] < 0.5 * err[False]
+
+
+def test_the_early_queue_is_bounded_and_starts_over_when_the_clock_is_set_again() -> None:
+    """The queue holds at most EARLY_SCAN_TICKS ticks' worth of frames whatever the budget
+    leaves it, and a tick before the last one scanned (the clock set again after a spoof or
+    a restart) empties it and scans from there, instead of waiting for the old tick."""
+    cfg = preset("default", WALK.skeleton, fps=WALK.fps)
+    dec = StreamDecoder(cfg, session_id=5, margin_s=0.0, start_frame=0)
+    cap = (len(cfg.offsets) + 1) * decoder.EARLY_SCAN_TICKS
+    assert dec._early_queue.maxlen == cap
+    far = 1 << 20
+    dec._decode_early(far - cfg.latency_frames, far, 0)  # no budget: everything stays queued
+    assert 0 < len(dec._early_queue) <= cap and dec._early_tick == far
+    near = cfg.latency_frames + 200
+    dec._decode_early(200, near, 0)
+    assert dec._early_tick == near
+    assert all(200 < u <= near for u in dec._early_queue)

@@ -100,9 +100,9 @@ def test_two_performers_decode_as_each_would_alone_and_one_stopping_ends_only_it
         alone, _ = _two_performers(a, b, stop_a, only=name)
         assert [f.index for f in out[name]] == [f.index for f in alone[name]]
         same = [np.array_equal(x.positions, y.positions) for x, y in zip(out[name], alone[name])]
-        assert np.mean(same) >= 0.95, name
-        diff = [np.abs(x.positions - y.positions).mean() for x, y in zip(out[name], alone[name])]
-        assert np.mean(diff) < 0.001, name
+        assert np.mean(same) >= 0.97, name
+        worst = max(np.abs(x.positions - y.positions).max() for x, y in zip(out[name], alone[name]))
+        assert worst < 0.1, name
     st = rx.stats()
     by = {t.performer: t for t in st.takes}
     assert sorted(by) == ["a", "b"] and st.sessions == 2
