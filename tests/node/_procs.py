@@ -29,6 +29,14 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _ctrl_c_as_at_a_terminal() -> None:
+    """In the child, before the node starts: SIGINT as a terminal delivers it. A test run
+    started in the background by a non-interactive shell (`cmd &`, nohup) inherits SIGINT
+    ignored, and Python then keeps ignoring it, so `interrupt` (Ctrl-C) would do nothing and
+    every test that stops a node with it would time out (seen: 6 node tests after 90 s)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Node:
     """One ``mocap-node`` process. Its stderr is read as it comes (from a pipe, or from a
     pseudo-terminal with ``tty=True`` so the command draws its live status line)."""
@@ -46,7 +54,11 @@ class Node:
         else:
             err = subprocess.PIPE
         self.proc = subprocess.Popen(
-            cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            preexec_fn=_ctrl_c_as_at_a_terminal,
         )
         if slave is not None:
             os.close(slave)  # the child holds it; EOF (EIO) on the master once the child exits
