@@ -252,7 +252,7 @@ class StreamDecoder:
         # (bounded: at most 1 + offsets frames complete a tick, over the ticks it may hold)
         self._early_queue: deque[int] = deque(maxlen=(len(c.offsets) + 1) * EARLY_SCAN_TICKS)
         self._early_tick = -(1 << 62)  # the last send tick scanned
-        self._early_flushed = 0  # flush: frames below this are queued
+        self._early_flushed = 0  # flush: frames below this were looked at
         self._warm_up()
 
     def _warm_up(self) -> None:

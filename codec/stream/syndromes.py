@@ -380,7 +380,8 @@ class SyndromeDecoder:
         err = done_vals[pos] - est[done[pos]]
         delta = np.median(err, axis=0)
         spread = 1.4826 * np.median(np.abs(err - delta), axis=0)  # robust sd
-        r = retry[~self.rot[keys[retry]]]
+        movable = ~self.rot[keys[retry]]
+        r = retry[movable]
         if not len(r) or np.abs(delta).max() < 0.5 * sig[r].min():
             return moved
         floor = np.maximum(SHIFT_SIGMA_FLOOR * sig[r], self._step[keys[r]][:, None])
@@ -389,8 +390,7 @@ class SyndromeDecoder:
         sig[r] = new_sig
         tq = self.config.quantizer
         llr_a[r] = tq.llrs(est[r], sig[r])[:, self._inv_perm]
-        moved[np.isin(retry, r)] = True
-        return moved
+        return movable
 
     def _reject_broken_bones(
         self,
