@@ -560,14 +560,18 @@ def write_packet(
     key_ids: IntArray,
     new_vals: FloatArray,
     got: int,
-) -> int:
-    """A packet's keys into a decoder's ring row, as fancy indexing writes them; returns the
-    duplicates. Stands for ``codec.stream._frame_kernels._write_keys``."""
+) -> tuple[int, int]:
+    """A packet's keys into a decoder's ring row, as fancy indexing writes them; a received
+    key (``got`` 0) also replaces a recovered one (status 1) of another value. Returns the
+    duplicates and the corrections. Stands for ``codec.stream._frame_kernels._write_keys``."""
     new = ~have[slot, key_ids]
-    vals[slot, key_ids[new]] = new_vals[new]
+    fix = ~new & (got == 0) & (status[slot, key_ids] == 1)
+    fix &= (vals[slot, key_ids] != new_vals).any(axis=1)
+    put = new | fix
+    vals[slot, key_ids[put]] = new_vals[put]
     have[slot, key_ids[new]] = True
-    status[slot, key_ids[new]] = got
-    return int((~new).sum())
+    status[slot, key_ids[put]] = got
+    return int((~new).sum()), int(fix.sum())
 
 
 def bone_anchors(

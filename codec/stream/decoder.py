@@ -104,6 +104,8 @@ class DecoderStats:
     frames_skipped: int = 0  # overdue by more than MAX_CATCH_UP_S: never played
     keys_over_budget: int = 0  # lost keys with redundancy left to interpolation (budget)
     duplicates: int = 0
+    # recovered keys a genuine packet, come after the decode, showed wrong (and replaced)
+    keys_corrected: int = 0
     late: int = 0
     too_far: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
@@ -112,6 +114,8 @@ class DecoderStats:
     keys_recovered: int = 0
     keys_interpolated: int = 0
     keys_held: int = 0
+    # decodes run and those that gave nothing: a key tried by the early pass and again at
+    # its deadline counts twice in both (keys_recovered and keys_lost count keys, once)
     decode_attempts: int = 0
     decode_failures: int = 0
 
@@ -410,8 +414,11 @@ class StreamDecoder:
             slot = self._slot(t)
             # a packet a fec group rebuilt holds recovered keys, not received ones
             got = JointStatus.RECOVERED if self._rebuilding else JointStatus.RECEIVED
-            dup = _write_keys(self._vals, self._have, self._status, slot, key_ids, vals, int(got))
-            self.stats.duplicates += dup
+            dup, fixed = _write_keys(
+                self._vals, self._have, self._status, slot, key_ids, vals, int(got)
+            )
+            self.stats.duplicates += dup - fixed
+            self.stats.keys_corrected += fixed
             if self._rebuilding:  # lost on the link, recovered by the erasure code
                 self.stats.keys_lost += len(key_ids) - dup
                 self.stats.keys_recovered += len(key_ids) - dup
@@ -799,6 +806,8 @@ class StreamDecoder:
         self.stats.decode_failures += res.failures
         if res.ok.any():
             self._accept(slot, cand[res.ok], res.values[res.ok])
+        # (the budget counts first tries: rc's retries in later passes, of keys that gained
+        # an anchor or a shifted estimate, come on top; bench decode's times include them)
         return len(cand)
 
     @cached_property

@@ -148,6 +148,9 @@ class ReceiverStats:
     keys_recovered_share: float = 0.0
     fragments_late: int = 0  # of every take
     fragments_too_far: int = 0  # of every take: beyond the decoder's ring
+    # of every take: recovered keys that a genuine packet, come after the decode, showed
+    # wrong (the wrong decodes the receiver can see; each was replaced by the packet's key)
+    keys_corrected: int = 0
     rejected_reasons: dict[str, int] = field(default_factory=dict)  # of every take
     takes: list[TakeStats] = field(default_factory=list)
 
@@ -579,6 +582,7 @@ class StreamReceiver:
         dec = s.decoder.stats
         self._done.late += dec.late
         self._done.too_far += dec.too_far
+        self._done.keys_corrected += dec.keys_corrected
         self._done.rejected.update(dec.rejected)
         self._last_decoder_stats = dec
         self._ended.append(s.take)
@@ -697,11 +701,14 @@ class StreamReceiver:
             out.frame_ms_p99 = float(np.percentile(ms, 99))
             out.frame_ms_max = float(ms.max())
         late, too_far, rejected = self._done.late, self._done.too_far, Counter(self._done.rejected)
+        corrected = self._done.keys_corrected
         for s in (*self._live.values(), *self._draining):
             late += s.decoder.stats.late
             too_far += s.decoder.stats.too_far
+            corrected += s.decoder.stats.keys_corrected
             rejected.update(s.decoder.stats.rejected)
         out.fragments_late, out.fragments_too_far = late, too_far
+        out.keys_corrected = corrected
         out.rejected_reasons = dict(rejected)
         if self._verifier is not None:
             out.packets_forged = self._verifier.forged

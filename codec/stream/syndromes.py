@@ -353,8 +353,10 @@ class SyndromeDecoder:
             rows = retry[(now > tried[retry]) | moved]
             if not len(rows):
                 break
+            attempted += len(rows)
         if BONE_TOL > 0 and ok.any():
             self._reject_broken_bones(keys, ok, values, known, frame)
+        # (every decode that gave nothing: a key retried and recovered failed once before)
         return Recovered(ok, values, attempted, attempted - int(ok.sum()))
 
     def _shift_estimates(

@@ -91,3 +91,56 @@ def test_the_early_queue_is_bounded_and_starts_over_when_the_clock_is_set_again(
     dec._decode_early(200, near, 0)
     assert dec._early_tick == near
     assert all(200 < u <= near for u in dec._early_queue)
+
+
+def test_a_genuine_key_that_comes_after_an_early_decode_replaces_a_wrong_one() -> None:
+    """Frame U's data packets come late (jitter), after the early pass recovered its keys
+    from one slice and before U plays. Keys decoded right stay (duplicates); keys decoded
+    wrong (here: made wrong in the ring, since a wrong ML decode cannot be had on demand)
+    are replaced by the packet's, and counted in ``keys_corrected``."""
+    cfg = preset("default", WALK.skeleton, fps=WALK.fps)
+    enc = StreamEncoder(cfg, session_id=5)
+    keys = cfg.layout.keys_from_motion(WALK)
+    ticks = [enc.push(keys[t]) for t in range(WALK.n_frames)] + enc.flush_ticks()
+    dec = StreamDecoder(cfg, session_id=5, margin_s=0.0, start_frame=0)
+    lay, out = cfg.fragment_layout, []
+    held_back: list[Packet] = []
+    late_tick = U + cfg.latency_frames - 1  # after U's early decode, before it plays
+    wrong = np.array([0, 3, 7])
+    for tick, packets in enumerate(ticks):
+        out += dec.pop(tick / cfg.fps)
+        if tick == late_tick:
+            slot = dec._slot(U)
+            assert (dec._status[slot] == JointStatus.RECOVERED).all()  # decoded early
+            dec._vals[slot, wrong] += 0.25
+            before = dec.stats.duplicates
+            for pkt in held_back:
+                assert dec.push_packet(pkt, tick / cfg.fps)
+            assert dec.stats.keys_corrected == len(wrong)
+            assert dec.stats.duplicates - before == cfg.n_keys - len(wrong)
+        for raw in packets:
+            pkt = Packet.parse(raw)
+            if pkt.kind != PacketType.DATA:
+                continue
+            h = pkt.header
+            f = Fragments.parse(pkt.payload, h.count, lay, h.absent)
+            if A < f.key_time != U:
+                continue
+            absent = h.absent
+            for i, d in enumerate(cfg.offsets):
+                if f.key_time + d > A and not (i == 0 and f.key_time + d == U):
+                    absent |= 1 << i
+            head = PacketHeader(h.kind, h.session, h.seq, h.generation, h.count, absent)
+            body = Fragments(f.key_ids, f.key_time, f.values, f.redundancy, absent).pack()
+            if f.key_time == U:
+                assert tick < late_tick
+                held_back.append(Packet(head, body))
+            else:
+                assert dec.push_packet(Packet(head, body), tick / cfg.fps)
+    out += dec.flush(WALK.n_frames)
+    frame_u = out[U]
+    assert frame_u.index == U
+    status = np.asarray(frame_u.key_status)
+    assert (status[wrong] == JointStatus.RECEIVED).all()
+    assert (np.delete(status, wrong) == JointStatus.RECOVERED).all()
+    assert np.abs(frame_u.keys - keys[U]).max() < 1e-3

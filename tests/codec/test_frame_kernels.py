@@ -215,12 +215,15 @@ def test_ring_writes_equal_fancy_indexing() -> None:
     red = rng.integers(0, 256, (r, 2, k, 6)).astype(np.uint8)
     red_have = rng.random((r, 2, k)) < 0.5
     want: list[Any] = [a.copy() for a in (vals, have, status, red, red_have)]
+    fixed = 0  # received keys that replaced a recovered one of another value
     for _ in range(200):
         slot, got = int(rng.integers(0, r)), int(rng.integers(0, 2))
         ids = rng.permutation(k)[: rng.integers(0, k + 1)].astype(np.int64)
         new_vals = rng.normal(size=(len(ids), 3))
-        dup = _write_keys(vals, have, status, slot, ids, new_vals, got)
-        assert dup == naive.write_packet(want[0], want[1], want[2], slot, ids, new_vals, got)
+        got_counts = _write_keys(vals, have, status, slot, ids, new_vals, got)
+        want_counts = naive.write_packet(want[0], want[1], want[2], slot, ids, new_vals, got)
+        assert got_counts == want_counts
+        fixed += want_counts[1]
         off = int(rng.integers(0, 2))
         new_red = rng.integers(0, 256, (len(ids), 6)).astype(np.uint8)
         _write_redundancy(red, red_have, slot, off, ids, new_red)
@@ -228,6 +231,7 @@ def test_ring_writes_equal_fancy_indexing() -> None:
         want[4][slot, off, ids] = True
         for a, b in zip([vals, have, status, red, red_have], want):
             assert np.array_equal(a, b)
+    assert fixed > 0  # the case was met
 
 
 def test_bone_anchors_equal_the_oracle() -> None:
