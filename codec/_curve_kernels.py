@@ -72,6 +72,14 @@ def _known(have, frame_of, t0, r, c):
     return frame_of[s] == f and have[s, c]
 
 
+# A one-sided (held) key's sigma grows with its distance to the key it holds, in frames,
+# times the speed there (from the two nearest keys on that side) plus HOLD_SPEED (value
+# units a frame: 3 mm, 9 cm/s at 30 fps). Fitted on the tuning clips (README "Coding
+# gain"): with a known future only, sigma was 1 cm a frame, and 28 % of such estimates were
+# off by more than 4 sigmas; the rc decoder then took a wrong coset member for the key.
+HOLD_SPEED = 0.003
+
+
 @jit
 def _interp_key(
     have, values, frame_of, t0, w_rows, center, c, wrap_c, fl,
@@ -130,10 +138,17 @@ def _interp_key(
             sp = abs(v0 - vm) / max(p1 - p2, 1) if hp2 else 0.0
             if sp != sp:
                 sp = 0.0
-            sigma[i, a] = fl + sp * (-p1)
+            sigma[i, a] = fl + (sp + HOLD_SPEED) * (-p1)
         elif hn1 and not hp1:
             est[i, a] = v3
-            sigma[i, a] = fl + abs(n1) * 0.01
+            if hn2:
+                vn = _unwrap(v3, vn, 360.0) if wrap_c else vn
+                sp = abs(vn - v3) / max(n2 - n1, 1)
+            else:
+                sp = 0.0
+            if sp != sp:
+                sp = 0.0
+            sigma[i, a] = fl + (sp + HOLD_SPEED) * n1
         else:
             chord = (v3 - v0) / h
             m0 = (v3 - vm) / max(n1 - p2, 1) if hp2 else chord

@@ -32,6 +32,7 @@ from math import erf, sqrt
 import numpy as np
 from numpy.typing import NDArray
 
+from codec._curve_kernels import HOLD_SPEED
 from codec.curves import _TINY, SIGMA_A, SIGMA_B, SIGMA_C, SIGMA_D, SIGMA_E, SIGMA_SCALE
 from codec.quantize import LLR_CLIP, Quantizer
 from codec.skeleton import IkPlan
@@ -369,7 +370,8 @@ def interpolate(
             * np.maximum(speed, _TINY) ** SIGMA_E
         )
     sigma = floor + model
-    # one-sided: hold the nearest key; the error grows with distance times the last speed
+    # one-sided: hold the nearest key; the error grows with distance times the speed there
+    # (of the two nearest keys on that side) plus HOLD_SPEED
     only_p = nb.has_p1 & ~nb.has_n1
     only_n = nb.has_n1 & ~nb.has_p1
     speed_p = np.where(
@@ -378,8 +380,15 @@ def interpolate(
     speed_p = np.nan_to_num(speed_p)
     est = np.where(only_p[:, None], p0, est)
     est = np.where(only_n[:, None], p3, est)
-    sigma = np.where(only_p[:, None], floor + speed_p * (-nb.p1)[:, None], sigma)
-    sigma = np.where(only_n[:, None], floor + 0.0 * p3 + np.abs(nb.n1)[:, None] * 0.01, sigma)
+    speed_n = np.where(
+        nb.has_n2[:, None],
+        np.abs(np.where(w, _unwrap_to(p3, nb.v_n2, per), nb.v_n2) - p3)
+        / np.maximum(nb.n2 - nb.n1, 1)[:, None],
+        0.0,
+    )
+    speed_n = np.nan_to_num(speed_n)
+    sigma = np.where(only_p[:, None], floor + (speed_p + HOLD_SPEED) * (-nb.p1)[:, None], sigma)
+    sigma = np.where(only_n[:, None], floor + (speed_n + HOLD_SPEED) * nb.n1[:, None], sigma)
     est = np.where(w, ((est + 180.0) % 360.0) - 180.0, est)
     held = only_p | only_n
     return est, np.nan_to_num(sigma, nan=1.0), held
