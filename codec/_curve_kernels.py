@@ -73,11 +73,15 @@ def _known(have, frame_of, t0, r, c):
 
 
 # A one-sided (held) key's sigma grows with its distance to the key it holds, in frames,
-# times the speed there (from the two nearest keys on that side) plus HOLD_SPEED (value
-# units a frame: 3 mm, 9 cm/s at 30 fps). Fitted on the tuning clips (README "Coding
-# gain"): with a known future only, sigma was 1 cm a frame, and 28 % of such estimates were
-# off by more than 4 sigmas; the rc decoder then took a wrong coset member for the key.
+# times the speed there (from the two nearest keys on that side; HOLD_SPEED_UNKNOWN where
+# that side has one key only) plus HOLD_SPEED. Value units a frame, fitted at 30 fps on the
+# tuning clips (README "Coding gain"): 3 mm and 1 cm a frame. With a known future only,
+# sigma used to be 1 cm a frame whatever the speed, and 28 % of such estimates were off by
+# more than 4 sigmas (the rc decoder then took a wrong coset member); with an unknown
+# speed taken as 0, a stream's start held 95 frames away from its first key got 0.29 m
+# where it was 3 m off, and the ldpc plausibility check refused every right decode.
 HOLD_SPEED = 0.003
+HOLD_SPEED_UNKNOWN = 0.01
 
 
 @jit
@@ -135,7 +139,7 @@ def _interp_key(
         v0, v3, vm, vn = tmp[0, a], tmp[1, a], tmp[2, a], tmp[3, a]
         if hp1 and not hn1:
             est[i, a] = v0
-            sp = abs(v0 - vm) / max(p1 - p2, 1) if hp2 else 0.0
+            sp = abs(v0 - vm) / max(p1 - p2, 1) if hp2 else HOLD_SPEED_UNKNOWN
             if sp != sp:
                 sp = 0.0
             sigma[i, a] = fl + (sp + HOLD_SPEED) * (-p1)
@@ -145,7 +149,7 @@ def _interp_key(
                 vn = _unwrap(v3, vn, 360.0) if wrap_c else vn
                 sp = abs(vn - v3) / max(n2 - n1, 1)
             else:
-                sp = 0.0
+                sp = HOLD_SPEED_UNKNOWN
             if sp != sp:
                 sp = 0.0
             sigma[i, a] = fl + (sp + HOLD_SPEED) * n1

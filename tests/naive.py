@@ -32,7 +32,7 @@ from math import erf, sqrt
 import numpy as np
 from numpy.typing import NDArray
 
-from codec._curve_kernels import HOLD_SPEED
+from codec._curve_kernels import HOLD_SPEED, HOLD_SPEED_UNKNOWN
 from codec.curves import _TINY, SIGMA_A, SIGMA_B, SIGMA_C, SIGMA_D, SIGMA_E, SIGMA_SCALE
 from codec.quantize import LLR_CLIP, Quantizer
 from codec.skeleton import IkPlan
@@ -371,11 +371,13 @@ def interpolate(
         )
     sigma = floor + model
     # one-sided: hold the nearest key; the error grows with distance times the speed there
-    # (of the two nearest keys on that side) plus HOLD_SPEED
+    # (of the two nearest keys on that side, else HOLD_SPEED_UNKNOWN) plus HOLD_SPEED
     only_p = nb.has_p1 & ~nb.has_n1
     only_n = nb.has_n1 & ~nb.has_p1
     speed_p = np.where(
-        nb.has_p2[:, None], np.abs(p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None], 0.0
+        nb.has_p2[:, None],
+        np.abs(p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None],
+        HOLD_SPEED_UNKNOWN,
     )
     speed_p = np.nan_to_num(speed_p)
     est = np.where(only_p[:, None], p0, est)
@@ -384,7 +386,7 @@ def interpolate(
         nb.has_n2[:, None],
         np.abs(np.where(w, _unwrap_to(p3, nb.v_n2, per), nb.v_n2) - p3)
         / np.maximum(nb.n2 - nb.n1, 1)[:, None],
-        0.0,
+        HOLD_SPEED_UNKNOWN,
     )
     speed_n = np.nan_to_num(speed_n)
     sigma = np.where(only_p[:, None], floor + (speed_p + HOLD_SPEED) * (-nb.p1)[:, None], sigma)
