@@ -74,7 +74,7 @@ def _known(have, frame_of, t0, r, c):
 
 # A one-sided (held) key's sigma grows with its distance to the key it holds, in frames,
 # times the speed there (from the two nearest keys on that side; HOLD_SPEED_UNKNOWN where
-# that side has one key only) plus HOLD_SPEED. Value units a frame, fitted at 30 fps on the
+# that side has one key only) plus HOLD_SPEED. Metres a frame, fitted at 30 fps on the
 # tuning clips (README "Coding gain"): 3 mm and 1 cm a frame. With a known future only,
 # sigma used to be 1 cm a frame whatever the speed, and 28 % of such estimates were off by
 # more than 4 sigmas (the rc decoder then took a wrong coset member); with an unknown
@@ -82,6 +82,10 @@ def _known(have, frame_of, t0, r, c):
 # where it was 3 m off, and the ldpc plausibility check refused every right decode.
 HOLD_SPEED = 0.003
 HOLD_SPEED_UNKNOWN = 0.01
+# The same for angle keys (a root rotation, degrees): not fitted, since no shared clip has
+# one; a person turns at up to about 90 degrees/s, 3 degrees a frame at 30 fps.
+HOLD_TURN = 0.3
+HOLD_TURN_UNKNOWN = 3.0
 
 
 @jit
@@ -139,20 +143,23 @@ def _interp_key(
         v0, v3, vm, vn = tmp[0, a], tmp[1, a], tmp[2, a], tmp[3, a]
         if hp1 and not hn1:
             est[i, a] = v0
-            sp = abs(v0 - vm) / max(p1 - p2, 1) if hp2 else HOLD_SPEED_UNKNOWN
+            if hp2:
+                sp = abs(v0 - vm) / max(p1 - p2, 1)
+            else:
+                sp = HOLD_TURN_UNKNOWN if wrap_c else HOLD_SPEED_UNKNOWN
             if sp != sp:
                 sp = 0.0
-            sigma[i, a] = fl + (sp + HOLD_SPEED) * (-p1)
+            sigma[i, a] = fl + (sp + (HOLD_TURN if wrap_c else HOLD_SPEED)) * (-p1)
         elif hn1 and not hp1:
             est[i, a] = v3
             if hn2:
                 vn = _unwrap(v3, vn, 360.0) if wrap_c else vn
                 sp = abs(vn - v3) / max(n2 - n1, 1)
             else:
-                sp = HOLD_SPEED_UNKNOWN
+                sp = HOLD_TURN_UNKNOWN if wrap_c else HOLD_SPEED_UNKNOWN
             if sp != sp:
                 sp = 0.0
-            sigma[i, a] = fl + (sp + HOLD_SPEED) * n1
+            sigma[i, a] = fl + (sp + (HOLD_TURN if wrap_c else HOLD_SPEED)) * n1
         else:
             chord = (v3 - v0) / h
             m0 = (v3 - vm) / max(n1 - p2, 1) if hp2 else chord

@@ -14,8 +14,10 @@ with ``d`` the distance to the nearest key and ``speed`` the chord speed. The ex
 fitted by least squares on log errors of interpolated keys from CMU clips that are *not* the
 evaluation clips (135_06, 03_03, 003_01 at 30 fps, Gilbert-Elliott 74 %/35; residual spread
 a factor of 2), and SCALE = 1.5 makes the median error about 0.67 sigma, as for a Gaussian.
-Where only one side has a key the value is held and ``sigma`` grows with the distance times
-the last known speed.
+Where only one side has a key the value is held and ``sigma`` grows with the distance (in
+frames) times the speed on that side, from its two nearest keys, plus ``HOLD_SPEED``; with
+one key on that side the speed is unknown and taken as ``HOLD_SPEED_UNKNOWN`` (angle keys:
+``HOLD_TURN``, ``HOLD_TURN_UNKNOWN``; all in ``codec._curve_kernels``).
 
 The numba kernel is ``codec._curve_kernels._interp``; ``tests/naive.py`` holds the numpy
 version (``find_neighbours`` then ``interpolate``) it is tested against. :class:`RingCurves`

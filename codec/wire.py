@@ -299,6 +299,8 @@ class Fragments:
         key_ids = raw[:, 0].astype(np.int64)
         if int(key_ids.max()) >= layout.n_keys:
             raise FragmentError(f"key id out of range (the stream has {layout.n_keys} keys)")
+        if count > 1 and np.bincount(key_ids).max() > 1:
+            raise FragmentError("repeated key id in one data packet")
         t16 = raw[:, 1].astype(np.int64) | (raw[:, 2].astype(np.int64) << 8)
         if (t16 != t16[0]).any():
             raise FragmentError("mixed key times in one data packet")

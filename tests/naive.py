@@ -32,7 +32,7 @@ from math import erf, sqrt
 import numpy as np
 from numpy.typing import NDArray
 
-from codec._curve_kernels import HOLD_SPEED, HOLD_SPEED_UNKNOWN
+from codec._curve_kernels import HOLD_SPEED, HOLD_SPEED_UNKNOWN, HOLD_TURN, HOLD_TURN_UNKNOWN
 from codec.curves import _TINY, SIGMA_A, SIGMA_B, SIGMA_C, SIGMA_D, SIGMA_E, SIGMA_SCALE
 from codec.quantize import LLR_CLIP, Quantizer
 from codec.skeleton import IkPlan
@@ -371,13 +371,14 @@ def interpolate(
         )
     sigma = floor + model
     # one-sided: hold the nearest key; the error grows with distance times the speed there
-    # (of the two nearest keys on that side, else HOLD_SPEED_UNKNOWN) plus HOLD_SPEED
+    # (of the two nearest keys on that side, else HOLD_SPEED_UNKNOWN) plus HOLD_SPEED (the
+    # HOLD_TURN pair for angle keys)
     only_p = nb.has_p1 & ~nb.has_n1
     only_n = nb.has_n1 & ~nb.has_p1
+    unknown = np.where(w, HOLD_TURN_UNKNOWN, HOLD_SPEED_UNKNOWN)
+    extra = np.where(w, HOLD_TURN, HOLD_SPEED)
     speed_p = np.where(
-        nb.has_p2[:, None],
-        np.abs(p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None],
-        HOLD_SPEED_UNKNOWN,
+        nb.has_p2[:, None], np.abs(p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None], unknown
     )
     speed_p = np.nan_to_num(speed_p)
     est = np.where(only_p[:, None], p0, est)
@@ -386,11 +387,11 @@ def interpolate(
         nb.has_n2[:, None],
         np.abs(np.where(w, _unwrap_to(p3, nb.v_n2, per), nb.v_n2) - p3)
         / np.maximum(nb.n2 - nb.n1, 1)[:, None],
-        HOLD_SPEED_UNKNOWN,
+        unknown,
     )
     speed_n = np.nan_to_num(speed_n)
-    sigma = np.where(only_p[:, None], floor + (speed_p + HOLD_SPEED) * (-nb.p1)[:, None], sigma)
-    sigma = np.where(only_n[:, None], floor + (speed_n + HOLD_SPEED) * nb.n1[:, None], sigma)
+    sigma = np.where(only_p[:, None], floor + (speed_p + extra) * (-nb.p1)[:, None], sigma)
+    sigma = np.where(only_n[:, None], floor + (speed_n + extra) * nb.n1[:, None], sigma)
     est = np.where(w, ((est + 180.0) % 360.0) - 180.0, est)
     held = only_p | only_n
     return est, np.nan_to_num(sigma, nan=1.0), held
@@ -567,21 +568,24 @@ def write_packet(
     vals: FloatArray,
     have: NDArray[np.bool_],
     status: NDArray[np.int8],
+    guess: NDArray[np.bool_],
     slot: int,
     key_ids: IntArray,
     new_vals: FloatArray,
     got: int,
 ) -> tuple[int, int]:
-    """A packet's keys into a decoder's ring row, as fancy indexing writes them; a received
-    key (``got`` 0) also replaces a recovered one (status 1) of another value. Returns the
-    duplicates and the corrections. Stands for ``codec.stream._frame_kernels._write_keys``."""
+    """A packet's keys (distinct ids) into a decoder's ring row, as fancy indexing writes
+    them; a received key (``got`` 0) also replaces a guess of another value, and no key is
+    a guess after a received one came. Returns the duplicates and the corrections. Stands
+    for ``codec.stream._frame_kernels._write_keys``."""
     new = ~have[slot, key_ids]
-    fix = ~new & (got == 0) & (status[slot, key_ids] == 1)
-    fix &= (vals[slot, key_ids] != new_vals).any(axis=1)
+    seen = ~new & (got == 0) & guess[slot, key_ids]
+    fix = seen & (vals[slot, key_ids] != new_vals).any(axis=1)
     put = new | fix
     vals[slot, key_ids[put]] = new_vals[put]
     have[slot, key_ids[new]] = True
     status[slot, key_ids[put]] = got
+    guess[slot, key_ids[seen]] = False
     return int((~new).sum()), int(fix.sum())
 
 

@@ -63,25 +63,28 @@ def _finish_frame(
 
 
 @jit
-def _write_keys(vals, have, status, slot, key_ids, new_vals, got):
+def _write_keys(vals, have, status, guess, slot, key_ids, new_vals, got):
     """A packet's keys into ring row ``slot``: each key not yet known there takes its value
-    and status ``got``. A received key (``got`` 0) also replaces a recovered one (status 1)
-    whose value differs: a late genuine packet (jitter, reordering) corrects a wrong ML
-    decode, which the early pass may have made before the packet came. Returns how many
-    were already known (duplicates) and how many of those it corrected."""
+    and status ``got``. A received key (``got`` 0) also replaces a guess (``guess``: a key
+    recovered with free bits the estimate chose) whose value differs, and takes its
+    status: a late genuine packet (jitter, reordering) corrects a wrong ML decode, which
+    the early pass may have made before the packet came. A key known exactly (received,
+    copied, rebuilt or decoded without free bits) is never replaced. Returns how many were
+    already known (duplicates) and how many of those it corrected."""
     dup = 0
     fixed = 0
     for i in range(key_ids.shape[0]):
         c = key_ids[i]
         if have[slot, c]:
             dup += 1
-            if got == 0 and status[slot, c] == 1:
+            if got == 0 and guess[slot, c]:
                 v = new_vals[i]
                 old = vals[slot, c]
                 if v[0] != old[0] or v[1] != old[1] or v[2] != old[2]:
                     vals[slot, c] = v
                     status[slot, c] = 0
                     fixed += 1
+                guess[slot, c] = False
             continue
         vals[slot, c] = new_vals[i]
         have[slot, c] = True

@@ -104,7 +104,8 @@ class DecoderStats:
     frames_skipped: int = 0  # overdue by more than MAX_CATCH_UP_S: never played
     keys_over_budget: int = 0  # lost keys with redundancy left to interpolation (budget)
     duplicates: int = 0
-    # recovered keys a genuine packet, come after the decode, showed wrong (and replaced)
+    # recovered keys (ML guesses) that a genuine packet, come after the decode, showed wrong;
+    # each was replaced in the ring (a frame already played stays as it was shown)
     keys_corrected: int = 0
     late: int = 0
     too_far: int = 0
@@ -114,8 +115,9 @@ class DecoderStats:
     keys_recovered: int = 0
     keys_interpolated: int = 0
     keys_held: int = 0
-    # decodes run and those that gave nothing: a key tried by the early pass and again at
-    # its deadline counts twice in both (keys_recovered and keys_lost count keys, once)
+    # decodes run, and those that gave nothing: a key tried by the early pass and again at
+    # its deadline is two attempts, and a failure for each try that gave nothing
+    # (keys_recovered and keys_lost count keys, once)
     decode_attempts: int = 0
     decode_failures: int = 0
 
@@ -211,6 +213,8 @@ class StreamDecoder:
         self._red = np.zeros((r, n_off, k, c.redundancy_bytes), dtype=np.uint8)
         self._red_have = np.zeros((r, n_off, k), dtype=bool)
         self._status = np.zeros((r, k), dtype=np.int8)
+        # recovered keys whose free bits the estimate chose (a late genuine key replaces them)
+        self._guess = np.zeros((r, k), dtype=bool)
         self._anchor: float | None = None
         self._anchor0: float | None = None  # the first packet's anchor: bounds how far it moves
         # the vote on the clock: since when, packets that did not fit it and that did
@@ -284,7 +288,7 @@ class StreamDecoder:
             np.empty((self.k, 3)), np.empty(self.k, dtype=np.int8),
             np.empty(c.skeleton.n_joints, dtype=np.int8),
         )  # fmt: skip
-        _write_keys(self._vals, self._have, self._status, 0, no, np.zeros((0, 3)), 0)
+        _write_keys(self._vals, self._have, self._status, self._guess, 0, no, np.zeros((0, 3)), 0)
         no_red = np.zeros((0, c.redundancy_bytes), dtype=np.uint8)
         _write_redundancy(self._red, self._red_have, 0, 0, no, no_red)
 
@@ -415,10 +419,13 @@ class StreamDecoder:
             # a packet a fec group rebuilt holds recovered keys, not received ones
             got = JointStatus.RECOVERED if self._rebuilding else JointStatus.RECEIVED
             dup, fixed = _write_keys(
-                self._vals, self._have, self._status, slot, key_ids, vals, int(got)
+                self._vals, self._have, self._status, self._guess, slot, key_ids, vals, int(got)
             )
             self.stats.duplicates += dup - fixed
             self.stats.keys_corrected += fixed
+            if fixed and fit >= self.next_out:  # not played yet: it plays received
+                self.stats.keys_lost -= fixed
+                self.stats.keys_recovered -= fixed
             if self._rebuilding:  # lost on the link, recovered by the erasure code
                 self.stats.keys_lost += len(key_ids) - dup
                 self.stats.keys_recovered += len(key_ids) - dup
@@ -563,6 +570,7 @@ class StreamDecoder:
             self._have[s] = False
             self._red_have[s] = False
             self._status[s] = 0
+            self._guess[s] = False
         return s
 
     # -- output -------------------------------------------------------------------------------
@@ -806,6 +814,7 @@ class StreamDecoder:
         self.stats.decode_failures += res.failures
         if res.ok.any():
             self._accept(slot, cand[res.ok], res.values[res.ok])
+            self._guess[slot, cand[res.ok & res.guess]] = True
         # (the budget counts first tries: rc's retries in later passes, of keys that gained
         # an anchor or a shifted estimate, come on top; bench decode's times include them)
         return len(cand)

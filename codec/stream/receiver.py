@@ -148,8 +148,9 @@ class ReceiverStats:
     keys_recovered_share: float = 0.0
     fragments_late: int = 0  # of every take
     fragments_too_far: int = 0  # of every take: beyond the decoder's ring
-    # of every take: recovered keys that a genuine packet, come after the decode, showed
-    # wrong (the wrong decodes the receiver can see; each was replaced by the packet's key)
+    # of every take: recovered keys (ML guesses) that a genuine packet, come after the
+    # decode, showed wrong: the wrong decodes the receiver can see (each was replaced in the
+    # ring; a frame already played was shown wrong)
     keys_corrected: int = 0
     rejected_reasons: dict[str, int] = field(default_factory=dict)  # of every take
     takes: list[TakeStats] = field(default_factory=list)

@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from ..errors import InputError
 from ..ldpc import LdpcCode
 from ..ldpc.ml import (
+    EXACT,
     INCONSISTENT,
     NO_ESTIMATE,
     MlParams,
@@ -89,6 +90,9 @@ class Recovered:
     values: FloatArray  # (L, 3) their values (rows where ok)
     attempts: int  # decodes run
     failures: int  # decodes that gave nothing
+    # (L,) recovered keys whose free bits the estimate chose (ML, or ldpc short of full
+    # rank): a genuine key that comes later may show them wrong
+    guess: NDArray[np.bool_]
 
 
 class SyndromeDecoder:
@@ -312,7 +316,7 @@ class SyndromeDecoder:
         values = np.zeros((len(keys), 3))
         rows = np.flatnonzero(have.any(axis=0))
         if not len(rows):
-            return Recovered(ok, values, 0, 0)
+            return Recovered(ok, values, 0, 0, ok.copy())
         attempted = len(rows)
         # laid out once for every pass: the kernel's bit order, estimates 0 and sigmas 1
         # where there is none (as decode_ml does)
@@ -327,6 +331,7 @@ class SyndromeDecoder:
         known = known.copy()
         frame = frame.copy() if len(frame) else np.zeros((self.config.n_keys, 3))
         tried = np.full(len(keys), -1, dtype=np.int64)  # anchors a key was last tried with
+        guess = np.zeros(len(keys), dtype=bool)
         for _ in range(ANCHOR_PASSES):
             kr = keys[rows]
             anc, alen, cnt = self._anchors(kr, known, frame)
@@ -339,6 +344,7 @@ class SyndromeDecoder:
             good = res.ok & np.isfinite(vals).all(axis=1)
             ok[rows[good]] = True
             values[rows[good]] = vals[good]
+            guess[rows[good]] = res.status[good] != EXACT
             if not good.any():
                 break
             known[keys[rows[good]]] = True
@@ -357,7 +363,7 @@ class SyndromeDecoder:
         if BONE_TOL > 0 and ok.any():
             self._reject_broken_bones(keys, ok, values, known, frame)
         # (every decode that gave nothing: a key retried and recovered failed once before)
-        return Recovered(ok, values, attempted, attempted - int(ok.sum()))
+        return Recovered(ok, values, attempted, attempted - int(ok.sum()), guess)
 
     def _shift_estimates(
         self,
@@ -435,6 +441,7 @@ class SyndromeDecoder:
         llr: FloatArray,
     ) -> Recovered:
         ok = np.zeros(len(keys), dtype=bool)
+        guess = np.zeros(len(keys), dtype=bool)
         values = np.zeros((len(keys), 3))
         attempts = failures = 0
         step = np.where(self.rot[keys], self.config.angle_quantizer.step, self.quant[keys, 1])
@@ -459,4 +466,5 @@ class SyndromeDecoder:
             failures += int((~good).sum())
             ok[rows[good]] = True
             values[rows[good]] = decoded[good]
-        return Recovered(ok, values, attempts, failures)
+            guess[rows[good]] = code.rank < code.k
+        return Recovered(ok, values, attempts, failures, guess)

@@ -208,30 +208,47 @@ def test_finish_frame_equals_the_oracle() -> None:
 
 
 def test_ring_writes_equal_fancy_indexing() -> None:
+    """Packets' keys and redundancy into the ring, against the oracle: new keys, duplicates,
+    and received keys over guesses (ML recoveries), equal (kept) or not (replaced), over a
+    single axis too; exact keys (no guess) are never replaced."""
     rng = np.random.default_rng(7)
     r, k = 16, 30
     vals, have = rng.normal(size=(r, k, 3)), rng.random((r, k)) < 0.5
     status = rng.integers(0, 4, (r, k)).astype(np.int8)
+    guess = have & (status == 1) & (rng.random((r, k)) < 0.7)
     red = rng.integers(0, 256, (r, 2, k, 6)).astype(np.uint8)
     red_have = rng.random((r, 2, k)) < 0.5
-    want: list[Any] = [a.copy() for a in (vals, have, status, red, red_have)]
-    fixed = 0  # received keys that replaced a recovered one of another value
-    for _ in range(200):
+    want: list[Any] = [a.copy() for a in (vals, have, status, guess, red, red_have)]
+    fixed = kept = exact_kept = 0
+    for _ in range(300):
         slot, got = int(rng.integers(0, r)), int(rng.integers(0, 2))
         ids = rng.permutation(k)[: rng.integers(0, k + 1)].astype(np.int64)
         new_vals = rng.normal(size=(len(ids), 3))
-        got_counts = _write_keys(vals, have, status, slot, ids, new_vals, got)
-        want_counts = naive.write_packet(want[0], want[1], want[2], slot, ids, new_vals, got)
+        # some keys come with the value the ring holds, some with one axis changed
+        same = rng.random(len(ids)) < 0.4
+        new_vals[same] = vals[slot, ids[same]]
+        axis = same & (rng.random(len(ids)) < 0.5)
+        new_vals[axis, rng.integers(0, 3)] += 1.0
+        was_guess, known = guess[slot, ids].copy(), have[slot, ids].copy()
+        exact_rec = known & (status[slot, ids] == 1) & ~was_guess
+        before = vals[slot, ids].copy()
+        got_counts = _write_keys(vals, have, status, guess, slot, ids, new_vals, got)
+        want_counts = naive.write_packet(
+            want[0], want[1], want[2], want[3], slot, ids, new_vals, got
+        )
         assert got_counts == want_counts
         fixed += want_counts[1]
+        kept += int((known & was_guess & (got == 0) & (before == new_vals).all(axis=1)).sum())
+        assert np.array_equal(vals[slot, ids[exact_rec]], before[exact_rec])
+        exact_kept += int((exact_rec & (got == 0)).sum())
         off = int(rng.integers(0, 2))
         new_red = rng.integers(0, 256, (len(ids), 6)).astype(np.uint8)
         _write_redundancy(red, red_have, slot, off, ids, new_red)
-        want[3][slot, off, ids] = new_red
-        want[4][slot, off, ids] = True
-        for a, b in zip([vals, have, status, red, red_have], want):
+        want[4][slot, off, ids] = new_red
+        want[5][slot, off, ids] = True
+        for a, b in zip([vals, have, status, guess, red, red_have], want):
             assert np.array_equal(a, b)
-    assert fixed > 0  # the case was met
+    assert fixed > 0 and kept > 0 and exact_kept > 0  # every case was met
 
 
 def test_bone_anchors_equal_the_oracle() -> None:

@@ -126,7 +126,7 @@ def test_fragments_round_trip_and_every_wrong_length() -> None:
         Fragments.parse(payload + b"\0", 5, LAYOUT)
 
 
-def test_fragments_reject_foreign_key_ids_and_mixed_times() -> None:
+def test_fragments_reject_foreign_or_repeated_key_ids_and_mixed_times() -> None:
     raw = bytearray(_fragments(3).pack())
     bad_id = bytearray(raw)
     bad_id[LAYOUT.size] = LAYOUT.n_keys  # second fragment's key id, one past the last
@@ -136,6 +136,10 @@ def test_fragments_reject_foreign_key_ids_and_mixed_times() -> None:
     mixed[2 * LAYOUT.size + 1] ^= 1  # third fragment's key time
     with pytest.raises(FragmentError, match="mixed key times"):
         Fragments.parse(bytes(mixed), 3, LAYOUT)
+    twice = bytearray(raw)
+    twice[2 * LAYOUT.size] = twice[0]  # third fragment's key id: the first's
+    with pytest.raises(FragmentError, match="repeated key id"):
+        Fragments.parse(bytes(twice), 3, LAYOUT)
 
 
 def test_layout_sizes_and_limits() -> None:
