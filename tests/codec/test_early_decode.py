@@ -9,13 +9,33 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from codec.stream import JointStatus, StreamDecoder, StreamEncoder, decoder, preset
+from codec.stream import JointStatus, StreamConfig, StreamDecoder, StreamEncoder, decoder, preset
 from codec.wire import Fragments, Packet, PacketHeader, PacketType
 from sim.synth import builtin_motion
 
 WALK = builtin_motion("walk", fps=30, seconds=20)
 A = 300  # the last frame whose keys arrive; frame A plays (tick A + latency) mid-stream
 U = A + 4  # a later frame of which one syndrome slice arrives, and nothing else
+
+
+def _scenario(cfg: StreamConfig, raw: bytes, u_data: bool) -> tuple[Packet, int] | None:
+    """One packet of the scenario (its key time), or None where it is lost: frames <= A
+    arrive whole, and of the later frames only frame U's slice at offset D_1 (in frame U -
+    D_1's packet), and U's own data when ``u_data``."""
+    pkt = Packet.parse(raw)
+    if pkt.kind != PacketType.DATA:
+        return None
+    h = pkt.header
+    f = Fragments.parse(pkt.payload, h.count, cfg.fragment_layout, h.absent)
+    if f.key_time > A and not (u_data and f.key_time == U):
+        return None
+    absent = h.absent
+    for i, d in enumerate(cfg.offsets):
+        if f.key_time + d > A and not (i == 0 and f.key_time + d == U):
+            absent |= 1 << i
+    head = PacketHeader(h.kind, h.session, h.seq, h.generation, h.count, absent)
+    body = Fragments(f.key_ids, f.key_time, f.values, f.redundancy, absent).pack()
+    return Packet(head, body), f.key_time
 
 
 def _play(early: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np.ndarray, np.ndarray]:
@@ -30,25 +50,13 @@ def _play(early: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np.ndarray, np.
     keys = cfg.layout.keys_from_motion(WALK)
     ticks = [enc.push(keys[t]) for t in range(WALK.n_frames)] + enc.flush_ticks()
     dec = StreamDecoder(cfg, session_id=5, margin_s=0.0, start_frame=0)
-    lay, out = cfg.fragment_layout, []
+    out = []
     for tick, packets in enumerate(ticks):
         out += dec.pop(tick / cfg.fps)
         for raw in packets:
-            pkt = Packet.parse(raw)
-            if pkt.kind != PacketType.DATA:
-                continue
-            h = pkt.header
-            f = Fragments.parse(pkt.payload, h.count, lay, h.absent)
-            if f.key_time > A:
-                continue
-            # only the redundancy of frames <= A, and frame U's slice at offset d0
-            absent = h.absent
-            for i, d in enumerate(cfg.offsets):
-                if f.key_time + d > A and not (i == 0 and f.key_time + d == U):
-                    absent |= 1 << i
-            head = PacketHeader(h.kind, h.session, h.seq, h.generation, h.count, absent)
-            body = Fragments(f.key_ids, f.key_time, f.values, f.redundancy, absent).pack()
-            assert dec.push_packet(Packet(head, body), tick / cfg.fps)
+            got = _scenario(cfg, raw, u_data=False)
+            if got is not None:
+                assert dec.push_packet(got[0], tick / cfg.fps)
     popped = len(out)
     out += dec.flush(WALK.n_frames)
     assert [o.index for o in out] == list(range(WALK.n_frames))
@@ -103,7 +111,7 @@ def test_a_genuine_key_that_comes_after_an_early_decode_replaces_a_wrong_one() -
     keys = cfg.layout.keys_from_motion(WALK)
     ticks = [enc.push(keys[t]) for t in range(WALK.n_frames)] + enc.flush_ticks()
     dec = StreamDecoder(cfg, session_id=5, margin_s=0.0, start_frame=0)
-    lay, out = cfg.fragment_layout, []
+    out = []
     held_back: list[Packet] = []
     late_tick = U + cfg.latency_frames - 1  # after U's early decode, before it plays
     wrong = np.array([0, 3, 7])
@@ -119,24 +127,14 @@ def test_a_genuine_key_that_comes_after_an_early_decode_replaces_a_wrong_one() -
             assert dec.stats.keys_corrected == len(wrong)
             assert dec.stats.duplicates - before == cfg.n_keys - len(wrong)
         for raw in packets:
-            pkt = Packet.parse(raw)
-            if pkt.kind != PacketType.DATA:
+            got = _scenario(cfg, raw, u_data=True)
+            if got is None:
                 continue
-            h = pkt.header
-            f = Fragments.parse(pkt.payload, h.count, lay, h.absent)
-            if A < f.key_time != U:
-                continue
-            absent = h.absent
-            for i, d in enumerate(cfg.offsets):
-                if f.key_time + d > A and not (i == 0 and f.key_time + d == U):
-                    absent |= 1 << i
-            head = PacketHeader(h.kind, h.session, h.seq, h.generation, h.count, absent)
-            body = Fragments(f.key_ids, f.key_time, f.values, f.redundancy, absent).pack()
-            if f.key_time == U:
+            if got[1] == U:
                 assert tick < late_tick
-                held_back.append(Packet(head, body))
+                held_back.append(got[0])
             else:
-                assert dec.push_packet(Packet(head, body), tick / cfg.fps)
+                assert dec.push_packet(got[0], tick / cfg.fps)
     out += dec.flush(WALK.n_frames)
     frame_u = out[U]
     assert frame_u.index == U
