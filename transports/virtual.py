@@ -27,7 +27,10 @@ from .errors import UrlError
 LINK_OPTIONS = ("loss", "delay_ms", "jitter_ms", "reorder", "duplicate", "corrupt")
 OPTIONS = (*LINK_OPTIONS, "seed", "mtu")
 
-_lock = threading.Lock()
+# re-entrant: an endpoint nobody holds any more may be collected while the lock is held
+# (any allocation can run the garbage collector), and its __del__ closes it, which takes
+# the lock again in the same thread (a plain Lock deadlocked a test run there)
+_lock = threading.RLock()
 
 
 class _Channel:
@@ -116,6 +119,9 @@ class VirtualTransport(Transport):
                 self._cond.wait(wait)
 
     def _close(self) -> None:
+        ch = getattr(self, "_channel", None)  # (None: its __init__ refused the URL)
+        if ch is None:
+            return
         with _lock:
-            if self in self._channel.endpoints:
-                self._channel.endpoints.remove(self)
+            if self in ch.endpoints:
+                ch.endpoints.remove(self)

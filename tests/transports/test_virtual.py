@@ -64,3 +64,39 @@ def test_delay_reorder_duplicate_corrupt() -> None:
     ids = [int.from_bytes(p[:2], "big") for p in got if p == p[:2] * 8]
     assert ids != sorted(ids)  # reordered
     assert sum(p != p[:2] * 8 for p in got) > 10  # corrupted
+
+
+_COLLECT_UNDER_THE_LOCK = """
+import gc
+from transports import UrlError, open_transport, virtual
+with virtual._lock:
+    try:
+        open_transport("virtual://refused?loss=ge:1.7,3")
+    except UrlError:
+        pass
+    gc.collect()
+assert "refused" not in virtual.open_channels()
+print("ok")
+"""
+
+
+def test_a_refused_endpoint_collected_while_the_registry_is_locked_does_not_deadlock() -> None:
+    """An endpoint whose URL its __init__ refused is collected later, whenever the garbage
+    collector runs, and closes itself from __del__. That hung a whole test run: it was
+    collected inside the leak check's open_channels, which held the registry's lock, and
+    its close took the lock again in the same thread. Now a refused endpoint's close
+    touches no registry (it never joined a channel), and the lock is re-entrant. In a
+    process of its own, so that a regression fails here instead of hanging the run."""
+    import subprocess
+    import sys
+
+    try:
+        run = subprocess.run(
+            [sys.executable, "-c", _COLLECT_UNDER_THE_LOCK],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("closing a refused endpoint deadlocked on the registry lock")
+    assert run.returncode == 0 and run.stdout.strip() == "ok", run.stderr
