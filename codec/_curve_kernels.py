@@ -89,6 +89,21 @@ HOLD_TURN_UNKNOWN = 3.0
 
 
 @jit
+def _held_sigma(fl, v_near, v_far, has_far, span, dist, wrap_c):
+    """The sigma of a value held ``dist`` frames from its nearest key ``v_near``, whose
+    side's next key ``v_far`` (if ``has_far``) lies ``span`` frames beyond it."""
+    if has_far:
+        if wrap_c:
+            v_far = _unwrap(v_near, v_far, 360.0)
+        sp = abs(v_far - v_near) / max(span, 1)
+    else:
+        sp = HOLD_TURN_UNKNOWN if wrap_c else HOLD_SPEED_UNKNOWN
+    if sp != sp:
+        sp = 0.0
+    return fl + (sp + (HOLD_TURN if wrap_c else HOLD_SPEED)) * dist
+
+
+@jit
 def _interp_key(
     have, values, frame_of, t0, w_rows, center, c, wrap_c, fl,
     scale_c, sa, sb, sd, se, tiny, est, sigma, held, i, tmp,
@@ -143,23 +158,10 @@ def _interp_key(
         v0, v3, vm, vn = tmp[0, a], tmp[1, a], tmp[2, a], tmp[3, a]
         if hp1 and not hn1:
             est[i, a] = v0
-            if hp2:
-                sp = abs(v0 - vm) / max(p1 - p2, 1)
-            else:
-                sp = HOLD_TURN_UNKNOWN if wrap_c else HOLD_SPEED_UNKNOWN
-            if sp != sp:
-                sp = 0.0
-            sigma[i, a] = fl + (sp + (HOLD_TURN if wrap_c else HOLD_SPEED)) * (-p1)
+            sigma[i, a] = _held_sigma(fl, v0, vm, hp2, p1 - p2, -p1, wrap_c)
         elif hn1 and not hp1:
             est[i, a] = v3
-            if hn2:
-                vn = _unwrap(v3, vn, 360.0) if wrap_c else vn
-                sp = abs(vn - v3) / max(n2 - n1, 1)
-            else:
-                sp = HOLD_TURN_UNKNOWN if wrap_c else HOLD_SPEED_UNKNOWN
-            if sp != sp:
-                sp = 0.0
-            sigma[i, a] = fl + (sp + (HOLD_TURN if wrap_c else HOLD_SPEED)) * n1
+            sigma[i, a] = _held_sigma(fl, v3, vn, hn2, n2 - n1, n1, wrap_c)
         else:
             chord = (v3 - v0) / h
             m0 = (v3 - vm) / max(n1 - p2, 1) if hp2 else chord

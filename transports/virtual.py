@@ -27,10 +27,7 @@ from .errors import UrlError
 LINK_OPTIONS = ("loss", "delay_ms", "jitter_ms", "reorder", "duplicate", "corrupt")
 OPTIONS = (*LINK_OPTIONS, "seed", "mtu")
 
-# re-entrant: an endpoint nobody holds any more may be collected while the lock is held
-# (any allocation can run the garbage collector), and its __del__ closes it, which takes
-# the lock again in the same thread (a plain Lock deadlocked a test run there)
-_lock = threading.RLock()
+_lock = threading.Lock()
 
 
 class _Channel:
@@ -119,7 +116,9 @@ class VirtualTransport(Transport):
                 self._cond.wait(wait)
 
     def _close(self) -> None:
-        ch = getattr(self, "_channel", None)  # (None: its __init__ refused the URL)
+        # (None: its __init__ refused the URL, and __del__ may run at any allocation, even
+        # one made while _lock is held: a refused endpoint must not take the lock)
+        ch = getattr(self, "_channel", None)
         if ch is None:
             return
         with _lock:

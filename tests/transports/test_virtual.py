@@ -85,8 +85,8 @@ def test_a_refused_endpoint_collected_while_the_registry_is_locked_does_not_dead
     collector runs, and closes itself from __del__. That hung a whole test run: it was
     collected inside the leak check's open_channels, which held the registry's lock, and
     its close took the lock again in the same thread. Now a refused endpoint's close
-    touches no registry (it never joined a channel), and the lock is re-entrant. In a
-    process of its own, so that a regression fails here instead of hanging the run."""
+    touches no registry (it never joined a channel). In a process of its own, so that a
+    regression fails here instead of hanging the run."""
     import subprocess
     import sys
 
