@@ -86,6 +86,12 @@ HOLD_SPEED_UNKNOWN = 0.01
 # one; a person turns at up to about 90 degrees/s, 3 degrees a frame at 30 fps.
 HOLD_TURN = 0.3
 HOLD_TURN_UNKNOWN = 3.0
+# A one-sided key is not held still but carried on at the speed of its side's two nearest
+# keys, damped: ``v_near + v * HOLD_TAU * (1 - exp(-d / HOLD_TAU))`` at ``d`` frames, so it
+# moves at most ``HOLD_TAU`` frames' worth however long the outage (a limb decelerates; an
+# undamped line runs off). Frames at 30 fps, chosen on the tuning clips (README "Coding
+# gain": 15 beat 5 and a plain hold for every strategy at 74 %/35 and 50 %/10).
+HOLD_TAU = 15.0
 
 
 @jit
@@ -101,6 +107,19 @@ def _held_sigma(fl, v_near, v_far, has_far, span, dist, wrap_c):
     if sp != sp:
         sp = 0.0
     return fl + (sp + (HOLD_TURN if wrap_c else HOLD_SPEED)) * dist
+
+
+@jit
+def _held_value(v_near, v_far, has_far, span, dist, wrap_c):
+    """The value ``dist`` frames beyond its nearest key ``v_near``, away from that side's
+    next key ``v_far`` (``span`` frames beyond it): the damped extrapolation of HOLD_TAU,
+    or ``v_near`` itself where the side has one key."""
+    if not has_far or v_far != v_far:
+        return v_near
+    if wrap_c:
+        v_far = _unwrap(v_near, v_far, 360.0)
+    speed = (v_near - v_far) / max(span, 1)
+    return v_near + speed * HOLD_TAU * (1.0 - math.exp(-dist / HOLD_TAU))
 
 
 @jit
@@ -157,10 +176,10 @@ def _interp_key(
     for a in range(3):
         v0, v3, vm, vn = tmp[0, a], tmp[1, a], tmp[2, a], tmp[3, a]
         if hp1 and not hn1:
-            est[i, a] = v0
+            est[i, a] = _held_value(v0, vm, hp2, p1 - p2, -p1, wrap_c)
             sigma[i, a] = _held_sigma(fl, v0, vm, hp2, p1 - p2, -p1, wrap_c)
         elif hn1 and not hp1:
-            est[i, a] = v3
+            est[i, a] = _held_value(v3, vn, hn2, n2 - n1, n1, wrap_c)
             sigma[i, a] = _held_sigma(fl, v3, vn, hn2, n2 - n1, n1, wrap_c)
         else:
             chord = (v3 - v0) / h

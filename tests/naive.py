@@ -32,7 +32,13 @@ from math import erf, sqrt
 import numpy as np
 from numpy.typing import NDArray
 
-from codec._curve_kernels import HOLD_SPEED, HOLD_SPEED_UNKNOWN, HOLD_TURN, HOLD_TURN_UNKNOWN
+from codec._curve_kernels import (
+    HOLD_SPEED,
+    HOLD_SPEED_UNKNOWN,
+    HOLD_TAU,
+    HOLD_TURN,
+    HOLD_TURN_UNKNOWN,
+)
 from codec.curves import _TINY, SIGMA_A, SIGMA_B, SIGMA_C, SIGMA_D, SIGMA_E, SIGMA_SCALE
 from codec.quantize import LLR_CLIP, Quantizer
 from codec.skeleton import IkPlan
@@ -381,12 +387,22 @@ def interpolate(
         nb.has_p2[:, None], np.abs(p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None], unknown
     )
     speed_p = np.nan_to_num(speed_p)
-    est = np.where(only_p[:, None], p0, est)
-    est = np.where(only_n[:, None], p3, est)
+
+    # ... and is carried on at that speed (signed), damped over HOLD_TAU frames
+    def damp(d: IntArray) -> FloatArray:
+        return (HOLD_TAU * (1 - np.exp(-d / HOLD_TAU)))[:, None]
+
+    pn_n = np.where(w, _unwrap_to(p3, nb.v_n2, per), nb.v_n2)
+    with np.errstate(invalid="ignore"):
+        go_p = (p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None] * damp(-nb.p1)
+        go_n = (p3 - pn_n) / np.maximum(nb.n2 - nb.n1, 1)[:, None] * damp(nb.n1)
+    go_p = np.where(nb.has_p2[:, None] & np.isfinite(go_p), go_p, 0.0)
+    go_n = np.where(nb.has_n2[:, None] & np.isfinite(go_n), go_n, 0.0)
+    est = np.where(only_p[:, None], p0 + go_p, est)
+    est = np.where(only_n[:, None], p3 + go_n, est)
     speed_n = np.where(
         nb.has_n2[:, None],
-        np.abs(np.where(w, _unwrap_to(p3, nb.v_n2, per), nb.v_n2) - p3)
-        / np.maximum(nb.n2 - nb.n1, 1)[:, None],
+        np.abs(pn_n - p3) / np.maximum(nb.n2 - nb.n1, 1)[:, None],
         unknown,
     )
     speed_n = np.nan_to_num(speed_n)

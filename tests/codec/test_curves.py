@@ -42,32 +42,46 @@ def test_one_sided_keys_are_held_and_no_neighbour_is_nan() -> None:
 def test_a_held_key_s_sigma_grows_with_the_speed_on_its_side() -> None:
     """Held keys, by hand: sigma = floor + (speed + HOLD_SPEED) * distance, the speed from
     the two nearest keys on the known side (either side), else HOLD_SPEED_UNKNOWN; angle
-    keys take the HOLD_TURN pair, their speed measured across the turn."""
-    from codec._curve_kernels import HOLD_SPEED, HOLD_SPEED_UNKNOWN, HOLD_TURN, HOLD_TURN_UNKNOWN
+    keys take the HOLD_TURN pair, their speed measured across the turn. The value goes on
+    at that speed, damped: v_near + v * HOLD_TAU * (1 - exp(-d / HOLD_TAU))."""
+    from codec._curve_kernels import (
+        HOLD_SPEED,
+        HOLD_SPEED_UNKNOWN,
+        HOLD_TAU,
+        HOLD_TURN,
+        HOLD_TURN_UNKNOWN,
+    )
+
+    def damped(d: float) -> float:
+        return HOLD_TAU * (1 - np.exp(-d / HOLD_TAU))
 
     fl = np.array([1e-3])
     no_wrap, wrap = np.array([False]), np.array([True])
     vals = np.zeros((12, 1, 3))
     vals[:, 0, 0] = 0.02 * np.arange(12)  # 2 cm a frame along x, still along y and z
-    for known, center, dist in (((2, 4), 7, 3), ((8, 11), 5, 3)):  # past only, future only
+    for known, center, dist, go in (((2, 4), 7, 3, 1), ((8, 11), 5, 3, -1)):  # past, future
         have = np.zeros((12, 1), dtype=bool)
         have[list(known)] = True
-        _, sigma, held = estimate_lost(have, vals, center, np.array([0]), no_wrap, fl)
+        est, sigma, held = estimate_lost(have, vals, center, np.array([0]), no_wrap, fl)
         assert held[0]
+        near = vals[known[0] if go < 0 else known[1], 0]
+        assert np.allclose(est[0], near + go * np.array([0.02, 0.0, 0.0]) * damped(dist))
         want = fl[0] + (np.array([0.02, 0.0, 0.0]) + HOLD_SPEED) * dist
         assert np.allclose(sigma[0], want)
     have = np.zeros((12, 1), dtype=bool)
     have[9] = True  # one key only, after: its speed is unknown
-    _, sigma, _ = estimate_lost(have, vals, 4, np.array([0]), no_wrap, fl)
+    est, sigma, _ = estimate_lost(have, vals, 4, np.array([0]), no_wrap, fl)
     assert np.allclose(sigma[0], fl[0] + (HOLD_SPEED_UNKNOWN + HOLD_SPEED) * 5)
+    assert np.array_equal(est[0], vals[9, 0])  # nothing to extrapolate from: held still
     _, sigma, _ = estimate_lost(have, vals, 4, np.array([0]), wrap, fl)
     assert np.allclose(sigma[0], fl[0] + (HOLD_TURN_UNKNOWN + HOLD_TURN) * 5)
     ang = np.zeros((12, 1, 3))
     ang[8, 0, 0], ang[10, 0, 0] = 178.0, -174.0  # 8 degrees in 2 frames, through 180
     have = np.zeros((12, 1), dtype=bool)
     have[[8, 10]] = True
-    _, sigma, _ = estimate_lost(have, ang, 5, np.array([0]), wrap, fl)
+    est, sigma, _ = estimate_lost(have, ang, 5, np.array([0]), wrap, fl)
     assert np.isclose(sigma[0, 0], fl[0] + (4.0 + HOLD_TURN) * 3)
+    assert np.isclose(est[0, 0], 178.0 - 4.0 * damped(3))  # backwards: -4 degrees a frame
 
 
 def test_angles_are_unwrapped_across_the_turn() -> None:

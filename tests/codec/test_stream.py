@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from codec._curve_kernels import HOLD_TAU
 from codec.errors import ConfigError, FragmentError
 from codec.skeleton import positions, resample
 from codec.stream import PRESETS, JointStatus, StreamConfig, StreamDecoder, StreamEncoder, preset
@@ -108,15 +109,26 @@ def test_total_loss_for_5_s_holds_then_recovers(name: str) -> None:
     held = (run.key_status == JointStatus.HELD).all(axis=1)
     if cfg.window == 1:
         assert held.sum() >= 4.0 * cfg.fps  # no interleaving: the outage is held, not invented
-    # holding means the pose stays put: the last pose before the outage, then (once the
-    # first key after it is in sight but nothing before is within reach) that key's pose
-    # (per run of held frames: keys recovered from syndromes sent before the outage may
-    # split the outage into several runs)
+    # holding means the pose comes to rest: it goes on from the last keys before the
+    # outage, damped, then (once the first key after it is in sight but nothing before is
+    # within reach) comes back towards that key the same way, so each run of held frames
+    # slows down then speeds up again, with at most one jump where the side changes (keys
+    # recovered from syndromes sent before the outage may split it into several runs)
+    # (in key space, where each key is extrapolated on its own; angles across the turn)
+    rot = cfg.layout.is_rotation()
     hs = np.flatnonzero(held)
     for run_hs in np.split(hs, np.flatnonzero(np.diff(hs) > 1) + 1):
-        if len(run_hs) > 1:
-            jumps = np.abs(np.diff(run.positions[run_hs], axis=0)).max(axis=(1, 2)) > 1e-9
-            assert jumps.sum() <= 1
+        d = np.diff(run.keys[run_hs], axis=0)
+        d[:, rot] = (d[:, rot] + 180.0) % 360.0 - 180.0
+        steps = np.abs(d).max(axis=(1, 2))
+        if len(steps) > 2:
+            steps = np.delete(steps, np.argmax(steps))  # the side's change, if there is one
+            low = np.argmin(steps)
+            slack = 1e-9 + 1e-6 * steps.max()
+            assert (np.diff(steps[: low + 1]) <= slack).all()
+            assert (np.diff(steps[low:]) >= -slack).all()
+            if len(steps) > 6 * HOLD_TAU:  # long enough to come to rest on either side
+                assert steps[low] < 0.05 * steps.max() + 1e-9
     # frames sent during the outage; one window after the last of them, all is exact again
     a = int(2.0 * cfg.fps) + cfg.window + cfg.lead
     b = a + int(5.0 * cfg.fps)
