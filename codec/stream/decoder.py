@@ -645,7 +645,10 @@ class StreamDecoder:
             # a frame decodes at most recover_budget keys over both passes: the early pass
             # may spend what frame t's own keys will not need
             need = int(self._red_have[slot][:, lost].any(axis=0).sum()) if len(lost) else 0
-            used = self._decode_early(t, tick, max(budget - need, 0))
+            # ...and at most one frame's keys: frames complete one a tick on average, but a
+            # spread interleaver completes them in clusters, and a cluster decoded in one
+            # frame period was `interactive`'s worst frame (the rest wait a tick or two)
+            used = self._decode_early(t, tick, min(max(budget - need, 0), self.k))
             budget = budget if tick >= END_TICK else budget - used
             lost = np.flatnonzero(~self._have[slot])
             self._lap("decode")  # (the early pass is decoding: bench decode's stages)
@@ -704,7 +707,8 @@ class StreamDecoder:
         own deadline, with the better estimate. Bounded in real time: the frames completed
         by each tick played are queued (at most 1 + offsets a tick, one on average), and
         each call decodes at most ``budget`` keys (what frame ``t``'s own decoding leaves of
-        recover_budget), so no frame costs more than one full pass. At the end of a recording
+        recover_budget, and at most one frame's keys), so no frame costs more than one full
+        pass. At the end of a recording
         (``flush``: every packet is in, no deadline) every later frame is queued at once,
         unbounded. Returns the keys tried."""
         c = self.config

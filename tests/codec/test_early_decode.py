@@ -144,3 +144,30 @@ def test_a_genuine_key_that_comes_after_an_early_decode_replaces_a_wrong_one() -
     assert (status[wrong] == JointStatus.RECEIVED).all()
     assert (np.delete(status, wrong) == JointStatus.RECOVERED).all()
     assert np.abs(frame_u.keys - keys[U]).max() < 1e-3
+
+
+def test_the_early_pass_takes_at_most_one_frame_s_keys_a_frame(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """However much of recover_budget a frame leaves, its early pass decodes at most one
+    frame's keys (a cluster of completed frames waits a tick or two instead of making one
+    frame period the worst one), and the early pass still recovers keys."""
+    from sim.channel import parse_loss
+    from sim.experiment import simulate_stream
+
+    cfg = preset("interactive", WALK.skeleton, fps=WALK.fps)
+    assert decoder.recover_budget(cfg) > 2 * cfg.n_keys  # the cap, not the budget, binds
+    asked, used = [], []
+    real = decoder.StreamDecoder._decode_early
+
+    def spy(self: StreamDecoder, t: int, tick: int, budget: int) -> int:
+        n = real(self, t, tick, budget)
+        if tick < decoder.END_TICK:
+            asked.append(budget)
+            used.append(n)
+        return n
+
+    monkeypatch.setattr(decoder.StreamDecoder, "_decode_early", spy)
+    simulate_stream(WALK, cfg, parse_loss("ge:0.5,10", 3))
+    assert asked and max(asked) <= cfg.n_keys and max(used) <= cfg.n_keys
+    assert sum(used) > 0
