@@ -14,10 +14,12 @@ with ``d`` the distance to the nearest key and ``speed`` the chord speed. The ex
 fitted by least squares on log errors of interpolated keys from CMU clips that are *not* the
 evaluation clips (135_06, 03_03, 003_01 at 30 fps, Gilbert-Elliott 74 %/35; residual spread
 a factor of 2), and SCALE = 1.5 makes the median error about 0.67 sigma, as for a Gaussian.
-Where only one side has a key the value is held and ``sigma`` grows with the distance (in
-frames) times the speed on that side, from its two nearest keys, plus ``HOLD_SPEED``; with
-one key on that side the speed is unknown and taken as ``HOLD_SPEED_UNKNOWN`` (angle keys:
-``HOLD_TURN``, ``HOLD_TURN_UNKNOWN``; all in ``codec._curve_kernels``).
+Where only one side has a key the value goes on from it at the speed of that side's two
+nearest keys, damped (``v + speed * HOLD_TAU * (1 - exp(-d / HOLD_TAU))``, so it comes to
+rest), and ``sigma`` grows with the distance (in frames) times that speed plus
+``HOLD_SPEED``; with one key on that side the value is held and the speed is unknown, taken
+as ``HOLD_SPEED_UNKNOWN`` (angle keys: ``HOLD_TURN``, ``HOLD_TURN_UNKNOWN``; all in
+``codec._curve_kernels``).
 
 The numba kernel is ``codec._curve_kernels._interp``; ``tests/naive.py`` holds the numpy
 version (``find_neighbours`` then ``interpolate``) it is tested against. :class:`RingCurves`
@@ -71,7 +73,7 @@ def estimate_lost(
     -------
     est : ``(N, 3)`` estimates, NaN for a key with no known neighbour at all
     sigma : ``(N, 3)`` their expected error
-    held : ``(N,)`` bool, keys known on one side only (the value is held)
+    held : ``(N,)`` bool, keys known on one side only (held or extrapolated)
 
     Raises
     ------
