@@ -72,14 +72,16 @@ def _known(have, frame_of, t0, r, c):
     return frame_of[s] == f and have[s, c]
 
 
-# A one-sided (held) key's sigma grows with its distance to the key it holds, in frames,
+# A one-sided (held) key's sigma grows with its distance to its nearest key, in frames,
 # times the speed there (from the two nearest keys on that side; HOLD_SPEED_UNKNOWN where
 # that side has one key only) plus HOLD_SPEED. Metres a frame, fitted at 30 fps on the
 # tuning clips (README "Coding gain"): 3 mm and 1 cm a frame. With a known future only,
 # sigma used to be 1 cm a frame whatever the speed, and 28 % of such estimates were off by
 # more than 4 sigmas (the rc decoder then took a wrong coset member); with an unknown
 # speed taken as 0, a stream's start held 95 frames away from its first key got 0.29 m
-# where it was 3 m off, and the ldpc plausibility check refused every right decode.
+# where it was 3 m off, and the ldpc plausibility check refused every right decode. (Fitted
+# for keys held still; coasting keys are closer, most near their key: halving the speed
+# term was measured and changed nothing, README "Coding gain".)
 HOLD_SPEED = 0.003
 HOLD_SPEED_UNKNOWN = 0.01
 # The same for angle keys (a root rotation, degrees): not fitted, since no shared clip has
@@ -96,7 +98,7 @@ HOLD_TAU = 15.0
 
 @jit
 def _held_sigma(fl, v_near, v_far, has_far, span, dist, wrap_c):
-    """The sigma of a value held ``dist`` frames from its nearest key ``v_near``, whose
+    """The sigma of a value ``dist`` frames from its nearest key ``v_near``, whose
     side's next key ``v_far`` (if ``has_far``) lies ``span`` frames beyond it."""
     if has_far:
         if wrap_c:
@@ -114,7 +116,7 @@ def _held_value(v_near, v_far, has_far, span, dist, wrap_c):
     """The value ``dist`` frames beyond its nearest key ``v_near``, away from that side's
     next key ``v_far`` (``span`` frames beyond it): the damped extrapolation of HOLD_TAU,
     or ``v_near`` itself where the side has one key."""
-    if not has_far or v_far != v_far:
+    if not has_far or not math.isfinite(v_far):
         return v_near
     if wrap_c:
         v_far = _unwrap(v_near, v_far, 360.0)

@@ -340,7 +340,8 @@ def _unwrap_to(ref: FloatArray, v: FloatArray, period: float) -> FloatArray:
 def interpolate(
     nb: Neighbours, wrap: NDArray[np.bool_], floor: FloatArray | float
 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-    """Estimates ``(N, 3)``, their sigma ``(N, 3)``, and a mask of keys that are only held.
+    """Estimates ``(N, 3)``, their sigma ``(N, 3)``, and a mask of keys known on one side
+    only (held).
 
     ``wrap (N,)`` marks angle keys (degrees): neighbours are unwrapped to the nearest turn
     before the curve is built. Keys with no neighbour on either side get NaN (the caller
@@ -376,7 +377,7 @@ def interpolate(
             * np.maximum(speed, _TINY) ** SIGMA_E
         )
     sigma = floor + model
-    # one-sided: hold the nearest key; the error grows with distance times the speed there
+    # one-sided: from the nearest key; the error grows with distance times the speed there
     # (of the two nearest keys on that side, else HOLD_SPEED_UNKNOWN) plus HOLD_SPEED (the
     # HOLD_TURN pair for angle keys)
     only_p = nb.has_p1 & ~nb.has_n1

@@ -647,7 +647,8 @@ class StreamDecoder:
             need = int(self._red_have[slot][:, lost].any(axis=0).sum()) if len(lost) else 0
             # ...and at most one frame's keys: frames complete one a tick on average, but a
             # spread interleaver completes them in clusters, and a cluster decoded in one
-            # frame period was `interactive`'s worst frame (the rest wait a tick or two)
+            # frame period was `interactive`'s worst frame (the rest wait for the next
+            # ticks; the keys of a frame cut short, for that frame's own deadline)
             used = self._decode_early(t, tick, min(max(budget - need, 0), self.k))
             budget = budget if tick >= END_TICK else budget - used
             lost = np.flatnonzero(~self._have[slot])

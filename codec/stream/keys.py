@@ -38,7 +38,7 @@ class JointStatus(enum.IntEnum):
     RECEIVED = 0
     RECOVERED = 1  # by LDPC decoding (or the duplicate copy)
     INTERPOLATED = 2
-    HELD = 3  # no later key yet: the last value is held
+    HELD = 3  # known on one side only: carried on from the nearest keys there, damped
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,8 +1,8 @@
 """Early decoding (``rc``): a lost key one syndrome slice can recover is decoded as soon as
 the last packet that could carry it was due, not at its own deadline, so the frames before
-it interpolate towards it instead of holding the last key they had (measured on the tuning
-clips: ``default`` at 74 %/35 went from 1.54x to 1.12x the copy baseline's MPJPE, since a
-copy was always taken on arrival)."""
+it interpolate towards it instead of coasting on from the last keys they had (measured on
+the tuning clips, when such keys were held still: ``default`` at 74 %/35 went from 1.54x to
+1.12x the copy baseline's MPJPE, since a copy was always taken on arrival)."""
 
 from __future__ import annotations
 

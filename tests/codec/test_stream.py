@@ -129,6 +129,16 @@ def test_total_loss_for_5_s_holds_then_recovers(name: str) -> None:
             assert (np.diff(steps[low:]) >= -slack).all()
             if len(steps) > 6 * HOLD_TAU:  # long enough to come to rest on either side
                 assert steps[low] < 0.05 * steps.max() + 1e-9
+    if cfg.window == 1:
+        # no interleaving: the outage starts with the keys carried on from before it, every
+        # key the same number of frames on, so the steps shrink by exp(-1 / HOLD_TAU) a
+        # frame (a hold would not move, an undamped line would not slow down)
+        first = hs[: np.flatnonzero(np.diff(hs) > 1)[0] + 1] if (np.diff(hs) > 1).any() else hs
+        d = np.diff(run.keys[first[:12]], axis=0)
+        d[:, rot] = (d[:, rot] + 180.0) % 360.0 - 180.0
+        steps = np.abs(d).max(axis=(1, 2))
+        assert steps[0] > 1e-3
+        np.testing.assert_allclose(steps[1:] / steps[:-1], np.exp(-1 / HOLD_TAU), rtol=1e-3)
     # frames sent during the outage; one window after the last of them, all is exact again
     a = int(2.0 * cfg.fps) + cfg.window + cfg.lead
     b = a + int(5.0 * cfg.fps)
