@@ -94,6 +94,12 @@ HOLD_TURN_UNKNOWN = 3.0
 # undamped line runs off). Frames at 30 fps, chosen on the tuning clips (README "Coding
 # gain": 15 beat 5 and a plain hold for every strategy at 74 %/35 and 50 %/10).
 HOLD_TAU = 15.0
+# ...and goes at most this far from its nearest key (metres; degrees for angle keys): the two
+# keys it coasts from may be a glitch of the capture (003_02 jumps 0.75 m in a frame) or a
+# wrong decode, and tau times such a speed is metres. 0.5 m costs nothing measurable on the
+# tuning clips (0.25 and 0.1 m did: README "Coding gain"); the angle cap is not fitted.
+HOLD_REACH = 0.5
+HOLD_REACH_TURN = 45.0
 
 
 @jit
@@ -115,13 +121,15 @@ def _held_sigma(fl, v_near, v_far, has_far, span, dist, wrap_c):
 def _held_value(v_near, v_far, has_far, span, dist, wrap_c):
     """The value ``dist`` frames beyond its nearest key ``v_near``, away from that side's
     next key ``v_far`` (``span`` frames beyond it): the damped extrapolation of HOLD_TAU,
-    or ``v_near`` itself where the side has one key."""
+    at most HOLD_REACH away, or ``v_near`` itself where the side has one key."""
     if not has_far or not math.isfinite(v_far):
         return v_near
     if wrap_c:
         v_far = _unwrap(v_near, v_far, 360.0)
     speed = (v_near - v_far) / max(span, 1)
-    return v_near + speed * HOLD_TAU * (1.0 - math.exp(-dist / HOLD_TAU))
+    go = speed * HOLD_TAU * (1.0 - math.exp(-dist / HOLD_TAU))
+    reach = HOLD_REACH_TURN if wrap_c else HOLD_REACH
+    return v_near + min(max(go, -reach), reach)
 
 
 @jit

@@ -33,6 +33,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from codec._curve_kernels import (
+    HOLD_REACH,
+    HOLD_REACH_TURN,
     HOLD_SPEED,
     HOLD_SPEED_UNKNOWN,
     HOLD_TAU,
@@ -399,6 +401,8 @@ def interpolate(
         go_n = (p3 - pn_n) / np.maximum(nb.n2 - nb.n1, 1)[:, None] * damp(nb.n1)
     go_p = np.where(nb.has_p2[:, None] & np.isfinite(go_p), go_p, 0.0)
     go_n = np.where(nb.has_n2[:, None] & np.isfinite(go_n), go_n, 0.0)
+    reach = np.where(w, HOLD_REACH_TURN, HOLD_REACH)  # at most this far from the key
+    go_p, go_n = np.clip(go_p, -reach, reach), np.clip(go_n, -reach, reach)
     est = np.where(only_p[:, None], p0 + go_p, est)
     est = np.where(only_n[:, None], p3 + go_n, est)
     speed_n = np.where(

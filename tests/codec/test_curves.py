@@ -84,6 +84,37 @@ def test_a_held_key_s_sigma_grows_with_the_speed_on_its_side() -> None:
     assert np.isclose(est[0, 0], 178.0 - 4.0 * damped(3))  # backwards: -4 degrees a frame
 
 
+def test_a_coasting_key_goes_at_most_hold_reach_from_its_key() -> None:
+    """Two keys a glitch apart (the capture jumps 0.56 m in a frame, as 003_02 does) would
+    send a coasting key metres away; it stops HOLD_REACH from its nearest key (angles:
+    HOLD_REACH_TURN), in either direction, and a slow key is not touched by the cap."""
+    from codec._curve_kernels import HOLD_REACH, HOLD_REACH_TURN
+
+    fl, no_wrap, wrap = np.array([1e-3]), np.array([False]), np.array([True])
+    vals = np.zeros((30, 1, 3))
+    vals[:13, 0, 0] = 0.8
+    vals[13, 0, 0] = 0.24  # the glitch: -0.56 m a frame
+    vals[:, 0, 1] = 0.001 * np.arange(30)  # 1 mm a frame: far from the cap
+    have = np.zeros((30, 1), dtype=bool)
+    have[[12, 13]] = True
+    est, _, held = estimate_lost(have, vals, 25, np.array([0]), no_wrap, fl)
+    assert held[0]
+    assert np.isclose(est[0, 0], 0.24 - HOLD_REACH)
+    assert 0.013 < est[0, 1] < 0.013 + 0.001 * 12
+    have[:] = False
+    have[[16, 17]] = True  # from the future side, backwards: the same cap
+    vals[16:, 0, 0] = 5.0
+    vals[17:, 0, 0] = 3.0
+    est, _, _ = estimate_lost(have, vals, 2, np.array([0]), no_wrap, fl)
+    assert np.isclose(est[0, 0], 5.0 + HOLD_REACH)
+    ang = np.zeros((30, 1, 3))
+    ang[12, 0, 0], ang[13, 0, 0] = 170.0, -150.0  # +40 degrees a frame through 180
+    have[:] = False
+    have[[12, 13]] = True
+    est, _, _ = estimate_lost(have, ang, 25, np.array([0]), wrap, fl)
+    assert np.isclose(est[0, 0], -150.0 + HOLD_REACH_TURN)
+
+
 def test_angles_are_unwrapped_across_the_turn() -> None:
     vals = np.zeros((5, 1, 3))
     vals[:, 0, 0] = [170.0, 178.0, 0.0, -166.0, -158.0]  # +8 degrees per frame through 180
