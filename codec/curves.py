@@ -16,10 +16,10 @@ evaluation clips (135_06, 03_03, 003_01 at 30 fps, Gilbert-Elliott 74 %/35; resi
 a factor of 2), and SCALE = 1.5 makes the median error about 0.67 sigma, as for a Gaussian.
 Where only one side has a key the value goes on from it at the speed of that side's two
 nearest keys, damped (``v + speed * HOLD_TAU * (1 - exp(-d / HOLD_TAU))``, so it comes to
-rest), and ``sigma`` grows with the distance (in frames) times that speed plus
-``HOLD_SPEED``; with one key on that side the value is held and the speed is unknown, taken
-as ``HOLD_SPEED_UNKNOWN`` (angle keys: ``HOLD_TURN``, ``HOLD_TURN_UNKNOWN``; all in
-``codec._curve_kernels``).
+rest, and at most ``HOLD_REACH`` from ``v``), and ``sigma`` grows with the distance (in
+frames) times that speed plus ``HOLD_SPEED``; with one key on that side the value is held
+and the speed is unknown, taken as ``HOLD_SPEED_UNKNOWN`` (angle keys: ``HOLD_TURN``,
+``HOLD_TURN_UNKNOWN``, ``HOLD_REACH_TURN``; all in ``codec._curve_kernels``).
 
 The numba kernel is ``codec._curve_kernels._interp``; ``tests/naive.py`` holds the numpy
 version (``find_neighbours`` then ``interpolate``) it is tested against. :class:`RingCurves`
