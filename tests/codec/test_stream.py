@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from codec._curve_kernels import HOLD_TAU
+from codec._curve_kernels import HOLD_REACH, HOLD_REACH_TURN, HOLD_TAU
 from codec.errors import ConfigError, FragmentError
 from codec.skeleton import positions, resample
 from codec.stream import PRESETS, JointStatus, StreamConfig, StreamDecoder, StreamEncoder, preset
@@ -131,14 +131,17 @@ def test_total_loss_for_5_s_holds_then_recovers(name: str) -> None:
                 assert steps[low] < 0.05 * steps.max() + 1e-9
     if cfg.window == 1:
         # no interleaving: the outage starts with the keys carried on from before it, every
-        # key the same number of frames on, so the steps shrink by exp(-1 / HOLD_TAU) a
-        # frame (a hold would not move, an undamped line would not slow down)
+        # key the same number of frames on, so each value's steps shrink by exp(-1 /
+        # HOLD_TAU) a frame (a hold would not move, an undamped line would not slow down),
+        # until it is HOLD_REACH from its key (those are left out here)
         first = hs[: np.flatnonzero(np.diff(hs) > 1)[0] + 1] if (np.diff(hs) > 1).any() else hs
         d = np.diff(run.keys[first[:12]], axis=0)
         d[:, rot] = (d[:, rot] + 180.0) % 360.0 - 180.0
-        steps = np.abs(d).max(axis=(1, 2))
-        assert steps[0] > 1e-3
-        np.testing.assert_allclose(steps[1:] / steps[:-1], np.exp(-1 / HOLD_TAU), rtol=1e-3)
+        reach = np.where(rot, HOLD_REACH_TURN, HOLD_REACH)[:, None]
+        free = (np.abs(d).sum(axis=0) < 0.5 * reach) & (np.abs(d) > 1e-6).all(axis=0)
+        assert free.sum() >= 3  # values that move, and stay within the reach
+        ratio = np.abs(d[1:][:, free]) / np.abs(d[:-1][:, free])
+        np.testing.assert_allclose(ratio, np.exp(-1 / HOLD_TAU), rtol=1e-3)
     # frames sent during the outage; one window after the last of them, all is exact again
     a = int(2.0 * cfg.fps) + cfg.window + cfg.lead
     b = a + int(5.0 * cfg.fps)
