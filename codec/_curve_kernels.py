@@ -103,33 +103,28 @@ HOLD_REACH_TURN = 45.0
 
 
 @jit
-def _held_sigma(fl, v_near, v_far, has_far, span, dist, wrap_c):
-    """The sigma of a value ``dist`` frames from its nearest key ``v_near``, whose
-    side's next key ``v_far`` (if ``has_far``) lies ``span`` frames beyond it."""
+def _held(fl, v_near, v_far, has_far, span, dist, wrap_c):
+    """A value ``dist`` frames beyond its nearest key ``v_near``, away from that side's
+    next key ``v_far`` (if ``has_far``; ``span`` frames beyond it), and its sigma: the
+    damped extrapolation of HOLD_TAU, at most HOLD_REACH away (``v_near`` itself where the
+    side has one key), with sigma ``fl + (speed + HOLD_SPEED) * dist`` (HOLD_SPEED_UNKNOWN
+    for the speed of a one-key side; the HOLD_TURN constants for angle keys)."""
+    vel = np.nan
     if has_far:
         if wrap_c:
             v_far = _unwrap(v_near, v_far, 360.0)
-        sp = abs(v_far - v_near) / max(span, 1)
+        vel = (v_near - v_far) / max(span, 1)
+        sp = abs(vel)
     else:
         sp = HOLD_TURN_UNKNOWN if wrap_c else HOLD_SPEED_UNKNOWN
     if sp != sp:
         sp = 0.0
-    return fl + (sp + (HOLD_TURN if wrap_c else HOLD_SPEED)) * dist
-
-
-@jit
-def _held_value(v_near, v_far, has_far, span, dist, wrap_c):
-    """The value ``dist`` frames beyond its nearest key ``v_near``, away from that side's
-    next key ``v_far`` (``span`` frames beyond it): the damped extrapolation of HOLD_TAU,
-    at most HOLD_REACH away, or ``v_near`` itself where the side has one key."""
-    if not has_far or not math.isfinite(v_far):
-        return v_near
-    if wrap_c:
-        v_far = _unwrap(v_near, v_far, 360.0)
-    speed = (v_near - v_far) / max(span, 1)
-    go = speed * HOLD_TAU * (1.0 - math.exp(-dist / HOLD_TAU))
+    sigma = fl + (sp + (HOLD_TURN if wrap_c else HOLD_SPEED)) * dist
+    if not math.isfinite(vel):
+        return v_near, sigma
+    go = vel * HOLD_TAU * (1.0 - math.exp(-dist / HOLD_TAU))
     reach = HOLD_REACH_TURN if wrap_c else HOLD_REACH
-    return v_near + min(max(go, -reach), reach)
+    return v_near + min(max(go, -reach), reach), sigma
 
 
 @jit
@@ -186,11 +181,9 @@ def _interp_key(
     for a in range(3):
         v0, v3, vm, vn = tmp[0, a], tmp[1, a], tmp[2, a], tmp[3, a]
         if hp1 and not hn1:
-            est[i, a] = _held_value(v0, vm, hp2, p1 - p2, -p1, wrap_c)
-            sigma[i, a] = _held_sigma(fl, v0, vm, hp2, p1 - p2, -p1, wrap_c)
+            est[i, a], sigma[i, a] = _held(fl, v0, vm, hp2, p1 - p2, -p1, wrap_c)
         elif hn1 and not hp1:
-            est[i, a] = _held_value(v3, vn, hn2, n2 - n1, n1, wrap_c)
-            sigma[i, a] = _held_sigma(fl, v3, vn, hn2, n2 - n1, n1, wrap_c)
+            est[i, a], sigma[i, a] = _held(fl, v3, vn, hn2, n2 - n1, n1, wrap_c)
         else:
             chord = (v3 - v0) / h
             m0 = (v3 - vm) / max(n1 - p2, 1) if hp2 else chord

@@ -386,31 +386,23 @@ def interpolate(
     only_n = nb.has_n1 & ~nb.has_p1
     unknown = np.where(w, HOLD_TURN_UNKNOWN, HOLD_SPEED_UNKNOWN)
     extra = np.where(w, HOLD_TURN, HOLD_SPEED)
-    speed_p = np.where(
-        nb.has_p2[:, None], np.abs(p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None], unknown
-    )
-    speed_p = np.nan_to_num(speed_p)
-
-    # ... and is carried on at that speed (signed), damped over HOLD_TAU frames
-    def damp(d: IntArray) -> FloatArray:
-        return (HOLD_TAU * (1 - np.exp(-d / HOLD_TAU)))[:, None]
-
     pn_n = np.where(w, _unwrap_to(p3, nb.v_n2, per), nb.v_n2)
-    with np.errstate(invalid="ignore"):
-        go_p = (p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None] * damp(-nb.p1)
-        go_n = (p3 - pn_n) / np.maximum(nb.n2 - nb.n1, 1)[:, None] * damp(nb.n1)
-    go_p = np.where(nb.has_p2[:, None] & np.isfinite(go_p), go_p, 0.0)
-    go_n = np.where(nb.has_n2[:, None] & np.isfinite(go_n), go_n, 0.0)
-    reach = np.where(w, HOLD_REACH_TURN, HOLD_REACH)  # at most this far from the key
-    go_p, go_n = np.clip(go_p, -reach, reach), np.clip(go_n, -reach, reach)
-    est = np.where(only_p[:, None], p0 + go_p, est)
-    est = np.where(only_n[:, None], p3 + go_n, est)
-    speed_n = np.where(
-        nb.has_n2[:, None],
-        np.abs(pn_n - p3) / np.maximum(nb.n2 - nb.n1, 1)[:, None],
-        unknown,
-    )
-    speed_n = np.nan_to_num(speed_n)
+    with np.errstate(invalid="ignore"):  # (signed, away from the side's next key)
+        vel_p = (p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None]
+        vel_n = (p3 - pn_n) / np.maximum(nb.n2 - nb.n1, 1)[:, None]
+    speed_p = np.nan_to_num(np.where(nb.has_p2[:, None], np.abs(vel_p), unknown))
+    speed_n = np.nan_to_num(np.where(nb.has_n2[:, None], np.abs(vel_n), unknown))
+
+    # ... and is carried on at that velocity, damped over HOLD_TAU frames, at most
+    # HOLD_REACH (HOLD_REACH_TURN) from the key
+    def go(vel: FloatArray, has: NDArray[np.bool_], d: IntArray) -> FloatArray:
+        step = vel * (HOLD_TAU * (1 - np.exp(-d / HOLD_TAU)))[:, None]
+        step = np.where(has[:, None] & np.isfinite(vel), step, 0.0)
+        reach = np.where(w, HOLD_REACH_TURN, HOLD_REACH)
+        return np.clip(step, -reach, reach)
+
+    est = np.where(only_p[:, None], p0 + go(vel_p, nb.has_p2, -nb.p1), est)
+    est = np.where(only_n[:, None], p3 + go(vel_n, nb.has_n2, nb.n1), est)
     sigma = np.where(only_p[:, None], floor + (speed_p + extra) * (-nb.p1)[:, None], sigma)
     sigma = np.where(only_n[:, None], floor + (speed_n + extra) * nb.n1[:, None], sigma)
     est = np.where(w, ((est + 180.0) % 360.0) - 180.0, est)

@@ -116,11 +116,15 @@ def test_total_loss_for_5_s_holds_then_recovers(name: str) -> None:
     # recovered from syndromes sent before the outage may split it into several runs)
     # (in key space, where each key is extrapolated on its own; angles across the turn)
     rot = cfg.layout.is_rotation()
+
+    def moves(frames: np.ndarray) -> np.ndarray:
+        d = np.diff(run.keys[frames], axis=0)
+        d[:, rot] = (d[:, rot] + 180.0) % 360.0 - 180.0
+        return d
+
     hs = np.flatnonzero(held)
     for run_hs in np.split(hs, np.flatnonzero(np.diff(hs) > 1) + 1):
-        d = np.diff(run.keys[run_hs], axis=0)
-        d[:, rot] = (d[:, rot] + 180.0) % 360.0 - 180.0
-        steps = np.abs(d).max(axis=(1, 2))
+        steps = np.abs(moves(run_hs)).max(axis=(1, 2))
         if len(steps) > 2:
             steps = np.delete(steps, np.argmax(steps))  # the side's change, if there is one
             low = np.argmin(steps)
@@ -135,8 +139,7 @@ def test_total_loss_for_5_s_holds_then_recovers(name: str) -> None:
         # HOLD_TAU) a frame (a hold would not move, an undamped line would not slow down),
         # until it is HOLD_REACH from its key (those are left out here)
         first = hs[: np.flatnonzero(np.diff(hs) > 1)[0] + 1] if (np.diff(hs) > 1).any() else hs
-        d = np.diff(run.keys[first[:12]], axis=0)
-        d[:, rot] = (d[:, rot] + 180.0) % 360.0 - 180.0
+        d = moves(first[:12])
         reach = np.where(rot, HOLD_REACH_TURN, HOLD_REACH)[:, None]
         free = (np.abs(d).sum(axis=0) < 0.5 * reach) & (np.abs(d) > 1e-6).all(axis=0)
         assert free.sum() >= 3  # values that move, and stay within the reach
