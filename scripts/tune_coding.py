@@ -33,6 +33,7 @@ from sim.experiment import evaluate, simulate_stream
 DATA = "/work/shared/data/cmu/"
 TUNING_CLIPS = ("003_01.bvh", "003_02.bvh", "03_03.bvh", "135_06-martialArts.amc")
 _MOTIONS: dict[str, Any] = {}
+FPS = 30.0  # the clips' frame rate (--fps; the worker processes are forked after it is set)
 
 
 def parse_candidate(text: str) -> tuple[str, str, dict[str, Any]]:
@@ -65,7 +66,7 @@ def _motion(clip: str) -> Any:
         skel = None
         if name.endswith(".amc"):
             skel = DATA + {"135": "135-martialArts.asf"}[name.split("_")[0]]
-        m = load_motion(DATA + name, skeleton=skel, fps=30.0)
+        m = load_motion(DATA + name, skeleton=skel, fps=FPS)
         if variant == "pos":
             sk = m.skeleton
             pos = ("Xposition", "Yposition", "Zposition")
@@ -113,12 +114,15 @@ def main() -> int:
     ap.add_argument("--clips", default=",".join(TUNING_CLIPS))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json")
+    ap.add_argument("--fps", type=float, default=30.0, help="frame rate the clips are resampled to")
     ap.add_argument(
         "--ml",
         default="",
         help="ML decoder settings to try: p_accept=0.9,nu=0,sigma_scale=1,early=0",
     )
     a = ap.parse_args()
+    global FPS
+    FPS = a.fps
     for item in filter(None, a.ml.split(",")):
         k, v = item.split("=")
         if k == "shift":
