@@ -7,8 +7,10 @@ import sys
 
 from codec.errors import ConfigError
 from codec.stream import PRESETS
+from codec.stream.config import REFERENCE_FPS
 
 from . import config_file
+from .common import positive
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:
@@ -25,6 +27,14 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     ops.required = True
     show = ops.add_parser("show", help="print a preset (or a checked file) as TOML")
     show.add_argument("preset", metavar="PRESET|FILE", help=f"one of {', '.join(PRESETS)}")
+    show.add_argument(
+        "--fps",
+        type=positive(),
+        default=REFERENCE_FPS,
+        help=f"the stream rate to show a preset at (default {REFERENCE_FPS:g}): the latency "
+        "classes and their baselines keep their window and offsets in time, so their frames "
+        "scale with it",
+    )
     check = ops.add_parser("check", help="validate a TOML config file")
     check.add_argument("file", metavar="FILE", help="the TOML config file")
     check.add_argument(
@@ -39,8 +49,10 @@ def add_command(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.op == "show":
         if args.preset in PRESETS:
-            fields = config_file.preset_fields(args.preset)
+            fields = config_file.preset_fields(args.preset, args.fps)
             note = f'preset "{args.preset}"'
+            if args.fps != REFERENCE_FPS:
+                note += f" at {args.fps:g} fps"
         elif args.preset.endswith(".toml"):
             fields = config_file.load(args.preset).fields
             note = f"from {args.preset}"

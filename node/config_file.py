@@ -36,8 +36,8 @@ from codec.errors import ConfigError
 from codec.quantize import Quantizer
 from codec.skeleton import Skeleton
 from codec.stream import PRESETS, StreamConfig
-from codec.stream.config import preset
-from codec.stream.schema import check_config_dict
+from codec.stream.config import REFERENCE_FPS, preset
+from codec.stream.schema import MAX_FPS, MIN_FPS, check_config_dict
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -81,9 +81,10 @@ class ConfigFile:
         return Path(self.path).stem
 
 
-def preset_fields(name: str) -> dict[str, Any]:
-    """Every field of preset ``name`` but the skeleton, as StreamConfig keywords."""
-    cfg = preset(name, _STAND_IN)
+def preset_fields(name: str, fps: float = REFERENCE_FPS) -> dict[str, Any]:
+    """Every field of preset ``name`` at ``fps`` but the skeleton, as StreamConfig keywords
+    (a timed preset's window and offsets keep their times: codec.stream.preset_at)."""
+    cfg = preset(name, _STAND_IN, fps=fps)
     return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "skeleton"}
 
 
@@ -173,7 +174,12 @@ def parse(text: str, where: str = "<config>") -> ConfigFile:
             f"{where}:{_line(text, 'preset')}: preset must be one of {', '.join(PRESETS)}, "
             f"got {base_name!r}"
         )
-    base = preset_fields(base_name) if base_name else _defaults()
+    # a file that starts from a preset at another rate gets the preset at that rate (a bad
+    # fps is left to the checks below, which name its line)
+    fps = doc.get("fps", REFERENCE_FPS)
+    ok_fps = isinstance(fps, (int, float)) and not isinstance(fps, bool)
+    ok_fps = ok_fps and MIN_FPS <= fps <= MAX_FPS
+    base = preset_fields(base_name, fps if ok_fps else REFERENCE_FPS) if base_name else _defaults()
     known = set(base)
     for k in doc:
         if k not in known:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
@@ -547,10 +548,64 @@ def _all_presets() -> dict[str, dict[str, Any]]:
 PRESETS = tuple(_all_presets())
 
 
-def preset(name: str, skeleton: Skeleton, **overrides: Any) -> StreamConfig:
-    """A named preset on ``skeleton``; keyword overrides replace fields."""
+# The presets' windows and offsets are frames at this rate. The latency classes and their
+# baselines (TIMED_PRESETS) are budgets of time, so a stream at another rate gets the same
+# times (preset_at): at 120 fps `default` interleaves over 560 frames, as 140 at 30 fps,
+# where frames alone gave it 2.5 s of its 10 and let a 0.6 s burst through (README "Frame
+# rates"). The paper's presets keep the paper's frames; `radio` is for links too slow for
+# high rates.
+REFERENCE_FPS = 30.0
+TIMED_PRESETS = frozenset({"default", "equal-delay", "interactive", "live", *_BASELINES})
+
+
+def preset_at(name: str, fps: float) -> dict[str, Any]:
+    """Preset ``name``'s fields for a stream at ``fps``: a timed preset's window and offsets
+    scaled from REFERENCE_FPS (rounded; the window at most MAX_WINDOW, the offsets distinct,
+    rising and within it), the others as they are."""
     table = _all_presets()
     if name not in table:
         raise ConfigError(f"unknown preset {name!r}; expected one of {', '.join(table)}")
-    kw = {**table[name], **overrides}
+    fields = dict(table[name])
+    scale = fps / REFERENCE_FPS
+    if name not in TIMED_PRESETS or scale == 1.0 or not math.isfinite(scale) or scale <= 0:
+        return fields
+    window = w_ref = fields["window"]
+    lead_ref = max(fields.get("offsets", ()), default=0)
+    if window > 1:
+        window = min(MAX_WINDOW, max(1, round(window * scale)))
+    offsets: list[int] = []
+    for d in fields.get("offsets", ()):
+        d = max(1, round(d * scale), offsets[-1] + 1 if offsets else 1)
+        offsets.append(min(d, window) if window > 1 else d)
+    # no more delay than at the reference rate (Schedule.latency_frames: 2 D_I + D_L - 1,
+    # whose constant frames do not scale): a frame off the window (or, where the window is
+    # the largest offset, off that offset) until it fits, while the offsets stay distinct
+    budget = (2 * w_ref + lead_ref - 1) * scale
+    while 2 * window + (offsets[-1] if offsets else 0) - 1 > budget:
+        if window > max(offsets[-1] if offsets else 1, 1):
+            window -= 1
+        elif offsets and offsets[-1] > (offsets[-2] + 1 if len(offsets) > 1 else 1):
+            offsets[-1] -= 1
+        else:  # (live below 30 fps: three distinct offsets are three frames)
+            break
+    if name in _BASELINES:
+        # a baseline keeps at least its class preset's delay, whatever the rounding did
+        of = preset_at(_BASELINES[name][0], fps)
+        want = 2 * of["window"] + max(of["offsets"], default=0) - 1
+        while 2 * window + (offsets[-1] if offsets else 0) - 1 < want:
+            if offsets and (window == 1 or offsets[-1] < window):
+                offsets[-1] += 1
+            elif window < MAX_WINDOW:
+                window += 1
+            else:  # (default-fec past 128 fps: the class's window is at the cap already)
+                break
+    fields["window"], fields["offsets"] = window, tuple(offsets)
+    return fields
+
+
+def preset(name: str, skeleton: Skeleton, **overrides: Any) -> StreamConfig:
+    """A named preset on ``skeleton``; keyword overrides replace fields. A timed preset
+    (TIMED_PRESETS) at an ``fps`` other than REFERENCE_FPS keeps its times (preset_at)."""
+    fps = overrides.get("fps", StreamConfig.__dataclass_fields__["fps"].default)
+    kw = {**preset_at(name, float(fps) if isinstance(fps, (int, float)) else 0.0), **overrides}
     return StreamConfig(skeleton=skeleton, name=name, **kw)

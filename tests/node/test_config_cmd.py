@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from codec.errors import ConfigError
 from codec.stream import PRESETS, preset
 from node import config_file
 from node.cli import main
@@ -53,6 +54,31 @@ def test_a_file_may_start_from_a_preset(tmp_path: Path) -> None:
     assert (cfg.window, cfg.offsets, cfg.quantizer.lo) == (10, (2, 9), -8.0)
     assert cfg.quantizer.hi == preset("interactive", FLIP.skeleton).quantizer.hi
     assert cfg.syndrome_bits == preset("interactive", FLIP.skeleton).syndrome_bits
+
+
+def test_a_preset_at_another_rate_keeps_its_times(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`config show PRESET --fps F` prints the preset as a stream at F gets it (a latency
+    class keeps its window and offsets in time), and a file that starts from a preset at
+    another rate gets the same."""
+    assert main(["config", "show", "default", "--fps", "120"]) == 0
+    text = capsys.readouterr().out
+    doc = tomllib.loads(text)
+    want = preset("default", FLIP.skeleton, fps=120.0)
+    assert (doc["fps"], doc["window"], doc["offsets"]) == (120.0, want.window, list(want.offsets))
+    assert want.window == 558 and want.offsets == (48, 64, 84)  # 140 and 12, 16, 21 at 30 fps
+    f = tmp_path / "d120.toml"
+    f.write_text(text)
+    assert config_file.load(f).build(FLIP.skeleton).to_bytes() == want.to_bytes()
+    short = tmp_path / "short.toml"
+    short.write_text('preset = "default"\nfps = 120.0\n')
+    assert config_file.load(short).build(FLIP.skeleton).to_bytes() == want.to_bytes()
+    # a bad rate still gets its one-line error with the file's line
+    bad = tmp_path / "bad.toml"
+    bad.write_text('preset = "default"\nfps = -5.0\n')
+    with pytest.raises(ConfigError, match=r"bad\.toml:2: fps"):
+        config_file.load(bad)
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,69 @@
+"""Presets at other frame rates: the latency classes and their baselines keep their window
+and offsets in time (``codec.stream.config.preset_at``); the paper's presets keep frames."""
+
+from __future__ import annotations
+
+import pytest
+
+from codec.stream import PRESETS, preset
+from codec.stream.config import REFERENCE_FPS, TIMED_PRESETS, preset_at
+from codec.stream.schema import MAX_WINDOW
+from node.sources import load_motion
+
+SK = load_motion("builtin:flip", fps=30).skeleton
+# the classes' budgets of added delay (issue 12): broadcast, interactive, live
+BUDGET_S = {"default": 10.0, "interactive": 1.0, "live": 0.150}
+
+
+def _class(name: str) -> str:
+    return name.split("-")[0] if name != "equal-delay" else "default"
+
+
+@pytest.mark.parametrize("fps", [24.0, 25.0, 60.0, 120.0])
+@pytest.mark.parametrize("name", sorted(TIMED_PRESETS))
+def test_a_timed_preset_keeps_its_times(name: str, fps: float) -> None:
+    ref = preset(name, SK)
+    cfg = preset(name, SK, fps=fps)
+    assert cfg.fps == fps
+    # never more delay than at the reference rate, and at most the frames that do not scale
+    # (Schedule.latency_frames' constant: 2 D_I + D_L - 1) and the rounding less
+    baseline = name != _class(name) and name != "equal-delay"
+    if fps > REFERENCE_FPS and not baseline:  # (below it live's three offsets take 4 frames)
+        assert cfg.latency_s <= ref.latency_s + 1e-9
+    assert cfg.latency_s >= ref.latency_s - 2.0 / REFERENCE_FPS - 3.0 / fps
+    if ref.window > 1:  # rounded, and shortened by up to half a reference frame for the delay
+        assert abs(cfg.window / fps - ref.window / REFERENCE_FPS) <= 1.5 / fps + 0.5 / REFERENCE_FPS
+    for d, d_ref in zip(cfg.offsets, ref.offsets, strict=True):
+        assert abs(d / fps - d_ref / REFERENCE_FPS) <= 1.0 / fps + 1.0 / REFERENCE_FPS
+    assert list(cfg.offsets) == sorted(set(cfg.offsets))  # distinct, rising
+    if fps > REFERENCE_FPS:  # (at 24 fps one frame is already 42 ms of live's 150)
+        assert cfg.latency_s <= BUDGET_S[_class(name)] + 1e-9
+    if baseline:  # at least its class preset's delay
+        assert cfg.latency_s >= preset(_class(name), SK, fps=fps).latency_s - 1e-9
+
+
+def test_at_the_reference_rate_a_preset_is_its_table() -> None:
+    for name in PRESETS:
+        cfg = preset(name, SK, fps=REFERENCE_FPS)
+        fields = preset_at(name, REFERENCE_FPS)
+        assert (cfg.window, cfg.offsets) == (fields["window"], tuple(fields.get("offsets", ())))
+        assert cfg.to_bytes() == preset(name, SK).to_bytes()
+
+
+@pytest.mark.parametrize("name", sorted(set(PRESETS) - TIMED_PRESETS))
+def test_the_paper_s_presets_keep_their_frames(name: str) -> None:
+    ref, cfg = preset(name, SK), preset(name, SK, fps=120.0)
+    assert (cfg.window, cfg.offsets) == (ref.window, ref.offsets)
+
+
+def test_the_window_stops_at_the_most_a_receiver_takes() -> None:
+    cfg = preset("default", SK, fps=240.0)  # 140 frames at 30 fps would be 1120
+    assert cfg.window == MAX_WINDOW
+    assert cfg.offsets == (96, 128, 168)
+    assert cfg.latency_s <= BUDGET_S["default"]
+
+
+def test_explicit_fields_win_over_the_scaling() -> None:
+    cfg = preset("default", SK, fps=120.0, window=140, offsets=(12, 16, 21))
+    assert (cfg.window, cfg.offsets) == (140, (12, 16, 21))
+    assert preset("live", SK, fps=120.0).offsets == (4, 8, 12)
