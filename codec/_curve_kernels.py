@@ -34,23 +34,24 @@ def _unwrap(ref, v, period):
 
 @jit
 def _interp(
-    have, values, center, cols, wrap, floor, scale_c, sa, sb, sd, se, tiny, est, sigma, held
+    have, values, center, cols, wrap, floor, scale_c, sa, sb, sd, se, tiny, tu, est, sigma, held
 ):
     """Per lost key ``cols[i]``: the Bezier estimate at row ``center`` of a window of frames
-    and its sigma (the window is a ring whose rows are its frames in order)."""
+    and its sigma (the window is a ring whose rows are its frames in order); ``tu``: the
+    reference frames (1/30 s, the rate the error model was fitted at) in one frame."""
     frame_of = np.arange(have.shape[0])
     tmp = np.empty((4, 3))
     for i in range(cols.shape[0]):
         _interp_key(
             have, values, frame_of, 0, have.shape[0], center, cols[i], wrap[i], floor[i],
-            scale_c, sa, sb, sd, se, tiny, est, sigma, held, i, tmp,
+            scale_c, sa, sb, sd, se, tiny, tu, est, sigma, held, i, tmp,
         )  # fmt: skip
 
 
 @jit
 def _interp_ring(
     have, values, frame_of, t, back, ahead, cols, wrap, floor,
-    scale_c, sa, sb, sd, se, tiny, est, sigma, held,
+    scale_c, sa, sb, sd, se, tiny, tu, est, sigma, held,
 ):  # fmt: skip
     """:func:`_interp` for frame ``t`` straight from a decoder's ring (row ``f % R`` holds
     frame ``f`` when ``frame_of[f % R] == f``), over frames ``t - back .. t + ahead``,
@@ -60,7 +61,7 @@ def _interp_ring(
         c = cols[i]
         _interp_key(
             have, values, frame_of, t - back, back + ahead + 1, back, c, wrap[c], floor[c],
-            scale_c, sa, sb, sd, se, tiny, est, sigma, held, i, tmp,
+            scale_c, sa, sb, sd, se, tiny, tu, est, sigma, held, i, tmp,
         )  # fmt: skip
 
 
@@ -74,7 +75,8 @@ def _known(have, frame_of, t0, r, c):
 
 # A one-sided (held) key's sigma grows with its distance to its nearest key, in frames,
 # times the speed there (from the two nearest keys on that side; HOLD_SPEED_UNKNOWN where
-# that side has one key only) plus HOLD_SPEED. Metres a frame, fitted at 30 fps on the
+# that side has one key only) plus HOLD_SPEED. Metres a reference frame (1/30 s: the
+# kernels take distances and speeds in those at any rate, codec.curves), fitted at 30 fps on the
 # tuning clips (README "Coding gain"): 3 mm and 1 cm a frame. With a known future only,
 # sigma used to be 1 cm a frame whatever the speed, and 28 % of such estimates were off by
 # more than 4 sigmas (the rc decoder then took a wrong coset member); with an unknown
@@ -91,8 +93,9 @@ HOLD_TURN_UNKNOWN = 3.0
 # A one-sided key is not held still but carried on at the speed of its side's two nearest
 # keys, damped: ``v_near + v * HOLD_TAU * (1 - exp(-d / HOLD_TAU))`` at ``d`` frames, so it
 # moves at most ``HOLD_TAU`` frames' worth however long the outage (a limb decelerates; an
-# undamped line runs off). Frames at 30 fps, chosen on the tuning clips (README "Coding
-# gain": 15 beat 5 and a plain hold for every strategy at 74 %/35 and 50 %/10).
+# undamped line runs off). Reference frames (1/30 s), chosen on the tuning clips at 30 fps
+# (README "Coding gain": 15 beat 5 and a plain hold for every strategy at 74 %/35 and
+# 50 %/10).
 HOLD_TAU = 15.0
 # ...and goes at most this far from its nearest key (metres; degrees for angle keys): the two
 # keys it coasts from may be a glitch of the capture (003_02 jumps 0.75 m in a frame) or a
@@ -103,17 +106,19 @@ HOLD_REACH_TURN = 45.0
 
 
 @jit
-def _held(fl, v_near, v_far, has_far, span, dist, wrap_c):
+def _held(fl, v_near, v_far, has_far, span, dist, wrap_c, tu):
     """A value ``dist`` frames beyond its nearest key ``v_near``, away from that side's
     next key ``v_far`` (if ``has_far``; ``span`` frames beyond it), and its sigma: the
     damped extrapolation of HOLD_TAU, at most HOLD_REACH away (``v_near`` itself where the
     side has one key), with sigma ``fl + (speed + HOLD_SPEED) * dist`` (HOLD_SPEED_UNKNOWN
-    for the speed of a one-key side; the HOLD_TURN constants for angle keys)."""
+    for the speed of a one-key side; the HOLD_TURN constants for angle keys). Distances
+    and speeds in reference frames: ``tu`` of them in a frame."""
     vel = np.nan
+    dist = dist * tu
     if has_far:
         if wrap_c:
             v_far = _unwrap(v_near, v_far, 360.0)
-        vel = (v_near - v_far) / max(span, 1)
+        vel = (v_near - v_far) / max(span, 1) / tu
         sp = abs(vel)
     else:
         sp = HOLD_TURN_UNKNOWN if wrap_c else HOLD_SPEED_UNKNOWN
@@ -130,7 +135,7 @@ def _held(fl, v_near, v_far, has_far, span, dist, wrap_c):
 @jit
 def _interp_key(
     have, values, frame_of, t0, w_rows, center, c, wrap_c, fl,
-    scale_c, sa, sb, sd, se, tiny, est, sigma, held, i, tmp,
+    scale_c, sa, sb, sd, se, tiny, tu, est, sigma, held, i, tmp,
 ):  # fmt: skip
     """Key ``c`` at window row ``center`` into row ``i`` of ``est``, ``sigma``, ``held``;
     window row ``r`` is ring row ``(t0 + r) % R``; ``tmp`` is (4, 3) scratch."""
@@ -181,9 +186,9 @@ def _interp_key(
     for a in range(3):
         v0, v3, vm, vn = tmp[0, a], tmp[1, a], tmp[2, a], tmp[3, a]
         if hp1 and not hn1:
-            est[i, a], sigma[i, a] = _held(fl, v0, vm, hp2, p1 - p2, -p1, wrap_c)
+            est[i, a], sigma[i, a] = _held(fl, v0, vm, hp2, p1 - p2, -p1, wrap_c, tu)
         elif hn1 and not hp1:
-            est[i, a], sigma[i, a] = _held(fl, v3, vn, hn2, n2 - n1, n1, wrap_c)
+            est[i, a], sigma[i, a] = _held(fl, v3, vn, hn2, n2 - n1, n1, wrap_c, tu)
         else:
             chord = (v3 - v0) / h
             m0 = (v3 - vm) / max(n1 - p2, 1) if hp2 else chord
@@ -195,12 +200,13 @@ def _interp_key(
                 (1 - u) ** 3 * v0 + 3 * (1 - u) ** 2 * u * b1 + 3 * (1 - u) * u * u * b2 + u**3 * v3
             )
             bend = abs(m1 - m0) * ((-p1) * n1 / h)
+            # gaps and speeds in reference frames (bend is a length, the same at any rate)
             model = (
                 scale_c
                 * max(bend + 0.5 * fl, tiny) ** sa
-                * h**sb
-                * near**sd
-                * max(speed, tiny) ** se
+                * (h * tu) ** sb
+                * (near * tu) ** sd
+                * max(speed / tu, tiny) ** se
             )
             s = fl + model
             sigma[i, a] = 1.0 if s != s else s

@@ -21,6 +21,10 @@ frames) times that speed plus ``HOLD_SPEED``; with one key on that side the valu
 and the speed is unknown, taken as ``HOLD_SPEED_UNKNOWN`` (angle keys: ``HOLD_TURN``,
 ``HOLD_TURN_UNKNOWN``, ``HOLD_REACH_TURN``; all in ``codec._curve_kernels``).
 
+Gaps, distances and speeds enter the model in reference frames (1/30 s, the rate it was
+fitted at), so a stream at another rate gets the same estimate and sigma for the same motion
+and the same gap in time (``fps``; bend is a length, the same at any rate).
+
 The numba kernel is ``codec._curve_kernels._interp``; ``tests/naive.py`` holds the numpy
 version (``find_neighbours`` then ``interpolate``) it is tested against. :class:`RingCurves`
 runs the same kernel straight on a decoder's ring of recent frames (no window copied per
@@ -40,6 +44,8 @@ IntArray = NDArray[np.int64]
 
 SIGMA_A, SIGMA_B, SIGMA_D, SIGMA_E, SIGMA_C = 0.421, 0.817, 0.361, 0.551, -1.797
 SIGMA_SCALE = 1.5
+# the rate the error model and the hold constants were fitted at (their "frames")
+REFERENCE_FPS = 30.0
 _TINY = 1e-9
 _SCALE_C = SIGMA_SCALE * np.exp(SIGMA_C)
 _NO_COLS = np.zeros(0, dtype=np.int64)
@@ -53,6 +59,7 @@ def estimate_lost(
     cols: IntArray,
     wrap: NDArray[np.bool_],
     floor: FloatArray,
+    fps: float = REFERENCE_FPS,
 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Estimate the keys ``cols`` at row ``center`` of a window from the keys around them.
 
@@ -68,6 +75,7 @@ def estimate_lost(
     cols : ``(N,)`` integer key indices in ``[0, K)``
     wrap : ``(N,)`` bool, angle keys (degrees) to unwrap across the turn
     floor : ``(N,)`` finite float sigma floor per key, ``>= 0``
+    fps : the window's frame rate, positive
 
     Returns
     -------
@@ -84,6 +92,7 @@ def estimate_lost(
     have_a, values_a, cols_a, wrap_a, floor_a = _check_estimate_inputs(
         have, values, center, cols, wrap, floor
     )
+    tu = _reference_frames(fps)
     n = cols_a.shape[0]
     est = np.empty((n, 3))
     sigma = np.empty((n, 3))
@@ -101,11 +110,19 @@ def estimate_lost(
         SIGMA_D,
         SIGMA_E,
         _TINY,
+        tu,
         est,
         sigma,
         held,
     )
     return est, sigma, held
+
+
+def _reference_frames(fps: float) -> float:
+    """Reference frames in one frame at ``fps`` (checked: positive and finite)."""
+    if not (isinstance(fps, (int, float)) and 0 < fps < np.inf):
+        raise InputError(f"fps must be positive and finite, got {fps!r}")
+    return REFERENCE_FPS / float(fps)
 
 
 class RingCurves:
@@ -122,6 +139,7 @@ class RingCurves:
     frame_of : ``(R,)`` int64, the frame each row holds
     wrap : ``(K,)`` bool, angle keys (degrees) to unwrap across the turn
     floor : ``(K,)`` finite float sigma floor per key, ``>= 0``
+    fps : the stream's frame rate, positive
     """
 
     def __init__(
@@ -131,6 +149,7 @@ class RingCurves:
         frame_of: IntArray,
         wrap: NDArray[np.bool_],
         floor: FloatArray,
+        fps: float = REFERENCE_FPS,
     ) -> None:
         r = frame_of.shape[0] if frame_of.ndim == 1 else -1
         if frame_of.dtype != np.int64 or r < 1:
@@ -153,6 +172,7 @@ class RingCurves:
             raise InputError("floor must be finite and >= 0")
         self._arrays = (have, values, frame_of)
         self._wrap, self._floor, self.n_keys = wrap, floor, k
+        self._tu = _reference_frames(fps)
 
     def estimate(
         self, t: int, back: int, ahead: int, cols: IntArray
@@ -186,6 +206,7 @@ class RingCurves:
             SIGMA_D,
             SIGMA_E,
             _TINY,
+            self._tu,
             est,
             sigma,
             held,

@@ -340,10 +340,11 @@ def _unwrap_to(ref: FloatArray, v: FloatArray, period: float) -> FloatArray:
 
 
 def interpolate(
-    nb: Neighbours, wrap: NDArray[np.bool_], floor: FloatArray | float
+    nb: Neighbours, wrap: NDArray[np.bool_], floor: FloatArray | float, tu: float = 1.0
 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Estimates ``(N, 3)``, their sigma ``(N, 3)``, and a mask of keys known on one side
-    only (held).
+    only (held). ``tu``: reference frames (1/30 s) in a frame, the unit of the model's gaps,
+    distances and speeds.
 
     ``wrap (N,)`` marks angle keys (degrees): neighbours are unwrapped to the nearest turn
     before the curve is built. Keys with no neighbour on either side get NaN (the caller
@@ -374,9 +375,9 @@ def interpolate(
             SIGMA_SCALE
             * np.exp(SIGMA_C)
             * np.maximum(bend + 0.5 * floor, _TINY) ** SIGMA_A
-            * np.where(both, h, 1.0)[:, None] ** SIGMA_B
-            * near**SIGMA_D
-            * np.maximum(speed, _TINY) ** SIGMA_E
+            * (np.where(both, h, 1.0)[:, None] * tu) ** SIGMA_B
+            * (near * tu) ** SIGMA_D
+            * np.maximum(speed / tu, _TINY) ** SIGMA_E
         )
     sigma = floor + model
     # one-sided: from the nearest key; the error grows with distance times the speed there
@@ -387,24 +388,27 @@ def interpolate(
     unknown = np.where(w, HOLD_TURN_UNKNOWN, HOLD_SPEED_UNKNOWN)
     extra = np.where(w, HOLD_TURN, HOLD_SPEED)
     pn_n = np.where(w, _unwrap_to(p3, nb.v_n2, per), nb.v_n2)
-    with np.errstate(invalid="ignore"):  # (signed, away from the side's next key)
-        vel_p = (p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None]
-        vel_n = (p3 - pn_n) / np.maximum(nb.n2 - nb.n1, 1)[:, None]
+    with np.errstate(
+        invalid="ignore"
+    ):  # (signed, away from the side's next key; a reference frame)
+        vel_p = (p0 - pm) / np.maximum(nb.p1 - nb.p2, 1)[:, None] / tu
+        vel_n = (p3 - pn_n) / np.maximum(nb.n2 - nb.n1, 1)[:, None] / tu
     speed_p = np.nan_to_num(np.where(nb.has_p2[:, None], np.abs(vel_p), unknown))
     speed_n = np.nan_to_num(np.where(nb.has_n2[:, None], np.abs(vel_n), unknown))
 
     # ... and is carried on at that velocity, damped over HOLD_TAU frames, at most
     # HOLD_REACH (HOLD_REACH_TURN) from the key
-    def go(vel: FloatArray, has: NDArray[np.bool_], d: IntArray) -> FloatArray:
+    def go(vel: FloatArray, has: NDArray[np.bool_], d: FloatArray) -> FloatArray:
         step = vel * (HOLD_TAU * (1 - np.exp(-d / HOLD_TAU)))[:, None]
         step = np.where(has[:, None] & np.isfinite(vel), step, 0.0)
         reach = np.where(w, HOLD_REACH_TURN, HOLD_REACH)
         return np.clip(step, -reach, reach)
 
-    est = np.where(only_p[:, None], p0 + go(vel_p, nb.has_p2, -nb.p1), est)
-    est = np.where(only_n[:, None], p3 + go(vel_n, nb.has_n2, nb.n1), est)
-    sigma = np.where(only_p[:, None], floor + (speed_p + extra) * (-nb.p1)[:, None], sigma)
-    sigma = np.where(only_n[:, None], floor + (speed_n + extra) * nb.n1[:, None], sigma)
+    d_p, d_n = -nb.p1 * tu, nb.n1 * tu  # (reference frames)
+    est = np.where(only_p[:, None], p0 + go(vel_p, nb.has_p2, d_p), est)
+    est = np.where(only_n[:, None], p3 + go(vel_n, nb.has_n2, d_n), est)
+    sigma = np.where(only_p[:, None], floor + (speed_p + extra) * d_p[:, None], sigma)
+    sigma = np.where(only_n[:, None], floor + (speed_n + extra) * d_n[:, None], sigma)
     est = np.where(w, ((est + 180.0) % 360.0) - 180.0, est)
     held = only_p | only_n
     return est, np.nan_to_num(sigma, nan=1.0), held

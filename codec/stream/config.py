@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
+from ..curves import REFERENCE_FPS  # the presets were tuned at the error model's rate
 from ..errors import ConfigError, FragmentError
 from ..interleave import KINDS, Schedule
 from ..ldpc import LdpcCode, LdpcParams
@@ -554,7 +555,6 @@ PRESETS = tuple(_all_presets())
 # where frames alone gave it 2.5 s of its 10 and let a 0.6 s burst through (README "Frame
 # rates"). The paper's presets keep the paper's frames; `radio` is for links too slow for
 # high rates.
-REFERENCE_FPS = 30.0
 TIMED_PRESETS = frozenset({"default", "equal-delay", "interactive", "live", *_BASELINES})
 
 

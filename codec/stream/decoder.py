@@ -238,7 +238,9 @@ class StreamDecoder:
         # a key never seen at all (start of a stream) takes its rest-pose value, later the
         # frame before's output
         self._last_out = self._rest_keys()
-        self._curves = RingCurves(self._have, self._vals, self._frame_of, self._wrap, self._floor)
+        self._curves = RingCurves(
+            self._have, self._vals, self._frame_of, self._wrap, self._floor, self.config.fps
+        )
         # seconds spent per stage of the receive path, summed over the session (for `bench
         # decode`; a perf_counter per stage costs well under a microsecond)
         self.stage_s = dict.fromkeys(STAGES, 0.0)

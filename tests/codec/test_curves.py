@@ -136,13 +136,41 @@ def test_kernel_matches_the_numpy_oracle() -> None:
             continue
         wrap = rng.random(len(cols)) < 0.3
         floor = np.full(len(cols), 1e-3)
+        fps = float(rng.choice([30.0, 24.0, 60.0, 120.0]))
         nb = naive.find_neighbours(have, vals, center, cols)
-        e1, s1, h1 = naive.interpolate(nb, wrap, floor[:, None])
-        e2, s2, h2 = estimate_lost(have, vals, center, cols, wrap, floor)
+        e1, s1, h1 = naive.interpolate(nb, wrap, floor[:, None], 30.0 / fps)
+        e2, s2, h2 = estimate_lost(have, vals, center, cols, wrap, floor, fps)
         assert np.array_equal(np.isnan(e1), np.isnan(e2)) and np.array_equal(h1, h2)
         ok = ~np.isnan(e1).any(axis=1)
         np.testing.assert_allclose(e2[ok], e1[ok], atol=1e-9, rtol=1e-12)
         np.testing.assert_allclose(s2[ok], s1[ok], atol=1e-9, rtol=1e-12)
+
+
+def test_a_held_key_coasts_the_same_in_time_at_any_rate() -> None:
+    """Distances and speeds are in reference frames (1/30 s): a key held 0.5 s past a
+    steady motion coasts to the same value with the same sigma at 30 and 120 fps; counted
+    in frames, 120 fps would have given HOLD_SPEED's part of the sigma four times the
+    distance. (A two-sided gap's
+    sigma is not rate-free: its bend comes from tangents at the next key out, one frame
+    away, which a higher rate brings closer.)"""
+    fl = np.array([1e-3])
+    out = {}
+    for fps in (30.0, 120.0):
+        t = np.arange(int(2.0 * fps)) / fps
+        vals = np.stack([0.3 * t, np.sin(t), 0.1 * t * t], axis=1)[:, None, :]
+        have = np.ones((len(t), 1), dtype=bool)
+        center = int(1.0 * fps)
+        have[center - int(0.5 * fps) + 1 :] = False  # the last 0.5 s unknown
+        col, no_wrap = np.array([0]), np.array([False])
+        est, sigma, held = estimate_lost(have, vals, center, col, no_wrap, fl, fps)
+        assert held[0]
+        out[fps] = est[0], sigma[0]
+        if fps == 120.0:
+            frames = estimate_lost(have, vals, center, col, no_wrap, fl)[1][0, 0]
+            assert frames > 1.5 * sigma[0, 0]  # (0.33 m against 0.20)
+    # x moves at a steady 0.3 m/s: its two nearest keys give the same speed in time
+    np.testing.assert_allclose(out[120.0][0][0], out[30.0][0][0], rtol=1e-9)
+    np.testing.assert_allclose(out[120.0][1][0], out[30.0][1][0], rtol=1e-9)
 
 
 def test_edge_rows_and_no_lost_keys() -> None:
