@@ -396,7 +396,7 @@ def interpolate(
     speed_p = np.nan_to_num(np.where(nb.has_p2[:, None], np.abs(vel_p), unknown))
     speed_n = np.nan_to_num(np.where(nb.has_n2[:, None], np.abs(vel_n), unknown))
 
-    # ... and is carried on at that velocity, damped over HOLD_TAU frames, at most
+    # ... and is carried on at that velocity, damped over HOLD_TAU reference frames, at most
     # HOLD_REACH (HOLD_REACH_TURN) from the key
     def go(vel: FloatArray, has: NDArray[np.bool_], d: FloatArray) -> FloatArray:
         step = vel * (HOLD_TAU * (1 - np.exp(-d / HOLD_TAU)))[:, None]
@@ -404,7 +404,9 @@ def interpolate(
         reach = np.where(w, HOLD_REACH_TURN, HOLD_REACH)
         return np.clip(step, -reach, reach)
 
-    d_p, d_n = -nb.p1 * tu, nb.n1 * tu  # (reference frames)
+    # (reference frames)
+    d_p: FloatArray = np.asarray(-nb.p1 * tu, dtype=np.float64)
+    d_n: FloatArray = np.asarray(nb.n1 * tu, dtype=np.float64)
     est = np.where(only_p[:, None], p0 + go(vel_p, nb.has_p2, d_p), est)
     est = np.where(only_n[:, None], p3 + go(vel_n, nb.has_n2, d_n), est)
     sigma = np.where(only_p[:, None], floor + (speed_p + extra) * d_p[:, None], sigma)
