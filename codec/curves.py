@@ -22,8 +22,9 @@ and the speed is unknown, taken as ``HOLD_SPEED_UNKNOWN`` (angle keys: ``HOLD_TU
 ``HOLD_TURN_UNKNOWN``, ``HOLD_REACH_TURN``; all in ``codec._curve_kernels``).
 
 Gaps, distances and speeds enter the model in reference frames (1/30 s, the rate it was
-fitted at), so a stream at another rate gets the same estimate and sigma for the same motion
-and the same gap in time (``fps``; bend is a length, the same at any rate).
+fitted at; ``fps``), so a key known on one side coasts the same in time at any rate. A
+two-sided gap's sigma still depends on the rate: its bend comes from tangents at the next
+keys out, one frame away, which a higher rate brings closer.
 
 The numba kernel is ``codec._curve_kernels._interp``; ``tests/naive.py`` holds the numpy
 version (``find_neighbours`` then ``interpolate``) it is tested against. :class:`RingCurves`
@@ -32,6 +33,8 @@ frame), with its arrays checked once when it is built.
 """
 
 from __future__ import annotations
+
+import numbers
 
 import numpy as np
 from numpy.typing import NDArray
@@ -120,7 +123,7 @@ def estimate_lost(
 
 def _reference_frames(fps: float) -> float:
     """Reference frames in one frame at ``fps`` (checked: positive and finite)."""
-    if not (isinstance(fps, (int, float)) and 0 < fps < np.inf):
+    if isinstance(fps, bool) or not (isinstance(fps, numbers.Real) and 0 < fps < np.inf):
         raise InputError(f"fps must be positive and finite, got {fps!r}")
     return REFERENCE_FPS / float(fps)
 

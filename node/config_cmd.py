@@ -30,7 +30,6 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     show.add_argument(
         "--fps",
         type=positive(),
-        default=REFERENCE_FPS,
         help=f"the stream rate to show a preset at (default {REFERENCE_FPS:g}): the latency "
         "classes and their baselines keep their window and offsets in time, so their frames "
         "scale with it",
@@ -49,10 +48,13 @@ def add_command(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.op == "show":
         if args.preset in PRESETS:
-            fields = config_file.preset_fields(args.preset, args.fps)
+            fps = REFERENCE_FPS if args.fps is None else args.fps
+            fields = config_file.preset_fields(args.preset, fps)
             note = f'preset "{args.preset}"'
-            if args.fps != REFERENCE_FPS:
-                note += f" at {args.fps:g} fps"
+            if fps != REFERENCE_FPS:
+                note += f" at {fps:g} fps"
+        elif args.fps is not None:
+            raise ConfigError("--fps shows a preset at a rate; a config file has its own fps")
         elif args.preset.endswith(".toml"):
             fields = config_file.load(args.preset).fields
             note = f"from {args.preset}"

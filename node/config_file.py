@@ -174,12 +174,17 @@ def parse(text: str, where: str = "<config>") -> ConfigFile:
             f"{where}:{_line(text, 'preset')}: preset must be one of {', '.join(PRESETS)}, "
             f"got {base_name!r}"
         )
-    # a file that starts from a preset at another rate gets the preset at that rate (a bad
-    # fps is left to the checks below, which name its line)
+    # a file that starts from a preset at another rate gets the preset at that rate, as
+    # codec.stream.preset gives it (its window and offsets in frames where the file sets
+    # either); a bad fps is left to the checks below, which name its line
     fps = doc.get("fps", REFERENCE_FPS)
     ok_fps = isinstance(fps, (int, float)) and not isinstance(fps, bool)
-    ok_fps = ok_fps and MIN_FPS <= fps <= MAX_FPS
-    base = preset_fields(base_name, fps if ok_fps else REFERENCE_FPS) if base_name else _defaults()
+    ok_fps = ok_fps and MIN_FPS <= fps <= MAX_FPS and not {"window", "offsets"} & doc.keys()
+    try:
+        rate = float(fps) if ok_fps else REFERENCE_FPS
+        base = preset_fields(base_name, rate) if base_name else _defaults()
+    except ConfigError as e:
+        raise ConfigError(f"{where}:{_line(text, 'preset')}: preset {base_name}: {e}") from None
     known = set(base)
     for k in doc:
         if k not in known:

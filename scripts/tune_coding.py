@@ -1,7 +1,7 @@
 """Measure syndrome-coding candidates (issue 12's codec levers) on the TUNING clips.
 
 The evaluation clips (07_05, 131_04, 85_14-neo) are never used here: candidates run on
-003_01, 003_02, 03_03 and 135_06 (CMU trials in shared/data/cmu) at 30 fps, at the given
+003_01, 003_02, 03_03 and 135_06 (CMU trials in shared/data/cmu) at 30 fps (--fps), at the given
 channel points, over seeds 1..N, and each prints its MPJPE per point (mean over clips and
 seeds), its ratio to the first candidate (the reference, e.g. the copy scheme with the same
 schedule and bytes), the share of recovered keys that were wrong (accepted, not exact),
@@ -32,8 +32,7 @@ from sim.experiment import evaluate, simulate_stream
 
 DATA = "/work/shared/data/cmu/"
 TUNING_CLIPS = ("003_01.bvh", "003_02.bvh", "03_03.bvh", "135_06-martialArts.amc")
-_MOTIONS: dict[str, Any] = {}
-FPS = 30.0  # the clips' frame rate (--fps; the worker processes are forked after it is set)
+_MOTIONS: dict[tuple[str, float], Any] = {}
 
 
 def parse_candidate(text: str) -> tuple[str, str, dict[str, Any]]:
@@ -58,15 +57,15 @@ def parse_candidate(text: str) -> tuple[str, str, dict[str, Any]]:
     return name, base, over
 
 
-def _motion(clip: str) -> Any:
+def _motion(clip: str, fps: float = 30.0) -> Any:
     """A tuning clip; ``NAME+pos``: the same motion with a position channel on every joint
     (constant: its offset), as some exporters write (the shared 85_14-neo does)."""
-    if clip not in _MOTIONS:
+    if (clip, fps) not in _MOTIONS:
         name, _, variant = clip.partition("+")
         skel = None
         if name.endswith(".amc"):
             skel = DATA + {"135": "135-martialArts.asf"}[name.split("_")[0]]
-        m = load_motion(DATA + name, skeleton=skel, fps=FPS)
+        m = load_motion(DATA + name, skeleton=skel, fps=fps)
         if variant == "pos":
             sk = m.skeleton
             pos = ("Xposition", "Yposition", "Zposition")
@@ -74,13 +73,15 @@ def _motion(clip: str) -> Any:
                 ch if not ch or sk.has_position(j) else pos + ch for j, ch in enumerate(sk.channels)
             )
             m = replace(m, skeleton=replace(sk, channels=chans))
-        _MOTIONS[clip] = m
-    return _MOTIONS[clip]
+        _MOTIONS[clip, fps] = m
+    return _MOTIONS[clip, fps]
 
 
-def run_one(args: tuple[str, str, dict[str, Any], str, float, float, int]) -> dict[str, Any]:
-    name, base, over, clip, loss, burst, seed = args
-    m = _motion(clip)
+def run_one(
+    args: tuple[str, str, dict[str, Any], str, float, float, int, float],
+) -> dict[str, Any]:
+    name, base, over, clip, loss, burst, seed, fps = args
+    m = _motion(clip, fps)
     cfg = preset(base, m.skeleton, fps=m.fps, **over)
     run = simulate_stream(m, cfg, parse_loss(f"ge:{loss},{burst}", seed))
     met = evaluate(run, m)
@@ -121,8 +122,6 @@ def main() -> int:
         help="ML decoder settings to try: p_accept=0.9,nu=0,sigma_scale=1,early=0",
     )
     a = ap.parse_args()
-    global FPS
-    FPS = a.fps
     for item in filter(None, a.ml.split(",")):
         k, v = item.split("=")
         if k == "shift":
@@ -148,7 +147,7 @@ def main() -> int:
     points = [tuple(float(x) for x in p.split("/")) for p in a.points.split(",")]
     clips = a.clips.split(",")
     jobs = [
-        (n, b, o, clip, lo, bu, s)
+        (n, b, o, clip, lo, bu, s, a.fps)
         for n, b, o in cands
         for clip in clips
         for lo, bu in points

@@ -6,6 +6,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import numbers
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
@@ -27,7 +28,7 @@ from ..wire import (
     FragmentLayout,
     key_time_modulus,
 )
-from .fec import FecLayout
+from .fec import MAX_BLOCK_SHARES, FecLayout
 from .keys import KeyLayout
 from .schema import (
     MAX_COLUMN_WEIGHT,
@@ -551,37 +552,47 @@ PRESETS = tuple(_all_presets())
 
 # The presets' windows and offsets are frames at this rate. The latency classes and their
 # baselines (TIMED_PRESETS) are budgets of time, so a stream at another rate gets the same
-# times (preset_at): at 120 fps `default` interleaves over 560 frames, as 140 at 30 fps,
+# times (preset_at): at 120 fps `default` interleaves over 558 frames, as 140 at 30 fps,
 # where frames alone gave it 2.5 s of its 10 and let a 0.6 s burst through (README "Frame
 # rates"). The paper's presets keep the paper's frames; `radio` is for links too slow for
 # high rates.
 TIMED_PRESETS = frozenset({"default", "equal-delay", "interactive", "live", *_BASELINES})
 
 
+def _delay_frames(window: int, offsets: list[int]) -> int:
+    """Schedule.latency_frames of a window and its rising offsets: 2 D_I + D_L - 1."""
+    return 2 * window + (offsets[-1] if offsets else 0) - 1
+
+
 def preset_at(name: str, fps: float) -> dict[str, Any]:
     """Preset ``name``'s fields for a stream at ``fps``: a timed preset's window and offsets
-    scaled from REFERENCE_FPS (rounded; the window at most MAX_WINDOW, the offsets distinct,
-    rising and within it), the others as they are."""
+    scaled from REFERENCE_FPS and rounded, the others as they are. The window is at most
+    MAX_WINDOW, and none where it would hold fewer frames than there are offsets
+    (`interactive` under 7 fps); the offsets are distinct, rising and within the window. A
+    class preset has no more delay than at REFERENCE_FPS (Schedule.latency_frames' constant
+    frames do not scale: a frame comes off the window, or off the last offset), and a
+    baseline its class preset's delay (a fec window, which moves it two frames at a time,
+    may stay a frame short, as at REFERENCE_FPS; past 120 fps `default-fec`'s window is at
+    MAX_WINDOW while `default`'s lead still grows)."""
     table = _all_presets()
     if name not in table:
         raise ConfigError(f"unknown preset {name!r}; expected one of {', '.join(table)}")
     fields = dict(table[name])
     scale = fps / REFERENCE_FPS
-    if name not in TIMED_PRESETS or scale == 1.0 or not math.isfinite(scale) or scale <= 0:
+    if name not in TIMED_PRESETS or not (math.isfinite(scale) and scale > 0) or scale == 1.0:
         return fields
-    window = w_ref = fields["window"]
-    lead_ref = max(fields.get("offsets", ()), default=0)
+    w_ref, off_ref = fields["window"], list(fields.get("offsets", ()))
+    window = w_ref
     if window > 1:
         window = min(MAX_WINDOW, max(1, round(window * scale)))
+        if window < len(off_ref):
+            window = 1
     offsets: list[int] = []
-    for d in fields.get("offsets", ()):
+    for d in off_ref:
         d = max(1, round(d * scale), offsets[-1] + 1 if offsets else 1)
         offsets.append(min(d, window) if window > 1 else d)
-    # no more delay than at the reference rate (Schedule.latency_frames: 2 D_I + D_L - 1,
-    # whose constant frames do not scale): a frame off the window (or, where the window is
-    # the largest offset, off that offset) until it fits, while the offsets stay distinct
-    budget = (2 * w_ref + lead_ref - 1) * scale
-    while 2 * window + (offsets[-1] if offsets else 0) - 1 > budget:
+    budget = _delay_frames(w_ref, off_ref) * scale
+    while _delay_frames(window, offsets) > budget:
         if window > max(offsets[-1] if offsets else 1, 1):
             window -= 1
         elif offsets and offsets[-1] > (offsets[-2] + 1 if len(offsets) > 1 else 1):
@@ -589,23 +600,40 @@ def preset_at(name: str, fps: float) -> dict[str, Any]:
         else:  # (live below 30 fps: three distinct offsets are three frames)
             break
     if name in _BASELINES:
-        # a baseline keeps at least its class preset's delay, whatever the rounding did
         of = preset_at(_BASELINES[name][0], fps)
-        want = 2 * of["window"] + max(of["offsets"], default=0) - 1
-        while 2 * window + (offsets[-1] if offsets else 0) - 1 < want:
+        want = _delay_frames(of["window"], list(of["offsets"]))
+        while _delay_frames(window, offsets) < want:
             if offsets and (window == 1 or offsets[-1] < window):
                 offsets[-1] += 1
-            elif window < MAX_WINDOW:
+            elif window < MAX_WINDOW and _delay_frames(window + 1, offsets) <= want:
                 window += 1
-            else:  # (default-fec past 128 fps: the class's window is at the cap already)
+            else:  # (a fec window a frame short, as at 30 fps; default-fec past 120 fps)
                 break
     fields["window"], fields["offsets"] = window, tuple(offsets)
     return fields
 
 
+def _fec_window_that_fits(skeleton: Skeleton, kw: dict[str, Any]) -> int:
+    """The longest window up to ``kw["window"]`` whose fec block keeps MAX_BLOCK_SHARES (a
+    window scaled up for a high frame rate can outgrow it on a big rig or small packets)."""
+    ppf = StreamConfig(skeleton=skeleton, **{**kw, "window": 1}).fec_layout.packets_per_frame
+    w = int(kw["window"])
+    while w > 1 and w * ppf + -(-w * ppf * int(kw["fec_parity"]) // 100) > MAX_BLOCK_SHARES:
+        w -= 1
+    return w
+
+
 def preset(name: str, skeleton: Skeleton, **overrides: Any) -> StreamConfig:
     """A named preset on ``skeleton``; keyword overrides replace fields. A timed preset
-    (TIMED_PRESETS) at an ``fps`` other than REFERENCE_FPS keeps its times (preset_at)."""
+    (TIMED_PRESETS) at an ``fps`` other than REFERENCE_FPS keeps its times (preset_at),
+    unless ``window`` or ``offsets`` is given: those are frames, and the other is then the
+    table's. A scaled fec window is shortened to keep the block within MAX_BLOCK_SHARES."""
     fps = overrides.get("fps", StreamConfig.__dataclass_fields__["fps"].default)
-    kw = {**preset_at(name, float(fps) if isinstance(fps, (int, float)) else 0.0), **overrides}
+    rate = float(fps) if isinstance(fps, numbers.Real) and not isinstance(fps, bool) else 0.0
+    frames_given = bool({"window", "offsets"} & overrides.keys())
+    fields = preset_at(name, REFERENCE_FPS if frames_given else rate)
+    kw = {**fields, **overrides}
+    scaled = fields["window"] != _all_presets()[name]["window"]
+    if scaled and kw.get("strategy") == "fec" and kw.get("fec_parity"):
+        kw["window"] = _fec_window_that_fits(skeleton, kw)
     return StreamConfig(skeleton=skeleton, name=name, **kw)

@@ -28,8 +28,10 @@ def test_a_timed_preset_keeps_its_times(name: str, fps: float) -> None:
     # never more delay than at the reference rate, and at most the frames that do not scale
     # (Schedule.latency_frames' constant: 2 D_I + D_L - 1) and the rounding less
     baseline = name != _class(name) and name != "equal-delay"
-    if fps > REFERENCE_FPS and not baseline:  # (below it live's three offsets take 4 frames)
-        assert cfg.latency_s <= ref.latency_s + 1e-9
+    if fps > REFERENCE_FPS:  # (below it live's three offsets take 4 frames)
+        # a baseline may take its class preset's delay at 30 fps (fec: one frame more)
+        most = max(ref.latency_s, preset(_class(name), SK).latency_s) if baseline else ref.latency_s
+        assert cfg.latency_s <= most + 1e-9
     assert cfg.latency_s >= ref.latency_s - 2.0 / REFERENCE_FPS - 3.0 / fps
     if ref.window > 1:  # rounded, and shortened by up to half a reference frame for the delay
         assert abs(cfg.window / fps - ref.window / REFERENCE_FPS) <= 1.5 / fps + 0.5 / REFERENCE_FPS
@@ -38,8 +40,9 @@ def test_a_timed_preset_keeps_its_times(name: str, fps: float) -> None:
     assert list(cfg.offsets) == sorted(set(cfg.offsets))  # distinct, rising
     if fps > REFERENCE_FPS:  # (at 24 fps one frame is already 42 ms of live's 150)
         assert cfg.latency_s <= BUDGET_S[_class(name)] + 1e-9
-    if baseline:  # at least its class preset's delay
-        assert cfg.latency_s >= preset(_class(name), SK, fps=fps).latency_s - 1e-9
+    if baseline:  # at least its class preset's delay, or a frame short (a fec window's step)
+        of = preset(_class(name), SK, fps=fps).latency_s
+        assert cfg.latency_s >= of - 1.0 / fps - 1e-9
 
 
 def test_at_the_reference_rate_a_preset_is_its_table() -> None:
@@ -67,3 +70,28 @@ def test_explicit_fields_win_over_the_scaling() -> None:
     cfg = preset("default", SK, fps=120.0, window=140, offsets=(12, 16, 21))
     assert (cfg.window, cfg.offsets) == (140, (12, 16, 21))
     assert preset("live", SK, fps=120.0).offsets == (4, 8, 12)
+
+
+def test_few_frames_a_second_drop_the_interleaver_before_the_offsets_collide() -> None:
+    for fps in (4.5, 5.0, 6.0, 6.8):  # interactive's 11 frames would be 2, for 3 offsets
+        cfg = preset("interactive", SK, fps=fps)
+        assert cfg.window == 1 and cfg.offsets == (1, 2, 3)
+        assert cfg.latency_s <= BUDGET_S["interactive"]
+
+
+def test_a_fec_block_scaled_past_its_shares_is_shortened() -> None:
+    from codec.stream.fec import MAX_BLOCK_SHARES
+
+    ref = preset("default-fec", SK, max_packet_size=128)  # many packets a frame
+    cfg = preset("default-fec", SK, fps=120.0, max_packet_size=128)
+    lay = cfg.fec_layout
+    assert lay.n_data + lay.n_parity <= MAX_BLOCK_SHARES
+    assert ref.window < cfg.window < 4 * ref.window
+
+
+def test_any_real_rate_scales() -> None:
+    import numpy as np
+
+    want = preset("default", SK, fps=120.0).window
+    for fps in (120, np.float32(120.0), np.int64(120), np.float64(120.0)):
+        assert preset("default", SK, fps=fps).window == want
