@@ -29,7 +29,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from ..curves import RingCurves
+from ..curves import REFERENCE_FPS, RingCurves
 from ..errors import FragmentError
 from ..wire import Fragments, LeadIn, Packet, PacketType, extend_frame
 from . import syndromes
@@ -42,8 +42,12 @@ from .syndromes import KEY_US_BASE, MIN_CANDIDATES, US_PER_CANDIDATE, SyndromeDe
 
 FloatArray = NDArray[np.float64]
 # Frames of history the curves look at: 3.2 s at 30 fps, longer than any outage the cubic
-# Bezier estimate is still worth more than a hold across.
+# Bezier estimate is still worth more than a hold across. A stream at another rate looks back
+# as long in time, and ahead (at most 4x back) as far as its delay, within the largest ring
+# the 30-fps rule allocates (RING_MOST: what a hostile config can make a receiver keep); at
+# 120 fps 96 frames let `default` decode 64 % of a fully lost frame in time, 3.2 s 79 %.
 WINDOW_BACK = 96
+RING_MOST = 2048
 # Mother codes decode lost keys early, once their last packet was due (StreamDecoder.
 # _decode_early); a switch for measuring it.
 EARLY_ML = True
@@ -202,8 +206,9 @@ class StreamDecoder:
         c = config
         self.k = c.n_keys
         look_ahead = c.latency_frames + 2
-        self.back = WINDOW_BACK
-        self.ahead = min(look_ahead, 4 * WINDOW_BACK)
+        in_time = round(WINDOW_BACK * c.fps / REFERENCE_FPS)
+        self.back = max(WINDOW_BACK, min(in_time, RING_MOST - look_ahead - 8))
+        self.ahead = min(look_ahead, 4 * self.back)
         self.ring = 1 << int(np.ceil(np.log2(self.back + look_ahead + 8)))
         r, k = self.ring, self.k
         n_off = len(c.offsets)

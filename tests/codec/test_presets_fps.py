@@ -95,3 +95,17 @@ def test_any_real_rate_scales() -> None:
     want = preset("default", SK, fps=120.0).window
     for fps in (120, np.float32(120.0), np.int64(120), np.float64(120.0)):
         assert preset("default", SK, fps=fps).window == want
+
+
+def test_the_decoder_looks_as_far_in_time_within_the_ring_it_had() -> None:
+    from codec.stream import StreamDecoder
+    from codec.stream.decoder import RING_MOST, WINDOW_BACK
+
+    ref = StreamDecoder(preset("default", SK))
+    fast = StreamDecoder(preset("default", SK, fps=120.0))
+    assert ref.back == WINDOW_BACK and fast.back == 4 * WINDOW_BACK  # 3.2 s both
+    assert fast.ahead == fast.config.latency_frames + 2  # its whole delay, as at 30 fps
+    # the costliest schedule a peer can send, at the highest rate: no bigger ring than before
+    worst = preset("default", SK, fps=240.0, window=MAX_WINDOW, offsets=(200, 400, 600))
+    dec = StreamDecoder(worst)
+    assert dec.ring <= RING_MOST and dec.back >= WINDOW_BACK
