@@ -73,11 +73,11 @@ def _known(have, frame_of, t0, r, c):
     return frame_of[s] == f and have[s, c]
 
 
-# A one-sided (held) key's sigma grows with its distance to its nearest key, in frames,
-# times the speed there (from the two nearest keys on that side; HOLD_SPEED_UNKNOWN where
-# that side has one key only) plus HOLD_SPEED. Metres a reference frame (1/30 s: the
-# kernels take distances and speeds in those at any rate, codec.curves), fitted at 30 fps on the
-# tuning clips (README "Coding gain"): 3 mm and 1 cm a frame. With a known future only,
+# A one-sided (held) key's sigma grows with its distance to its nearest key times the speed
+# there (from the two nearest keys on that side; HOLD_SPEED_UNKNOWN where that side has one
+# key only) plus HOLD_SPEED. Metres a reference frame (1/30 s: the kernels count distances
+# and speeds in those at any rate, codec.curves), fitted at 30 fps on the tuning clips
+# (README "Coding gain"): 3 mm and 1 cm a frame. With a known future only,
 # sigma used to be 1 cm a frame whatever the speed, and 28 % of such estimates were off by
 # more than 4 sigmas (the rc decoder then took a wrong coset member); with an unknown
 # speed taken as 0, a stream's start held 95 frames away from its first key got 0.29 m
@@ -91,11 +91,11 @@ HOLD_SPEED_UNKNOWN = 0.01
 HOLD_TURN = 0.3
 HOLD_TURN_UNKNOWN = 3.0
 # A one-sided key is not held still but carried on at the speed of its side's two nearest
-# keys, damped: ``v_near + v * HOLD_TAU * (1 - exp(-d / HOLD_TAU))`` at ``d`` frames, so it
-# moves at most ``HOLD_TAU`` frames' worth however long the outage (a limb decelerates; an
-# undamped line runs off). Reference frames (1/30 s), chosen on the tuning clips at 30 fps
-# (README "Coding gain": 15 beat 5 and a plain hold for every strategy at 74 %/35 and
-# 50 %/10).
+# keys, damped: ``v_near + v * HOLD_TAU * (1 - exp(-d / HOLD_TAU))`` at ``d`` reference
+# frames, so it moves at most ``HOLD_TAU`` frames' worth however long the outage (a limb
+# decelerates; an undamped line runs off). Reference frames (1/30 s), chosen on the tuning
+# clips at 30 fps (README "Coding gain": 15 beat 5 and a plain hold for every strategy at
+# 74 %/35 and 50 %/10).
 HOLD_TAU = 15.0
 # ...and goes at most this far from its nearest key (metres; degrees for angle keys): the two
 # keys it coasts from may be a glitch of the capture (003_02 jumps 0.75 m in a frame) or a

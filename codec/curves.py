@@ -17,9 +17,9 @@ a factor of 2), and SCALE = 1.5 makes the median error about 0.67 sigma, as for 
 Where only one side has a key the value goes on from it at the speed of that side's two
 nearest keys, damped (``v + speed * HOLD_TAU * (1 - exp(-d / HOLD_TAU))``, so it comes to
 rest, and at most ``HOLD_REACH`` from ``v``), and ``sigma`` grows with the distance (in
-frames) times that speed plus ``HOLD_SPEED``; with one key on that side the value is held
-and the speed is unknown, taken as ``HOLD_SPEED_UNKNOWN`` (angle keys: ``HOLD_TURN``,
-``HOLD_TURN_UNKNOWN``, ``HOLD_REACH_TURN``; all in ``codec._curve_kernels``).
+reference frames, below) times that speed plus ``HOLD_SPEED``; with one key on that side
+the value is held and the speed is unknown, taken as ``HOLD_SPEED_UNKNOWN`` (angle keys:
+``HOLD_TURN``, ``HOLD_TURN_UNKNOWN``, ``HOLD_REACH_TURN``; all in ``codec._curve_kernels``).
 
 Gaps, distances and speeds enter the model in reference frames (1/30 s, the rate it was
 fitted at; ``fps``), so a key known on one side coasts the same in time at any rate. A

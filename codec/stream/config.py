@@ -28,7 +28,7 @@ from ..wire import (
     FragmentLayout,
     key_time_modulus,
 )
-from .fec import MAX_BLOCK_SHARES, FecLayout
+from .fec import FecLayout
 from .keys import KeyLayout
 from .schema import (
     MAX_COLUMN_WEIGHT,
@@ -614,12 +614,16 @@ def preset_at(name: str, fps: float) -> dict[str, Any]:
 
 
 def _fec_window_that_fits(skeleton: Skeleton, kw: dict[str, Any]) -> int:
-    """The longest window up to ``kw["window"]`` whose fec block keeps MAX_BLOCK_SHARES (a
+    """The longest window up to ``kw["window"]`` whose fec block keeps fec.MAX_BLOCK_SHARES (a
     window scaled up for a high frame rate can outgrow it on a big rig or small packets)."""
-    ppf = StreamConfig(skeleton=skeleton, **{**kw, "window": 1}).fec_layout.packets_per_frame
+    one = StreamConfig(skeleton=skeleton, **{**kw, "window": 1}).fec_layout
     w = int(kw["window"])
-    while w > 1 and w * ppf + -(-w * ppf * int(kw["fec_parity"]) // 100) > MAX_BLOCK_SHARES:
-        w -= 1
+    while w > 1:
+        try:
+            dataclasses.replace(one, window=w)  # (FecLayout checks the block's shares)
+            break
+        except ConfigError:
+            w -= 1
     return w
 
 
@@ -633,7 +637,7 @@ def preset(name: str, skeleton: Skeleton, **overrides: Any) -> StreamConfig:
     frames_given = bool({"window", "offsets"} & overrides.keys())
     fields = preset_at(name, REFERENCE_FPS if frames_given else rate)
     kw = {**fields, **overrides}
-    scaled = fields["window"] != _all_presets()[name]["window"]
+    scaled = name in TIMED_PRESETS and not frames_given and rate != REFERENCE_FPS
     if scaled and kw.get("strategy") == "fec" and kw.get("fec_parity"):
         kw["window"] = _fec_window_that_fits(skeleton, kw)
     return StreamConfig(skeleton=skeleton, name=name, **kw)
