@@ -161,14 +161,26 @@ def rc_candidates(config: StreamConfig) -> int:
     return int(min(most, max(MIN_CANDIDATES, room // US_PER_CANDIDATE)))
 
 
+def _key_us(config: StreamConfig) -> float:
+    """Modelled worst time (us) to syndrome-decode one lost key whose bits stay free."""
+    if config.has_mother:  # one joint ML decode per key (codec.stream.syndromes)
+        return _llr_us(config) + key_us_rc(rc_candidates(config))
+    return _llr_us(config) + len(config.offsets) * BLOCK_US[min(config.column_weight, 4)]
+
+
 def recover_budget(config: StreamConfig) -> int:
     """How many lost keys of one frame are syndrome-decoded at most (the rest, in key
     order, are interpolated): DECODE_SHARE of the frame period over the modelled cost per
     key. Deterministic: it depends on the config only, never on the machine's load."""
-    per_key = _llr_us(config) + len(config.offsets) * BLOCK_US[min(config.column_weight, 4)]
-    if config.has_mother:  # one joint ML decode per key (codec.stream.syndromes)
-        per_key = _llr_us(config) + key_us_rc(rc_candidates(config))
-    return max(1, int(DECODE_SHARE * 1e6 / config.fps / per_key))
+    return max(1, int(DECODE_SHARE * 1e6 / config.fps / _key_us(config)))
+
+
+def pinned_key_cost(config: StreamConfig) -> float:
+    """``rc``: what a lost key whose syndromes pin it down costs of the budget, in keys.
+    It needs no LLRs and no search (the stacked solve: KEY_US_BASE), so a frame whose
+    last packets carry its keys (`live`: the syndromes go first) is not cut short by
+    keys it can recover for a few microseconds each."""
+    return KEY_US_BASE / _key_us(config)
 
 
 def _reason(err: Exception) -> str:
@@ -251,6 +263,7 @@ class StreamDecoder:
         self.stage_s = dict.fromkeys(STAGES, 0.0)
         self._lap_t = 0.0
         self.recover_budget = recover_budget(c)
+        self._pinned_cost = pinned_key_cost(c)
         self.max_early_s = min(MAX_EARLY_S, max(MIN_EARLY_S, EARLY_SHARE_OF_MARGIN * margin_s))
         self._fec = FecReceiver(c) if c.strategy == "fec" else None
         self._copies = c.strategy == "duplicate"
@@ -647,10 +660,11 @@ class StreamDecoder:
         self.stats.keys_lost += len(lost)
         # every lost key's interpolation, once: recovering a key of this frame changes no
         # other key's curve, so the keys left to interpolation keep these estimates
-        budget = self.recover_budget
+        budget: float = self.recover_budget
         if self._early and tick is not None:
             # a frame decodes at most recover_budget keys over both passes: the early pass
-            # may spend what frame t's own keys will not need
+            # may spend what frame t's own keys will not need (each counted whole, pinned
+            # or not: the early pass keeps what it was measured with)
             need = int(self._red_have[slot][:, lost].any(axis=0).sum()) if len(lost) else 0
             # ...and at most one frame's keys: frames complete one a tick on average, but a
             # spread interleaver completes them in clusters, and a cluster decoded in one
@@ -704,7 +718,7 @@ class StreamDecoder:
         """The send tick of the last packet that carries frame ``u``'s keys or redundancy."""
         return int(self.config.schedule.send_tick(u - self._carriers).max())
 
-    def _decode_early(self, t: int, tick: int, budget: int) -> int:
+    def _decode_early(self, t: int, tick: int, budget: float) -> float:
         """Before frame ``t`` plays, at send tick ``tick`` (the last one whose packets can
         have come): decode the lost keys of the later frames whose every packet (data and
         redundancy) was due by then, once each, with the estimate the ring gives now.
@@ -718,7 +732,7 @@ class StreamDecoder:
         recover_budget, and at most one frame's keys), so no frame costs more than one full
         pass. At the end of a recording
         (``flush``: every packet is in, no deadline) every later frame is queued at once,
-        unbounded. Returns the keys tried."""
+        unbounded. Returns what the keys tried cost of the budget."""
         c = self.config
         q = self._early_queue
         # (frame t plays now, so next_out is t: the ring holds frames below it + ring - back)
@@ -743,7 +757,7 @@ class StreamDecoder:
                 q.popleft()
             todo = range(0)
         keys_left = budget
-        used = 0
+        used = 0.0
         frames = self._early_frames(q, todo, t, end)
         while keys_left > 0 or flushing:  # (asked for only while there is budget)
             u = next(frames, None)
@@ -783,25 +797,20 @@ class StreamDecoder:
         lost: NDArray[np.int64],
         est_lost: FloatArray,
         sd_lost: FloatArray,
-        budget: int,
+        budget: float,
         early: bool = False,
-    ) -> int:
+    ) -> float:
         """Recover the ``lost`` keys of frame ``t`` whose redundancy arrived (``est_lost``,
         ``sd_lost``: their interpolation and its expected error), ``ildpc``: at most
         ``budget`` of them (``early``: the early pass, whose keys past it are not lost to
-        it); returns the keys tried."""
+        it); returns what the keys tried cost of it (in keys)."""
         c = self.config
         red_have = self._red_have[slot][:, lost]  # (n_off, L)
         usable = np.flatnonzero(red_have.any(axis=0))
         if not len(usable):
-            return 0
-        if c.strategy == "ildpc" and len(usable) > budget:
-            # a frame's decoding is bounded whatever the config asks: the keys past the
-            # budget (in key order: root and trunk first) are interpolated instead
-            self.stats.keys_over_budget += 0 if early else len(usable) - budget
-            usable = usable[:budget]
-        cand = lost[usable]
+            return 0.0
         if c.strategy == "duplicate":
+            cand = lost[usable]
             for i in range(len(c.offsets)):
                 rows = cand[self._red_have[slot, i, cand] & ~self._have[slot, cand]]
                 if len(rows):
@@ -809,8 +818,22 @@ class StreamDecoder:
                     ok = np.isfinite(vals).all(axis=1)  # a float32 copy can carry NaN or Inf
                     self.stats.decode_failures += int((~ok).sum())
                     self._accept(slot, rows[ok], vals[ok])
-            return len(cand)
-        # the ildpc step (codec.stream.syndromes): the syndromes that arrived for each key
+            return float(len(usable))
+        # the ildpc step (codec.stream.syndromes), within the frame's budget: at the frame's
+        # deadline the keys their syndromes pin down first (pinned_key_cost each: `live`,
+        # whose frames' last packets carry their keys, learns of a lost frame there), then
+        # the rest in key order (root and trunk first); the keys past the budget are
+        # interpolated instead. The early pass spends by keys as it always did: charged by
+        # cost, it decoded more keys ahead of their deadlines, with the estimates of then,
+        # and 135_06 lost 7 % at 74 %/35 (README "Frame rates").
+        pinned = self._pinned(red_have[:, usable]) if not early else np.zeros(len(usable), bool)
+        pin, rest = usable[pinned], usable[~pinned]
+        n_pin = min(len(pin), int(budget / self._pinned_cost))
+        n = min(len(rest), max(int(budget - n_pin * self._pinned_cost), 0))
+        if n_pin < len(pin) or n < len(rest):
+            self.stats.keys_over_budget += 0 if early else len(usable) - n_pin - n
+            usable = np.sort(np.concatenate([pin[:n_pin], rest[:n]]))
+        cand = lost[usable]
         sigma = np.maximum(sd_lost[usable], self._floor[cand][:, None])
         have = self._red_have[slot][:, cand] & ~self._have[slot, cand][None]
         res = self._syndromes.decode(
@@ -829,7 +852,13 @@ class StreamDecoder:
             self._guess[slot, cand[res.ok & res.guess]] = True
         # (the budget counts first tries: rc's retries in later passes, of keys that gained
         # an anchor or a shifted estimate, come on top; bench decode's times include them)
-        return len(cand)
+        return n_pin * self._pinned_cost + n
+
+    def _pinned(self, red_have: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """``rc``: which keys (columns of ``red_have (n_off, L)``) have the syndromes that
+        pin them down (exact without an estimate, for a table lookup)."""
+        need = self._exact_need
+        return red_have.sum(axis=0) >= need if need else np.zeros(red_have.shape[1], bool)
 
     @cached_property
     def _syndromes(self) -> SyndromeDecoder:

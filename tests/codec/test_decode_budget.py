@@ -1,0 +1,89 @@
+"""The per-frame decode budget (codec.stream.decoder.recover_budget) spent by what keys cost.
+
+A 100-key rig at 120 fps gets a budget of fewer keys than a frame holds. A key its syndromes
+pin down is a table lookup, charged pinned_key_cost of an ML key; no frame spends more than
+its budget.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from codec.skeleton import resample
+from codec.stream import StreamDecoder, decoder, preset
+from node.bench_decode import grow_rig, time_worst_frames, worst_every
+from sim.synth import builtin_motion
+
+
+@pytest.fixture(scope="module")
+def rig_120() -> object:
+    return grow_rig(resample(builtin_motion("flip", seconds=6.0), 120.0), 100)
+
+
+def _spend_checked(monkeypatch: pytest.MonkeyPatch) -> list[tuple[float, float]]:
+    """Record (budget, spent) of every call of the decoder's frame recovery."""
+    calls: list[tuple[float, float]] = []
+    real = StreamDecoder._recover
+
+    def recover(self: StreamDecoder, *a: object, **k: object) -> float:
+        spent = real(self, *a, **k)  # type: ignore[arg-type]
+        budget = a[5] if len(a) > 5 else k["budget"]
+        calls.append((float(budget), spent))  # type: ignore[arg-type]
+        return spent
+
+    monkeypatch.setattr(StreamDecoder, "_recover", recover)
+    return calls
+
+
+def test_keys_their_syndromes_pin_down_are_not_cut_short_by_the_budget(
+    rig_120: object, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`live` sends a frame's syndromes before its keys, so a frame whose own packets were
+    lost is found out at its deadline, with every syndrome in: each key is then exact for a
+    table lookup. The whole 100-key frame comes back, though the budget is 39 ML keys."""
+    cfg = preset("live", rig_120.skeleton, fps=120.0)  # type: ignore[attr-defined]
+    assert cfg.offsets == (4, 8, 12) and cfg.n_keys == 100
+    budget = decoder.recover_budget(cfg)
+    assert budget < cfg.n_keys
+    assert 0 < decoder.pinned_key_cost(cfg) < 0.2
+    calls = _spend_checked(monkeypatch)
+    # every 5th frame loses its own packets; no offset is a multiple of 5, so every
+    # syndrome of a lost frame arrives
+    res = time_worst_frames(rig_120, cfg, every=5)  # type: ignore[arg-type]
+    assert res["frames_timed"] > 0 and res["all_keys_lost"]
+    assert res["recovered_share"] == 1.0
+    assert calls and all(spent <= b + 1e-9 for b, spent in calls)
+
+
+def test_keys_left_to_an_ml_search_stay_within_the_budget(
+    rig_120: object, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With one syndrome left per lost key (bench decode's worst frame: `interactive` at 120
+    fps, offsets 8, 20, 32, every 8th frame lost with its carriers at 8 and 32), each key is
+    an ML search at the worst cost: a frame that lost more of them than its budget decodes
+    recover_budget of them and interpolates the rest. (The early pass is off, so every
+    decode is a deadline pass's.)"""
+    monkeypatch.setattr(decoder, "EARLY_ML", False)
+    cfg = preset("interactive", rig_120.skeleton, fps=120.0)  # type: ignore[attr-defined]
+    assert cfg.offsets == (8, 20, 32) and worst_every(cfg.offsets) == 8
+    budget = decoder.recover_budget(cfg)
+    assert budget < cfg.n_keys
+    calls = _spend_checked(monkeypatch)
+    res = time_worst_frames(rig_120, cfg)  # type: ignore[arg-type]
+    assert res["frames_timed"] > 0 and res["all_keys_lost"]
+    assert budget / cfg.n_keys <= res["recovered_share"] < 1.0
+    assert calls and all(spent <= b + 1e-9 for b, spent in calls)
+    assert max(spent for _, spent in calls) == budget  # the heavy frames: all of it
+
+
+def test_a_config_whose_keys_are_never_pinned_keeps_the_key_count_budget(
+    rig_120: object,
+) -> None:
+    """`paper` (one ldpc syndrome, no rate-compatible slices) has no pinned keys and no ML
+    search: a frame decodes at most recover_budget keys, as before."""
+    cfg = preset("paper", rig_120.skeleton, fps=120.0)  # type: ignore[attr-defined]
+    budget = decoder.recover_budget(cfg)
+    assert budget < cfg.n_keys
+    res = time_worst_frames(rig_120, cfg)  # type: ignore[arg-type]
+    assert res["frames_timed"] > 0 and res["all_keys_lost"]
+    assert 0 < res["recovered_share"] <= budget / cfg.n_keys + 1e-9
