@@ -60,6 +60,14 @@ class Schedule:
         self.perm = np.array(permutation(kind, self.window, seed), dtype=np.int64)
         self.inv = np.empty_like(self.perm)
         self.inv[self.perm] = np.arange(self.window)
+        self._inv = self.inv.tolist()  # (tick_of: plain ints, no numpy call per packet)
+
+    def tick_of(self, frame: int) -> int:
+        """:meth:`send_tick` of one frame, in plain integers: the receiver asks it several
+        times a packet (a numpy call for one value cost ~5 us, 0.3 ms a period for `live`'s
+        100 keys at 120 fps)."""
+        block, offset = divmod(frame, self.window)
+        return (block + 1) * self.window - 1 + self.lead + self._inv[offset]
 
     def send_tick(self, frames: NDArray[np.int64] | int) -> NDArray[np.int64]:
         t = np.asarray(frames, dtype=np.int64)

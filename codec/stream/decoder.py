@@ -358,7 +358,7 @@ class StreamDecoder:
                 self.stats.rejected["lead-in frame out of range"] += 1
                 return False
             t, fit = -j, min(present) - j
-            send_t = float(self.config.schedule.send_tick(t)) / self.config.fps
+            send_t = self.config.schedule.tick_of(t) / self.config.fps
             return self._push_fragments(pkt, lead, t, fit, send_t, np.zeros((0, 3)), arrival, t_in)
         key_ids = frags.key_ids
         vals = unpack_values(self.config, key_ids, frags.values)
@@ -377,7 +377,7 @@ class StreamDecoder:
             self.stats.rejected["negative frame index"] += 1
             return False
         self._keys_seen = True  # (even one that does not fit the clock: the data has begun)
-        send_t = float(self.config.schedule.send_tick(t)) / self.config.fps
+        send_t = self.config.schedule.tick_of(t) / self.config.fps
         return self._push_fragments(pkt, frags, t, t, send_t, vals, arrival, t_in)
 
     def _push_fragments(
@@ -495,7 +495,7 @@ class StreamDecoder:
         self._rebuilding = self._replaying = True
         try:
             for t, p in packets:
-                self.push_packet(p, self._anchor + float(c.schedule.send_tick(t)) / c.fps)
+                self.push_packet(p, self._anchor + c.schedule.tick_of(t) / c.fps)
         finally:
             self._rebuilding, self._replaying = False, was
 
@@ -876,7 +876,7 @@ class StreamDecoder:
         """Whether ``frame``'s own packets go out before ``other``'s (if they have not come,
         they are lost, not yet to come)."""
         sched = self.config.schedule
-        return bool(sched.send_tick(frame) < sched.send_tick(other))
+        return sched.tick_of(frame) < sched.tick_of(other)
 
     def _recover_copies(self, slot: int, i: int, key_ids: NDArray[np.int64]) -> None:
         """``duplicate``: a lost key (its packet was due before this one) takes the copy at

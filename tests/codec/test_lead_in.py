@@ -53,6 +53,21 @@ def test_every_lead_in_frame_has_an_idle_tick_before_the_first_block(
         assert lead - j <= tick  # every frame it protects (<= lead - j) is captured by then
 
 
+@pytest.mark.parametrize(
+    ("kind", "window", "lead"), [("spread", 140, 21), ("none", 1, 12), ("random", 42, 32)]
+)
+def test_one_frame_s_send_tick_in_plain_integers_is_the_array_s(
+    kind: str, window: int, lead: int
+) -> None:
+    """The receiver's per-packet ``tick_of`` gives what ``send_tick`` gives, for lead-in
+    frames (negative) and frames blocks apart, as a plain int."""
+    sched = Schedule(kind, window, lead, seed=5)
+    frames = np.arange(-lead, 5 * window + 7)
+    ticks = [sched.tick_of(int(f)) for f in frames]
+    assert all(type(t) is int for t in ticks)
+    assert ticks == sched.send_tick(frames).tolist()
+
+
 def test_absent_slots_are_left_out_of_the_fragments() -> None:
     lay = FragmentLayout(n_keys=8, value_bytes=6, n_offsets=3, redundancy_bytes=4)
     red = np.arange(3 * 5 * 4, dtype=np.uint8).reshape(3, 5, 4)
