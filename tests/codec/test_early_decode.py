@@ -160,7 +160,7 @@ def test_the_early_pass_takes_at_most_one_frame_s_keys_a_frame(
     asked, used = [], []
     real = decoder.StreamDecoder._decode_early
 
-    def spy(self: StreamDecoder, t: int, tick: int, budget: int) -> int:
+    def spy(self: StreamDecoder, t: int, tick: int, budget: float) -> float:
         n = real(self, t, tick, budget)
         if tick < decoder.END_TICK:
             asked.append(budget)
