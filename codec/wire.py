@@ -296,20 +296,28 @@ class Fragments:
                 f"({count} fragments of {size})"
             )
         raw = np.frombuffer(payload, dtype=np.uint8).reshape(count, size)
-        key_ids = raw[:, 0].astype(np.int64)
-        if int(key_ids.max()) >= layout.n_keys:
+        # (few numpy calls, each over the packet's bytes: the receiver parses every packet,
+        # ~10 a frame for `live`'s 256-byte packets)
+        ids = raw[:, 0]
+        id_list = ids.tolist()
+        if max(id_list) >= layout.n_keys:
             raise FragmentError(f"key id out of range (the stream has {layout.n_keys} keys)")
-        if count > 1 and np.bincount(key_ids).max() > 1:
+        if count > 1 and len(set(id_list)) < count:
             raise FragmentError("repeated key id in one data packet")
-        t16 = raw[:, 1].astype(np.int64) | (raw[:, 2].astype(np.int64) << 8)
-        if (t16 != t16[0]).any():
+        if count > 1 and raw[:, 1:3].tobytes() != raw[0, 1:3].tobytes() * count:
             raise FragmentError("mixed key times in one data packet")
-        red = np.zeros((layout.n_offsets, count, rb), dtype=np.uint8)
+        t16 = int(raw[0, 1]) | int(raw[0, 2]) << 8
         lo = KEY_HEAD.size + vb
-        for i in present:
-            red[i] = raw[:, lo : lo + rb]
-            lo += rb
-        return cls(key_ids, int(t16[0]), raw[:, KEY_HEAD.size : KEY_HEAD.size + vb], red, absent)
+        n_off = layout.n_offsets
+        if len(present) == n_off:  # every slot on the wire: one copy, offset-major
+            red = raw[:, lo : lo + n_off * rb].reshape(count, n_off, rb).transpose(1, 0, 2).copy()
+        else:
+            red = np.zeros((n_off, count, rb), dtype=np.uint8)
+            for i in present:
+                red[i] = raw[:, lo : lo + rb]
+                lo += rb
+        values = raw[:, KEY_HEAD.size : KEY_HEAD.size + vb]
+        return cls(ids.astype(np.int64), t16, values, red, absent)
 
     def pack(self) -> bytes:
         n = len(self.key_ids)

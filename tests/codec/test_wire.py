@@ -142,6 +142,49 @@ def test_fragments_reject_foreign_or_repeated_key_ids_and_mixed_times() -> None:
         Fragments.parse(bytes(twice), 3, LAYOUT)
 
 
+def test_fragments_parse_as_the_plain_reading_of_their_bytes() -> None:
+    """Random packets (counts, absent masks, layouts, a key time's high byte differing in
+    one fragment): what ``Fragments.parse`` returns is what a plain reading of the bytes
+    gives (fragment by fragment, absent slots as zeros), or the same refusal."""
+    rng = np.random.default_rng(12)
+    for case in range(400):
+        lay = FragmentLayout(
+            n_keys=int(rng.integers(1, 256)),
+            value_bytes=int(rng.integers(1, 13)),
+            n_offsets=int(rng.integers(0, 5)),
+            redundancy_bytes=int(rng.integers(1, 13)),
+        )
+        absent = int(rng.integers(0, 1 << lay.n_offsets))
+        present = lay.present(absent)
+        size = lay.size_for(absent)
+        count = int(rng.integers(1, min(lay.n_keys, 40) + 1))
+        ids = rng.choice(lay.n_keys, count, replace=False)
+        if case % 5 == 1 and count > 1:
+            ids[-1] = ids[0]
+        t = int(rng.integers(0, 1 << 16))
+        body = rng.integers(0, 256, (count, size), dtype=np.uint8)
+        body[:, 0], body[:, 1], body[:, 2] = ids, t & 0xFF, t >> 8
+        if case % 7 == 3 and count > 1:
+            body[-1, 2] ^= 0x40
+        repeated = len(set(ids.tolist())) < count
+        mixed = bool((body[:, 1:3] != body[0, 1:3]).any())
+        if repeated or mixed:
+            with pytest.raises(FragmentError, match="repeated key id" if repeated else "mixed"):
+                Fragments.parse(body.tobytes(), count, lay, absent)
+            continue
+        f = Fragments.parse(body.tobytes(), count, lay, absent)
+        assert f.key_ids.dtype == np.int64 and f.key_ids.tolist() == ids.tolist()
+        assert f.key_time == t and f.absent == absent
+        assert np.array_equal(f.values, body[:, 3 : 3 + lay.value_bytes])
+        want = np.zeros((lay.n_offsets, count, lay.redundancy_bytes), dtype=np.uint8)
+        lo = 3 + lay.value_bytes
+        for i in present:
+            want[i] = body[:, lo : lo + lay.redundancy_bytes]
+            lo += lay.redundancy_bytes
+        assert f.redundancy.flags.c_contiguous and np.array_equal(f.redundancy, want)
+        assert f.pack() == body.tobytes()
+
+
 def test_layout_sizes_and_limits() -> None:
     assert LAYOUT.size == 3 + 6 + 2 * 6
     assert LAYOUT.size_for(0b01) == 3 + 6 + 6  # an absent slot is left out
