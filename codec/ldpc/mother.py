@@ -235,8 +235,17 @@ class RateCompatibleCode:
 
     @property
     def slices_for_exact(self) -> int:
-        """Slices that always pin a key down (``ceil(k / m)``, when guaranteed)."""
+        """Slices that always pin a key down (``ceil(k / m)``, when guaranteed and
+        :attr:`pins`; else the most the decoder stacks)."""
         return min(self.n, -(-self.k // self.m))
+
+    @property
+    def pins(self) -> bool:
+        """Whether :attr:`slices_for_exact` slices that arrived always pin a key down: the
+        rank guarantee holds and the ``n`` slices have at least ``k`` rows. (With ``n m <
+        k``, as `live` with one 32-bit offset for a 48-bit key, every slice in still leaves
+        ``k - n m`` bits free for the ML search.)"""
+        return self.guaranteed and self.n * self.m >= self.k
 
     def syndrome(self, i: int, x_k: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """Slice ``i``'s syndromes ``(B, m)`` of keys ``x_k (B, k)`` (uint8 0/1)."""

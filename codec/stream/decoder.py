@@ -169,9 +169,10 @@ def _key_us(config: StreamConfig) -> float:
 
 
 def recover_budget(config: StreamConfig) -> int:
-    """How many lost keys of one frame are syndrome-decoded at most (the rest, in key
-    order, are interpolated): DECODE_SHARE of the frame period over the modelled cost per
-    key. Deterministic: it depends on the config only, never on the machine's load."""
+    """How many lost keys of one frame are syndrome-decoded at most, each an ML search
+    (a key its syndromes pin down counts pinned_key_cost of one; the rest, in key order,
+    are interpolated): DECODE_SHARE of the frame period over the modelled cost per key.
+    Deterministic: it depends on the config only, never on the machine's load."""
     return max(1, int(DECODE_SHARE * 1e6 / config.fps / _key_us(config)))
 
 
@@ -662,9 +663,9 @@ class StreamDecoder:
         # other key's curve, so the keys left to interpolation keep these estimates
         budget: float = self.recover_budget
         if self._early and tick is not None:
-            # a frame decodes at most recover_budget keys over both passes: the early pass
-            # may spend what frame t's own keys will not need (each counted whole, pinned
-            # or not: the early pass keeps what it was measured with)
+            # a frame spends at most recover_budget over both passes: the early pass may
+            # spend what frame t's own keys will not need (each counted whole, pinned or
+            # not: the early pass keeps what it was measured with)
             need = int(self._red_have[slot][:, lost].any(axis=0).sum()) if len(lost) else 0
             # ...and at most one frame's keys: frames complete one a tick on average, but a
             # spread interleaver completes them in clusters, and a cluster decoded in one
@@ -801,9 +802,10 @@ class StreamDecoder:
         early: bool = False,
     ) -> float:
         """Recover the ``lost`` keys of frame ``t`` whose redundancy arrived (``est_lost``,
-        ``sd_lost``: their interpolation and its expected error), ``ildpc``: at most
-        ``budget`` of them (``early``: the early pass, whose keys past it are not lost to
-        it); returns what the keys tried cost of it (in keys)."""
+        ``sd_lost``: their interpolation and its expected error), ``ildpc``: as many as
+        ``budget`` pays for (in keys; a pinned key at the deadline, pinned_key_cost of one;
+        ``early``: the early pass, whose keys past it are not lost to it); returns what the
+        keys tried cost of it."""
         c = self.config
         red_have = self._red_have[slot][:, lost]  # (n_off, L)
         usable = np.flatnonzero(red_have.any(axis=0))
@@ -868,7 +870,7 @@ class StreamDecoder:
     def _exact_need(self) -> int:
         """``rc``: the syndromes that pin a key down (0: no early decoding)."""
         c = self.config
-        if not c.has_mother or not c.mother.guaranteed:
+        if not c.has_mother or not c.mother.pins:
             return 0
         return c.mother.slices_for_exact
 

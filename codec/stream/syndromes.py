@@ -160,7 +160,7 @@ class SyndromeDecoder:
         self._need = c.n_keys + 1  # (ldpc: every key with an estimate takes LLRs)
         if c.has_mother:
             self._inv_perm = np.argsort(c.mother.perm)
-            if c.mother.guaranteed:
+            if c.mother.pins:  # (else every slice in leaves bits free: LLRs needed)
                 self._need = c.mother.slices_for_exact
 
     def _set_bones(self) -> None:

@@ -76,6 +76,22 @@ def test_keys_left_to_an_ml_search_stay_within_the_budget(
     assert max(spent for _, spent in calls) == budget  # the heavy frames: all of it
 
 
+def test_a_code_whose_slices_cannot_pin_a_key_is_searched_within_the_budget(
+    rig_120: object, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`live` with one 32-bit offset for its 48-bit keys (a config a peer may send): every
+    syndrome in still leaves 16 bits free, so no key is priced as pinned. A fully lost frame
+    searches at most recover_budget keys, with their LLRs, and gets them back."""
+    cfg = preset("live", rig_120.skeleton, fps=120.0, offsets=(1,))  # type: ignore[attr-defined]
+    assert not cfg.mother.pins
+    budget = decoder.recover_budget(cfg)
+    calls = _spend_checked(monkeypatch)
+    res = time_worst_frames(rig_120, cfg, every=5)  # type: ignore[arg-type]
+    assert res["frames_timed"] > 0 and res["all_keys_lost"]
+    assert 0.5 * budget / cfg.n_keys < res["recovered_share"] <= budget / cfg.n_keys + 1e-9
+    assert calls and all(spent <= b + 1e-9 for b, spent in calls)
+
+
 def test_a_config_whose_keys_are_never_pinned_keeps_the_key_count_budget(
     rig_120: object,
 ) -> None:

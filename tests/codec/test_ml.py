@@ -49,6 +49,25 @@ def _pmod(a: int, f: int) -> int:
     return a
 
 
+@pytest.mark.parametrize(
+    ("k", "m", "n", "pins"),
+    [
+        (48, 32, 3, True),
+        (48, 32, 2, True),
+        (48, 32, 1, False),
+        (48, 16, 2, False),
+        (48, 16, 3, True),
+    ],
+)
+def test_slices_pin_a_key_only_when_they_hold_k_rows(k: int, m: int, n: int, pins: bool) -> None:
+    """With ``n m < k`` every slice in still leaves bits free: such a code never pins a key
+    (the decoder then prices and searches its keys as ML keys, with LLRs)."""
+    code = RateCompatibleCode(k, m, n, seed=1)
+    assert code.guaranteed and code.pins == pins
+    stacked = code.rank_table[(1 << code.slices_for_exact) - 1]  # the most it stacks
+    assert (stacked == k) == pins and stacked == min(k, code.slices_for_exact * m)
+
+
 def test_irreducible_polynomials_have_no_factor() -> None:
     for m in range(1, 15):  # trial division by every polynomial of degree 1 .. m / 2
         f = irreducible_polynomial(m)
