@@ -64,8 +64,8 @@ class Schedule:
 
     def tick_of(self, frame: int) -> int:
         """:meth:`send_tick` of one frame, in plain integers: the receiver asks it several
-        times a packet (a numpy call for one value cost ~5 us, 0.3 ms a period for `live`'s
-        100 keys at 120 fps)."""
+        times a packet (measured: 3.6 us for one value through numpy, 0.26 us here; `live`'s
+        ring stage at 120 fps went from 0.26 to 0.11 ms p50)."""
         block, offset = divmod(frame, self.window)
         return (block + 1) * self.window - 1 + self.lead + self._inv[offset]
 
