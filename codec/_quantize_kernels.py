@@ -13,6 +13,12 @@ import numpy as np
 from ._jit import jit
 
 
+# the most CDF evaluations a value's LLRs take where its estimate's mass reaches an end of
+# the range (the exact grid of every integer in 9 sigma was 65,536 at a sigma of 3 m:
+# 5 ms a key)
+MAX_GRID = 128
+
+
 @jit
 def _phi(x):
     return 0.5 * math.erfc(-x / math.sqrt(2.0))
@@ -41,10 +47,11 @@ def _gray_llrs(x_hat, sigma, n_bits, clip, out):
     its one-runs. When ``L <= sigma / 4`` and the range's ends carry no mass, the smoothed
     square wave is flat to within ``exp(-2 pi^2 * 4) ~ 1e-34`` and the LLR is 0. Every run
     boundary of the bits summed is a multiple of ``2^j0`` (``j0`` the finest of them), so the
-    normal CDF is evaluated once per grid point and shared by all bits. Output
-    ``(N, n_bits)``, MSB first.
+    normal CDF is evaluated once per grid point and shared by all bits. Where the range's
+    ends carry no mass, :func:`_gray_interior` computes the same LLRs with a few times fewer
+    transcendental calls. Output ``(N, n_bits)``, MSB first.
     """
-    cdf = np.empty(1 << 17)
+    cdf = np.empty(256)
     for i in range(x_hat.shape[0]):
         cdf = _gray_one(x_hat[i], sigma[i], n_bits, clip, out, i, cdf)
 
@@ -53,7 +60,7 @@ def _gray_llrs(x_hat, sigma, n_bits, clip, out):
 def _gray_llrs_of_values(values, sigma, lo, step, n_bits, clip, out):
     """:func:`_gray_llrs` of values (and their sigma) in the quantiser's unit: ``(v - lo) /
     step`` and ``max(sigma / step, 1e-6)`` steps, as ``Quantizer.llrs`` computes them."""
-    cdf = np.empty(1 << 17)
+    cdf = np.empty(256)
     for i in range(values.shape[0]):
         mu = (values[i] - lo) / step
         cdf = _gray_one(mu, max(sigma[i] / step, 1e-6), n_bits, clip, out, i, cdf)
@@ -74,8 +81,23 @@ def _gray_one(mu, sigma_i, n_bits, clip, out, i, cdf):
     if interior:
         while j0 < n_bits - 1 and (1 << (j0 + 1)) <= 0.25 * s:
             j0 += 1
-    for j in range(j0):
-        out[i, n_bits - 1 - j] = 0.0
+        for j in range(j0):
+            out[i, n_bits - 1 - j] = 0.0
+        _gray_interior(mu, s, n_bits, j0, clip, out, i)
+        return cdf
+    # mass at an end of the range: the grid's cells are at most MAX_GRID, so a wide sigma
+    # (a long outage's, or a narrow range a peer's config chose) costs no more than that.
+    # Bits finer than a cell have as many ones as zeros in every cell but the two end
+    # values' (all their bits below the MSB are 0): half the mass between the ends, exact
+    # for a density flat across a cell (against tests/naive.py's sum over every value: at
+    # most 0.12 off in LLR, tests/codec/test_quantize.py; a window inside the range is exact)
+    while ((hi_q - lo_q + 1) >> j0) > MAX_GRID:
+        j0 += 1
+    if j0:
+        mid = _phi((top - 0.5 - mu) / s) - _phi((0.5 - mu) / s)
+        p1 = 0.5 * max(mid, 0.0)
+        for j in range(j0):
+            out[i, n_bits - 1 - j] = _llr(1.0 - p1, p1, clip)
     g = 1 << j0
     k_lo = lo_q // g
     k_hi = (hi_q + 1 + g - 1) // g
@@ -111,6 +133,69 @@ def _gray_one(mu, sigma_i, n_bits, clip, out, i, cdf):
                 p0 += mass
         out[i, n_bits - 1 - j] = _llr(p0, p1, clip)
     return cdf
+
+
+@jit
+def _gray_interior(mu, s, n_bits, j0, clip, out, i):
+    """Bits ``j0 ..`` of :func:`_gray_one` where no mass reaches the range's ends (within
+    9 sigma), so the bit pattern may be taken as periodic on the whole line. Bit ``j`` below
+    the MSB is a square wave of period ``P = 2^(j+2)`` in the value, one on ``[x0, x0 + P/2)``
+    (``x0 = 2^j - 1/2``: each integer owns half a step either side), whose Gaussian-smoothed
+    mean is the Fourier series ``P(1) = 1/2 + (2/pi) sum_odd n (1/n) exp(-2 pi^2 n^2 s^2 /
+    P^2) sin(2 pi n (mu - x0) / P)``; while a run is at most 2 sigma long, terms past n = 7
+    are under ``exp(-49 pi^2 / 8) ~ 1e-26`` of the first and are left off (one exp and one
+    sin a term). Longer runs sum the Gaussian mass of the one-runs within 9 sigma, as
+    :func:`_gray_one` does, with a CDF at each run boundary in the window only (a few per
+    bit, and none for bits that are constant there). The old grid needed 144-288 CDFs per
+    value at any sigma over 4 steps; this needs about 35 calls, for the same LLRs to within
+    1e-12."""
+    w_lo = mu - 9.0 * s
+    w_hi = mu + 9.0 * s
+    c_lo = _phi(-9.0)
+    c_hi = _phi(9.0)
+    for j in range(j0, n_bits):
+        col = n_bits - 1 - j
+        if j == n_bits - 1:  # the MSB: one on [2^(n-1) - 1/2, the top]
+            b = float(1 << j) - 0.5
+            p1 = c_hi - _phi((b - mu) / s)
+            p0 = _phi((b - mu) / s) - c_lo
+            out[i, col] = _llr(p0, p1, clip)
+            continue
+        run = float(1 << (j + 1))
+        x0 = float(1 << j) - 0.5
+        if run <= 2.0 * s:
+            period = 2.0 * run
+            a = 2.0 * math.pi * math.pi * s * s / (period * period)
+            w = 2.0 * math.pi * (mu - x0) / period
+            acc = 0.0
+            n = 1
+            while n <= 7:
+                f = math.exp(-a * n * n)
+                if f < 1e-30:
+                    break
+                acc += f / n * math.sin(n * w)
+                n += 2
+            p1 = 0.5 + 2.0 / math.pi * acc
+            p0 = 0.5 - 2.0 / math.pi * acc
+        else:
+            p0 = 0.0
+            p1 = 0.0
+            r = int(math.floor((w_lo - x0) / run))
+            left = w_lo
+            c_left = c_lo
+            while left < w_hi:
+                edge = x0 + (r + 1) * run
+                if edge >= w_hi:
+                    right, c_right = w_hi, c_hi
+                else:
+                    right, c_right = edge, _phi((edge - mu) / s)
+                if (r & 1) == 0:
+                    p1 += c_right - c_left
+                else:
+                    p0 += c_right - c_left
+                left, c_left = right, c_right
+                r += 1
+        out[i, col] = _llr(p0, p1, clip)
 
 
 _F32_MAX_BITS = 0x7F7FFFFF

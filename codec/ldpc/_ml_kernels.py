@@ -33,6 +33,7 @@ AMBIGUOUS = 2  # posterior under the threshold, or more plausible candidates tha
 NO_ESTIMATE = 3  # bits are free and there is no estimate to choose among them
 INCONSISTENT = 4  # the syndromes contradict each other (no key has them all)
 IMPLAUSIBLE = 5  # the best candidate lies further than z_max sigmas from the estimate
+SKIPPED = 6  # not tried: the call's budget could not pay for its worst case
 
 _ONE = np.uint64(1)
 
@@ -261,17 +262,27 @@ def _ml_decode_batch(
     nu,
     p_accept,
     z_max,
+    budget_us,
+    key_us,
+    candidate_us,
     bits_out,
     status_out,
     post_out,
     free_out,
     cand_out,
+    spent_out,
 ):
     """Decode the keys ``b = sel[o]`` (output row ``o``) of a batch from the slices
     ``have[:, b]`` marks (``red[i, b]``: slice ``i``'s ``m`` syndrome bits, packed MSB first;
     the first ``max_slices`` of them are used) and the estimate ``llr[b]``, ``est[b]``,
     ``sigma[b]`` (``usable[b]``), with the quantiser ``lo``, ``step``, ``period`` of entry
-    ``keyq[b]`` and the anchors ``anchors[o]``; see the module docstring."""
+    ``keyq[b]`` and the anchors ``anchors[o]``; see the module docstring.
+
+    Each key costs ``key_us`` plus ``candidate_us`` a candidate scored (a time model, so the
+    spend is the same on any machine); a key is tried only if ``budget_us`` still pays for
+    its worst case (``max_cand + 1`` candidates where bits are free and it has an
+    estimate), else it is SKIPPED, so the call never spends more than the budget and a
+    key tried is decoded as it would be without one. ``spent_out[0]``: what it spent."""
     n_slices = have.shape[0]
     n_keys = sel.shape[0]
     k = llr.shape[1]
@@ -285,6 +296,7 @@ def _ml_decode_batch(
     buf_u = np.zeros(1, dtype=np.uint32)
     buf_f = buf_u.view(np.float32)
     vals = np.zeros(3)
+    spent = 0.0
     for o in range(n_keys):
         b = sel[o]
         qi = keyq[b]
@@ -294,9 +306,16 @@ def _ml_decode_batch(
             if have[i, b] and used < max_slices:
                 mask |= 1 << i
                 used += 1
-        free_out[o] = k
+        free_out[o] = k - rank_table[mask] if mask else k
         cand_out[o] = 0
         post_out[o] = 0.0
+        need_us = key_us
+        if free_out[o] > 0 and usable[b]:
+            need_us += candidate_us * (max_cand + 1)
+        if spent + need_us > budget_us:
+            status_out[o] = SKIPPED
+            continue
+        spent += key_us
         # one key with these syndromes, and whether it has them all
         x[0] = 0
         x[1] = 0
@@ -317,7 +336,6 @@ def _ml_decode_batch(
                     if par != np.uint64((red[i, b, t >> 3] >> (7 - (t & 7))) & 1):
                         consistent = False
         f = k - rank_table[mask] if mask else k
-        free_out[o] = f
         if not consistent:
             status_out[o] = INCONSISTENT
             continue
@@ -433,6 +451,7 @@ def _ml_decode_batch(
             x[1] ^= basis[j, 1]
             start = back + 1
         cand_out[o] = count
+        spent += candidate_us * count
         for j in range(k):
             bits_out[o, j] = _bit(best_x, j)
         if overflow or best == -np.inf:
@@ -446,6 +465,7 @@ def _ml_decode_batch(
             status_out[o] = IMPLAUSIBLE
         else:
             status_out[o] = ML
+    spent_out[0] = spent
 
 
 @jit

@@ -11,6 +11,7 @@ prior). With free bits and no estimate the key is rejected.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,10 +22,11 @@ from . import _ml_kernels as kernels
 from .mother import RateCompatibleCode
 
 EXACT, ML, AMBIGUOUS = kernels.EXACT, kernels.ML, kernels.AMBIGUOUS
-NO_ESTIMATE, INCONSISTENT, IMPLAUSIBLE = (
+NO_ESTIMATE, INCONSISTENT, IMPLAUSIBLE, SKIPPED = (
     kernels.NO_ESTIMATE,
     kernels.INCONSISTENT,
     kernels.IMPLAUSIBLE,
+    kernels.SKIPPED,
 )
 
 
@@ -60,6 +62,7 @@ class MlResult:
     posterior: NDArray[np.float64]  # (B,)
     free: NDArray[np.int32]  # (B,) bits the slices left free
     candidates: NDArray[np.int32]  # (B,) candidates scored
+    spent_us: float = 0.0  # what the keys tried cost, in the caller's time model
 
     @property
     def ok(self) -> NDArray[np.bool_]:
@@ -81,6 +84,9 @@ def decode_ml(
     anchors: NDArray[np.float64] | None = None,
     anchor_len: NDArray[np.float64] | None = None,
     n_anchor: NDArray[np.int64] | None = None,
+    budget_us: float = math.inf,
+    key_us: float = 0.0,
+    candidate_us: float = 0.0,
 ) -> MlResult:
     """Decode ``B`` keys jointly from the slices that arrived.
 
@@ -100,6 +106,10 @@ def decode_ml(
     anchors, anchor_len, n_anchor : ``(B, 2, 3)``, ``(B, 2)``, ``(B,)``: up to two known
         points per key at a known distance from it (a rigid bone to a known joint); each
         candidate's distance to them is scored with spread ``params.bone_sd``
+    budget_us, key_us, candidate_us : the keys are tried in order while ``budget_us`` pays
+        for a key's worst case, at ``key_us`` a key and ``candidate_us`` a candidate scored
+        (``max_candidates + 1`` where bits are free); the rest are SKIPPED. The keys tried
+        decode as without a budget, and ``spent_us`` is what they cost
     """
     b = have.shape[0] if np.ndim(have) == 2 else -1
     k, m, n = code.k, code.m, code.n
@@ -126,6 +136,8 @@ def decode_ml(
         raise InputError("anchors must be finite")
     if 3 * value_bits != k:
         raise InputError(f"3 values of {value_bits} bits are not the code's k = {k}")
+    if not (budget_us >= 0 and key_us >= 0 and candidate_us >= 0):
+        raise InputError("budget_us, key_us and candidate_us must be >= 0")
     llr_a = np.empty((b, k))  # in the kernels' bit order (see RateCompatibleCode.perm)
     llr_a[:, code.perm] = llr
     est_a = np.ascontiguousarray(est, dtype=np.float64)
@@ -160,6 +172,9 @@ def decode_ml(
         np.ascontiguousarray(anchors, dtype=np.float64),
         np.ascontiguousarray(anchor_len, dtype=np.float64),
         np.ascontiguousarray(n_anchor, dtype=np.int64),
+        budget_us,
+        key_us,
+        candidate_us,
     )
 
 
@@ -182,6 +197,9 @@ def decode_ml_prepared(
     anchors: NDArray[np.float64],
     anchor_len: NDArray[np.float64],
     n_anchor: NDArray[np.int64],
+    budget_us: float = math.inf,
+    key_us: float = 0.0,
+    candidate_us: float = 0.0,
 ) -> MlResult:
     """:func:`decode_ml` of the keys ``sel`` of a batch laid out once (the decoder's hot
     path: every anchor pass of a frame reads the same arrays), on inputs it has checked:
@@ -190,21 +208,26 @@ def decode_ml_prepared(
     (L, k)`` in the kernel's bit order (column ``perm[j]`` is key bit ``j``), ``est`` and
     ``sigma (L, 3)`` (0 and 1 where not ``usable (L,)``) and ``keyq (L,)``, its entry of the
     quantiser tables ``lo``, ``step`` (> 0) and ``period`` (in steps); per key decoded
-    (``sel (B,)``) its anchors."""
+    (``sel (B,)``) its anchors. ``budget_us``: the keys are tried in ``sel``'s order while
+    the budget pays for a key's worst case (``key_us`` a key, ``candidate_us`` a candidate:
+    the caller's time model); the rest are SKIPPED."""
     b, k = len(sel), code.k
     bits = np.zeros((b, k), dtype=np.uint8)
     status = np.zeros(b, dtype=np.int8)
     post = np.zeros(b)
     free = np.zeros(b, dtype=np.int32)
     cand = np.zeros(b, dtype=np.int32)
+    spent = np.zeros(1)
     kernels._ml_decode_batch(
         code.rows, code.m, code.g_table, code.rank_table, code.null_table, have, red, sel,
         keyq, llr_a, est, sigma, lo, step, period, value_bits, bool(is_float), usable, anchors,
         anchor_len, n_anchor, float(params.bone_sd), code.max_slices, float(params.cost_max),
         int(params.max_candidates), float(params.nu), float(params.p_accept),
-        float(params.z_max), bits, status, post, free, cand,
+        float(params.z_max), float(budget_us), float(key_us), float(candidate_us), bits, status,
+        post, free, cand, spent,
     )  # fmt: skip
-    return MlResult(np.ascontiguousarray(bits[:, code.perm]), status, post, free, cand)
+    bits = np.ascontiguousarray(bits[:, code.perm])
+    return MlResult(bits, status, post, free, cand, float(spent[0]))
 
 
 def decode_exact_ring(

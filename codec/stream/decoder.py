@@ -19,6 +19,7 @@ on the earliest packet relative to its scheduled send time, so a frame plays
 
 from __future__ import annotations
 
+import math
 import re
 import time as _time
 from collections import Counter, deque
@@ -133,10 +134,12 @@ class DecoderStats:
 # Time to syndrome-decode one lost key on the reference machine (2-core x86-64, numba),
 # measured with the worst-frame pattern: its bit LLRs, then one BP (+ OSD) block per offset.
 # LLRs (re-measured for issue 14 with interpolation sigmas of 5-60 mm, CPU time, median of
-# 7 runs of 100 keys): 28.5 us for float32 keys, 11.4 us for 16-bit fixed point (per bit of
-# a value: 11.4 / 16); a block of k = 96: 9 us at column weight <= 3, 32 us at 4.
+# 7 runs of 100 keys): 28.5 us for float32 keys, 11.4 us for 16-bit fixed point; a block of
+# k = 96: 9 us at column weight <= 3, 32 us at 4. Fixed point since the tenth session's
+# Fourier kernel (codec._quantize_kernels._gray_interior): 3.2 us, the 11.4 scaled by what
+# the same measurement gave on one day for both kernels (9.2 -> 2.55 us at the worst sigma).
 LLR_US_FLOAT32 = 28.5
-LLR_US_PER_FIXED_BIT = 11.4 / 16
+LLR_US_PER_FIXED_BIT = 3.2 / 16
 BLOCK_US = {1: 9.0, 2: 9.0, 3: 9.0, 4: 32.0}
 # Share of a frame period the syndrome decoding of one frame may take: at 120 fps 1.25 ms, so
 # that with the rest of the path (interpolation, IK, packets: ~0.5 ms for 100 keys) the
@@ -265,6 +268,10 @@ class StreamDecoder:
         self._lap_t = 0.0
         self.recover_budget = recover_budget(c)
         self._pinned_cost = pinned_key_cost(c)
+        # rc's deadline pass in microseconds of the model: a worst-case search (the unit of
+        # the budget), and the least one can cost (its LLRs, the solve, one candidate)
+        self._key_us = _key_us(c)
+        self._cheapest_search = (_llr_us(c) + KEY_US_BASE + US_PER_CANDIDATE) / self._key_us
         self.max_early_s = min(MAX_EARLY_S, max(MIN_EARLY_S, EARLY_SHARE_OF_MARGIN * margin_s))
         self._fec = FecReceiver(c) if c.strategy == "fec" else None
         self._copies = c.strategy == "duplicate"
@@ -828,16 +835,24 @@ class StreamDecoder:
         # interpolated instead. The early pass spends by keys as it always did: charged by
         # cost, it decoded more keys ahead of their deadlines, with the estimates of then,
         # and 135_06 lost 7 % at 74 %/35 (README "Frame rates").
-        pinned = self._pinned(red_have[:, usable]) if not early else np.zeros(len(usable), bool)
+        timed = c.has_mother and not early
+        pinned = self._pinned(red_have[:, usable]) if timed else np.zeros(len(usable), bool)
         pin, rest = usable[pinned], usable[~pinned]
         n_pin = min(len(pin), int(budget / self._pinned_cost))
-        n = min(len(rest), max(int(budget - n_pin * self._pinned_cost), 0))
+        # rc at the deadline: as many searches as could be paid at one candidate each; the
+        # kernel then charges each key what it scored and skips those the rest cannot pay
+        # for at their worst (rc_candidates), so a frame whose searches are short (a good
+        # estimate: most of them) decodes more keys in the same worst-case time
+        per_key = self._cheapest_search if timed else 1.0
+        n = min(len(rest), max(int((budget - n_pin * self._pinned_cost) / per_key), 0))
         if n_pin < len(pin) or n < len(rest):
             self.stats.keys_over_budget += 0 if early else len(usable) - n_pin - n
             usable = np.sort(np.concatenate([pin[:n_pin], rest[:n]]))
         cand = lost[usable]
         sigma = np.maximum(sd_lost[usable], self._floor[cand][:, None])
         have = self._red_have[slot][:, cand] & ~self._have[slot, cand][None]
+        # the LLRs of the searches are paid first; the kernel gets what is left
+        llr_us = _llr_us(c) * n
         res = self._syndromes.decode(
             cand,
             self._red[slot][:, cand],
@@ -846,14 +861,18 @@ class StreamDecoder:
             sigma,
             self._have[slot],
             self._vals[slot],
+            budget * self._key_us - llr_us if timed else math.inf,
         )
         self.stats.decode_attempts += res.attempts
         self.stats.decode_failures += res.failures
+        self.stats.keys_over_budget += res.skipped
         if res.ok.any():
             self._accept(slot, cand[res.ok], res.values[res.ok])
             self._guess[slot, cand[res.ok & res.guess]] = True
         # (the budget counts first tries: rc's retries in later passes, of keys that gained
         # an anchor or a shifted estimate, come on top; bench decode's times include them)
+        if timed:
+            return (llr_us + res.spent_us) / self._key_us
         return n_pin * self._pinned_cost + n
 
     def _pinned(self, red_have: NDArray[np.bool_]) -> NDArray[np.bool_]:

@@ -19,6 +19,7 @@ quantiser; their error wraps at a full turn when its range is one.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import cast
@@ -32,6 +33,7 @@ from ..ldpc.ml import (
     EXACT,
     INCONSISTENT,
     NO_ESTIMATE,
+    SKIPPED,
     MlParams,
     decode_exact_ring,
     decode_ml_prepared,
@@ -93,6 +95,8 @@ class Recovered:
     # (L,) recovered keys whose free bits the estimate chose (ML, or ldpc short of full
     # rank): a genuine key that comes later may show them wrong
     guess: NDArray[np.bool_]
+    spent_us: float = 0.0  # rc with a budget: what its first pass cost in the time model
+    skipped: int = 0  # rc with a budget: keys its first pass could not pay for (not tried)
 
 
 class SyndromeDecoder:
@@ -213,12 +217,16 @@ class SyndromeDecoder:
         sigma: FloatArray,
         known: NDArray[np.bool_] | None = None,
         frame: FloatArray | None = None,
+        budget_us: float = math.inf,
     ) -> Recovered:
         """Recover keys ``keys (L,)`` from ``red (n_off, L, bytes)``, the syndromes of each
         offset (read where ``have (n_off, L)`` is set), and the estimate ``est (L, 3)`` (NaN
         rows: none) with its expected error ``sigma (L, 3)`` (floors applied). ``known
         (K,)`` and ``frame (K, 3)``: the frame's keys known so far (rc: a known joint a rigid
-        bone away from a lost one constrains it)."""
+        bone away from a lost one constrains it). ``budget_us`` (rc): what the first pass may
+        spend in the time model (KEY_US_BASE a key, US_PER_CANDIDATE a candidate scored),
+        the keys its slices pin down first, then the rest in order; a key is tried only if
+        the budget pays for its worst case (the rest are skipped and stay lost)."""
         ok_est: NDArray[np.bool_] = np.asarray(~np.isnan(est).any(axis=1))
         est = np.where(ok_est[:, None], est, 0.0)
         sigma = np.where(ok_est[:, None], sigma, 1.0)
@@ -241,7 +249,9 @@ class SyndromeDecoder:
         if self.config.has_mother:
             if known is None or frame is None:
                 known, frame = np.zeros(self.config.n_keys, dtype=bool), np.zeros((0, 3))
-            return self._decode_rc(keys, red, have, est, sigma, llr, ok_est, known, frame)
+            return self._decode_rc(
+                keys, red, have, est, sigma, llr, ok_est, known, frame, budget_us
+            )  # fmt: skip
         return self._decode_ldpc(keys, red, have, est, sigma, llr)
 
     def decode_exact_ring(
@@ -310,6 +320,7 @@ class SyndromeDecoder:
         ok_est: NDArray[np.bool_],
         known: NDArray[np.bool_],
         frame: FloatArray,
+        budget_us: float = math.inf,
     ) -> Recovered:
         code = self.config.mother
         ok = np.zeros(len(keys), dtype=bool)
@@ -317,7 +328,8 @@ class SyndromeDecoder:
         rows = np.flatnonzero(have.any(axis=0))
         if not len(rows):
             return Recovered(ok, values, 0, 0, ok.copy())
-        attempted = len(rows)
+        # the kernel tries keys in this order while the budget lasts: pinned ones first
+        rows = rows[np.argsort(have[:, rows].sum(axis=0) < self._need, kind="stable")]
         # laid out once for every pass: the kernel's bit order, estimates 0 and sigmas 1
         # where there is none (as decode_ml does)
         red = np.ascontiguousarray(red, dtype=np.uint8)
@@ -332,13 +344,21 @@ class SyndromeDecoder:
         frame = frame.copy() if len(frame) else np.zeros((self.config.n_keys, 3))
         tried = np.full(len(keys), -1, dtype=np.int64)  # anchors a key was last tried with
         guess = np.zeros(len(keys), dtype=bool)
-        for _ in range(ANCHOR_PASSES):
+        spent, skipped, attempted = 0.0, 0, 0
+        for n_pass in range(ANCHOR_PASSES):
             kr = keys[rows]
             anc, alen, cnt = self._anchors(kr, known, frame)
+            # (the first pass is budgeted; retries of keys that gained an anchor or a
+            # shifted estimate come on top, as the decoder's budget says)
             res = decode_ml_prepared(
                 code, have, red, rows, keys, llr_a, est, sig, self._lo, self._step,
                 self._period, ok_est, vbits, is_float, self.ml_params, anc, alen, cnt,
+                budget_us if n_pass == 0 else math.inf, KEY_US_BASE, US_PER_CANDIDATE,
             )  # fmt: skip
+            if n_pass == 0:
+                spent = res.spent_us
+                skipped = int((res.status == SKIPPED).sum())
+            attempted += len(rows) - int((res.status == SKIPPED).sum())
             tried[rows] = cnt
             vals = self._values(kr, res.bits)
             good = res.ok & np.isfinite(vals).all(axis=1)
@@ -350,7 +370,8 @@ class SyndromeDecoder:
             known[keys[rows[good]]] = True
             frame[keys[rows[good]]] = vals[good]
             # again: keys that failed and now have more known joints beside them
-            retry = rows[~good & (res.status != INCONSISTENT) & (res.status != NO_ESTIMATE)]
+            gave_up = (res.status == INCONSISTENT) | (res.status == NO_ESTIMATE)
+            retry = rows[~good & ~gave_up & (res.status != SKIPPED)]
             if not len(retry):
                 break
             _, _, now = self._anchors(keys[retry], known, frame)
@@ -359,11 +380,11 @@ class SyndromeDecoder:
             rows = retry[(now > tried[retry]) | moved]
             if not len(rows):
                 break
-            attempted += len(rows)
         if BONE_TOL > 0 and ok.any():
             self._reject_broken_bones(keys, ok, values, known, frame)
         # (every decode that gave nothing: a key retried and recovered failed once before)
-        return Recovered(ok, values, attempted, attempted - int(ok.sum()), guess)
+        failed = attempted - int(ok.sum())
+        return Recovered(ok, values, attempted, failed, guess, spent, skipped)
 
     def _shift_estimates(
         self,

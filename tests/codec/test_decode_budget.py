@@ -1,8 +1,9 @@
 """The per-frame decode budget (codec.stream.decoder.recover_budget) spent by what keys cost.
 
-A 100-key rig at 120 fps gets a budget of fewer keys than a frame holds. A key its syndromes
-pin down is a table lookup, charged pinned_key_cost of an ML key; no frame spends more than
-its budget.
+A 100-key rig at 120 fps gets a budget of fewer worst-case keys than a frame holds. A key its
+syndromes pin down is a table lookup, charged pinned_key_cost of an ML key; an ML search is
+charged what it scored (the kernel skips a key the rest cannot pay for at its worst:
+tests/codec/test_ml.py); no frame spends more than its budget.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import pytest
 
 from codec.skeleton import resample
-from codec.stream import StreamDecoder, decoder, preset
+from codec.stream import StreamDecoder, decoder, preset, syndromes
 from node.bench_decode import grow_rig, time_worst_frames, worst_every
 from sim.synth import builtin_motion
 
@@ -40,7 +41,8 @@ def test_keys_their_syndromes_pin_down_are_not_cut_short_by_the_budget(
 ) -> None:
     """`live` sends a frame's syndromes before its keys, so a frame whose own packets were
     lost is found out at its deadline, with every syndrome in: each key is then exact for a
-    table lookup. The whole 100-key frame comes back, though the budget is 39 ML keys."""
+    table lookup. The whole 100-key frame comes back, though the budget is 53 worst-case ML
+    keys."""
     cfg = preset("live", rig_120.skeleton, fps=120.0)  # type: ignore[attr-defined]
     assert cfg.offsets == (4, 8, 12) and cfg.n_keys == 100
     budget = decoder.recover_budget(cfg)
@@ -55,14 +57,15 @@ def test_keys_their_syndromes_pin_down_are_not_cut_short_by_the_budget(
     assert calls and all(spent <= b + 1e-9 for b, spent in calls)
 
 
-def test_keys_left_to_an_ml_search_stay_within_the_budget(
+def test_ml_searches_are_charged_what_they_score_within_the_budget(
     rig_120: object, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """With one syndrome left per lost key (bench decode's worst frame: `interactive` at 120
     fps, offsets 8, 20, 32, every 8th frame lost with its carriers at 8 and 32), each key is
-    an ML search at the worst cost: a frame that lost more of them than its budget decodes
-    recover_budget of them and interpolates the rest. (The early pass is off, so every
-    decode is a deadline pass's.)"""
+    an ML search. Priced at its worst, recover_budget of them would fit; charged what they
+    score (a good estimate: a few candidates each), the whole frame does, and no frame
+    spends more than its budget. (The early pass is off, so every decode is a deadline
+    pass's.)"""
     monkeypatch.setattr(decoder, "EARLY_ML", False)
     cfg = preset("interactive", rig_120.skeleton, fps=120.0)  # type: ignore[attr-defined]
     assert cfg.offsets == (8, 20, 32) and worst_every(cfg.offsets) == 8
@@ -71,9 +74,9 @@ def test_keys_left_to_an_ml_search_stay_within_the_budget(
     calls = _spend_checked(monkeypatch)
     res = time_worst_frames(rig_120, cfg)  # type: ignore[arg-type]
     assert res["frames_timed"] > 0 and res["all_keys_lost"]
-    assert budget / cfg.n_keys <= res["recovered_share"] < 1.0
+    assert res["recovered_share"] > budget / cfg.n_keys
     assert calls and all(spent <= b + 1e-9 for b, spent in calls)
-    assert max(spent for _, spent in calls) == budget  # the heavy frames: all of it
+    assert max(spent for _, spent in calls) > 0.2 * budget  # (the heavy frames are timed)
 
 
 def test_a_code_whose_slices_cannot_pin_a_key_is_searched_within_the_budget(
@@ -81,15 +84,18 @@ def test_a_code_whose_slices_cannot_pin_a_key_is_searched_within_the_budget(
 ) -> None:
     """`live` with one 32-bit offset for its 48-bit keys (a config a peer may send): every
     syndrome in still leaves 16 bits free, so no key is priced as pinned. A fully lost frame
-    searches at most recover_budget keys, with their LLRs, and gets them back."""
+    searches its keys, with their LLRs, each charged as a search, and gets them back."""
     cfg = preset("live", rig_120.skeleton, fps=120.0, offsets=(1,))  # type: ignore[attr-defined]
     assert not cfg.mother.pins
     budget = decoder.recover_budget(cfg)
     calls = _spend_checked(monkeypatch)
     res = time_worst_frames(rig_120, cfg, every=5)  # type: ignore[arg-type]
     assert res["frames_timed"] > 0 and res["all_keys_lost"]
-    assert 0.5 * budget / cfg.n_keys < res["recovered_share"] <= budget / cfg.n_keys + 1e-9
+    assert res["recovered_share"] > 0.5 * budget / cfg.n_keys
     assert calls and all(spent <= b + 1e-9 for b, spent in calls)
+    # each key charged at least a search's least cost (not a pinned key's)
+    least = (decoder._llr_us(cfg) + syndromes.KEY_US_BASE) / decoder._key_us(cfg)
+    assert max(spent for _, spent in calls) >= least * 0.5 * budget
 
 
 def test_a_config_whose_keys_are_never_pinned_keeps_the_key_count_budget(

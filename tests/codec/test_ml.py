@@ -16,6 +16,7 @@ from codec.ldpc.ml import (
     INCONSISTENT,
     ML,
     NO_ESTIMATE,
+    SKIPPED,
     MlParams,
     decode_exact_ring,
     decode_ml,
@@ -262,6 +263,62 @@ def test_good_estimate_recovers_one_slice_keys_and_wrong_accepts_are_rare() -> N
         right = (res.bits == bits).all(axis=1)
         assert ok.mean() >= want_ok
         assert (ok & ~right).sum() <= 0.005 * max(ok.sum(), 1) + 1
+
+
+def test_a_budget_tries_keys_in_order_while_it_pays_for_their_worst_case() -> None:
+    """The decoder's per-frame budget inside the kernel: each key costs key_us plus
+    candidate_us a candidate scored, and a key is tried only while the budget still pays
+    for its worst case (max_candidates + 1 candidates), so the spend never passes the budget
+    and every key tried decodes exactly as without one."""
+    q = Quantizer("fixed", 16, -16.384, 16.384)
+    code = RateCompatibleCode(48, 32, 3, seed=1)
+    rng = np.random.default_rng(4)
+    n = 40
+    truth = q.round_trip(rng.uniform(-2, 2, (n, 3)))
+    bits = q.to_bits(truth)
+    z = np.stack([code.syndrome(i, bits) for i in range(3)], axis=1)
+    sigma = np.full((n, 3), 0.004)
+    est = truth + rng.normal(0, 0.004, (n, 3))
+    have = np.zeros((n, 3), bool)
+    have[:, 1] = True  # one slice each: 16 bits free, an ML search
+    have[:5] = True  # ... but the first five are pinned (exact)
+    quant = np.tile([q.lo, q.step, 0.0], (n, 1))
+    params = MlParams(max_candidates=64, p_accept=0.9)
+    args = (code, have, z, q.llrs(est, sigma), est, sigma, quant, np.ones(n, bool), 16, False)
+    free = decode_ml(*args, params)
+    assert (free.status[:5] == EXACT).all() and (free.status[5:] == ML).all()
+    assert 1 < free.candidates[5:].max() <= 64 and free.spent_us == 0.0
+    key_us, cand_us = 4.0, 0.25
+    worst = key_us + cand_us * 65
+    # what each key costs when tried: an exact one scores no candidate
+    cost = key_us + cand_us * np.where(free.status == EXACT, 0, free.candidates)
+    for n_worst in (0, 3, 12, 40):
+        budget = 5 * key_us + n_worst * worst
+        res = decode_ml(*args, params, budget_us=budget, key_us=key_us, candidate_us=cand_us)
+        tried = res.status != SKIPPED
+        # a prefix: once a search is skipped every later one is (the same worst case)
+        assert not (np.diff(tried.astype(int)) > 0).any()
+        assert tried[: 5 + n_worst].all()  # at least what the worst cases allow
+        assert res.spent_us == pytest.approx(cost[tried].sum()) and res.spent_us <= budget
+        # the next key was skipped because its worst case did not fit
+        nxt = int(tried.sum())
+        if nxt < n:
+            assert res.spent_us + worst > budget
+        np.testing.assert_array_equal(res.bits[tried], free.bits[tried])
+        np.testing.assert_array_equal(res.status[tried], free.status[tried])
+        assert not res.ok[~tried].any()
+    # searches that all run to their worst case: exactly what the budget pays for
+    flat = MlParams(max_candidates=8, p_accept=0.9)
+    wide = np.full((n, 3), 0.5)
+    wargs = (code, have, z, q.llrs(est, wide), est, wide, quant, np.ones(n, bool), 16, False)
+    assert (decode_ml(*wargs, flat).candidates[5:] == 9).all()  # every search overflows
+    res = decode_ml(
+        *wargs, flat, budget_us=5 * key_us + 7 * (key_us + 9 * cand_us), key_us=key_us,
+        candidate_us=cand_us,
+    )  # fmt: skip
+    assert (res.status != SKIPPED).sum() == 12
+    with pytest.raises(InputError, match="budget_us"):
+        decode_ml(*args, params, budget_us=-1.0)
 
 
 def test_wrapped_angles_decode_across_the_turn() -> None:

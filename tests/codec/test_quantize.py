@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from codec import _quantize_kernels
 from codec.errors import ConfigError, InputError
 from codec.quantize import LLR_CLIP, Quantizer
 from tests import naive
@@ -34,14 +35,40 @@ def test_float32_is_bit_exact() -> None:
     assert q.to_bits(v).shape == (50, 96)
 
 
-@pytest.mark.parametrize("sigma_steps", [0.1, 0.7, 3.0, 40.0, 300.0])
-def test_gray_llrs_match_brute_force(sigma_steps: float) -> None:
-    q = Quantizer("fixed", 10, -1.0, 1.0)
-    rng = np.random.default_rng(int(sigma_steps * 10))
-    for x_hat in rng.uniform(-1.1, 1.1, 6):
-        got = q.llrs(np.array([[x_hat]]), sigma_steps * q.step)[0]
-        want = naive.gray_llrs(q, x_hat, sigma_steps * q.step)
-        np.testing.assert_allclose(got, want, atol=2e-6, rtol=1e-4)
+def _window_reaches_an_end(q: Quantizer, x_hat: float, sigma: float) -> bool:
+    """Whether the estimate's 9-sigma window spans more than MAX_GRID steps and crosses an
+    end of the range: the kernel's bounded (not exact) case."""
+    mu, s = (x_hat - q.lo) / q.step, sigma / q.step
+    top = (1 << q.bits) - 1
+    inside = min(top, np.ceil(mu + 9 * s)) - max(0, np.floor(mu - 9 * s)) + 1
+    crosses = not (mu - 9 * s > 0.5 and mu + 9 * s < top - 0.5)
+    return bool(crosses and inside > _quantize_kernels.MAX_GRID)
+
+
+@pytest.mark.parametrize("bits, sigma_steps", [(10, 0.1), (10, 0.7), (10, 3.0), (10, 40.0),
+                                               (10, 300.0), (12, 25.0), (12, 3000.0)])  # fmt: skip
+def test_gray_llrs_match_brute_force(bits: int, sigma_steps: float) -> None:
+    """Exact where the estimate's window stays inside the range (the Fourier and run sums)
+    or is narrow; within 0.15 where a window of more than MAX_GRID steps crosses an end
+    (its bits finer than a grid cell taken as balanced within each cell)."""
+    q = Quantizer("fixed", bits, -1.0, 1.0)
+    rng = np.random.default_rng(int(sigma_steps * 10) + bits)
+    seen = set()
+    for x_hat in np.concatenate([rng.uniform(-1.1, 1.1, 6), rng.uniform(-0.3, 0.3, 3)]):
+        sigma = sigma_steps * q.step
+        got = q.llrs(np.array([[x_hat]]), sigma)[0]
+        want = naive.gray_llrs(q, x_hat, sigma)
+        bounded = _window_reaches_an_end(q, x_hat, sigma)
+        seen.add(bounded)
+        if bounded:
+            np.testing.assert_allclose(got, want, atol=0.15)
+        else:
+            np.testing.assert_allclose(got, want, atol=2e-6, rtol=1e-4)
+    # each case meets the regimes it can: the bounded one where a window is wide enough, the
+    # exact one where some estimate's window fits inside the range
+    assert (True in seen) == (sigma_steps * 18 > _quantize_kernels.MAX_GRID)
+    if sigma_steps * 9 < 0.3 * (1 << bits):  # (the estimates within 0.3 of the middle)
+        assert False in seen
 
 
 @pytest.mark.parametrize("x_hat, sigma", [(0.1234, 0.001), (-1.7, 0.05), (0.002, 0.01), (2.0, 0.3)])
