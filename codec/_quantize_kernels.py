@@ -12,7 +12,6 @@ import numpy as np
 
 from ._jit import jit
 
-
 # the most CDF evaluations a value's LLRs take where its estimate's mass reaches an end of
 # the range (the exact grid of every integer in 9 sigma was 65,536 at a sigma of 3 m:
 # 5 ms a key)
