@@ -1,4 +1,5 @@
-"""Numba kernels of :mod:`codec.quantize`: exact per-bit LLRs of a value believed Gaussian.
+"""Numba kernels of :mod:`codec.quantize`: per-bit LLRs of a value believed Gaussian (exact,
+but where a wide estimate reaches an end of the fixed-point range: see MAX_GRID).
 
 Private: arrays and scalars in, results written into ``out``. LLRs are ``log P(0) / P(1)``,
 clipped to ``+-clip``. :class:`codec.quantize.Quantizer` checks the inputs and calls these.

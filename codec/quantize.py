@@ -123,7 +123,9 @@ class Quantizer:
 
         For ``"float32"`` the LLRs are exact only while ``sigma`` is well above the float32
         resolution at ``x_hat`` (measured at 0.1234: errors of 0.01 at 130 ulp, 0.1 at 13
-        ulp, 1 at 1 ulp); the stream's sigma floors keep it hundreds of ulp above.
+        ulp, 1 at 1 ulp); the stream's sigma floors keep it hundreds of ulp above. Fixed
+        point is exact but where the 9-sigma window is more than 128 steps wide and crosses
+        an end of the range: there its cost is bounded and an LLR is up to about 0.12 off.
 
         Returns
         -------

@@ -172,10 +172,13 @@ def _key_us(config: StreamConfig) -> float:
 
 
 def recover_budget(config: StreamConfig) -> int:
-    """How many lost keys of one frame are syndrome-decoded at most, each an ML search
-    (a key its syndromes pin down counts pinned_key_cost of one; the rest, in key order,
-    are interpolated): DECODE_SHARE of the frame period over the modelled cost per key.
-    Deterministic: it depends on the config only, never on the machine's load."""
+    """A frame's syndrome-decoding budget, in keys at their worst (an ML search scoring
+    every candidate rc_candidates allows): DECODE_SHARE of the frame period over the
+    modelled cost of one. ``rc`` at a frame's deadline spends it in the model's
+    microseconds (a key its syndromes pin down, pinned_key_cost of a key; a search, its
+    LLRs, the solve and each candidate it scored), the early pass and ``ldpc`` by keys; the
+    keys it cannot pay for are interpolated. Deterministic: it depends on the config and
+    the data only, never on the machine's load."""
     return max(1, int(DECODE_SHARE * 1e6 / config.fps / _key_us(config)))
 
 
@@ -810,9 +813,9 @@ class StreamDecoder:
     ) -> float:
         """Recover the ``lost`` keys of frame ``t`` whose redundancy arrived (``est_lost``,
         ``sd_lost``: their interpolation and its expected error), ``ildpc``: as many as
-        ``budget`` pays for (in keys; a pinned key at the deadline, pinned_key_cost of one;
-        ``early``: the early pass, whose keys past it are not lost to it); returns what the
-        keys tried cost of it."""
+        ``budget`` pays for (in worst-case keys: see recover_budget; ``early``: the early
+        pass, which spends by keys and whose keys past it are not lost to it); returns what
+        the keys tried cost of it."""
         c = self.config
         red_have = self._red_have[slot][:, lost]  # (n_off, L)
         usable = np.flatnonzero(red_have.any(axis=0))
