@@ -9,6 +9,7 @@ syndrome preset to the better of its two baselines (mean over clips, and the wor
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from collections import defaultdict
@@ -83,4 +84,6 @@ def main(paths: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("results", nargs="+", help="`mocap-node sim --json` files")
+    sys.exit(main(ap.parse_args().results))

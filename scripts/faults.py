@@ -10,6 +10,7 @@ Usage: python scripts/faults.py [PRESET]   (default interactive)
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import random
@@ -43,7 +44,9 @@ def wait_ready(nodes: dict[Path, subprocess.Popen[bytes]], timeout: float = 30.0
 
 
 def main() -> int:
-    preset = sys.argv[1] if len(sys.argv) > 1 else "interactive"
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("preset", nargs="?", default="interactive", help="(default interactive)")
+    preset = ap.parse_args().preset
     tmp = Path(tempfile.mkdtemp())
     a, b = free_udp_port(), free_udp_port()
     # per packet: 1 = lost. ~35 packets/s with the carousel: 5 s up, ~10 s down, then up

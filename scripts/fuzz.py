@@ -11,6 +11,7 @@ Usage: python scripts/fuzz.py [N] [--hypothesis K]
 
 from __future__ import annotations
 
+import argparse
 import random
 import sys
 import tempfile
@@ -45,13 +46,21 @@ def mutate(rng: random.Random, data: bytes) -> bytes:
 
 
 def main() -> int:
-    args = sys.argv[1:]
-    hyp = 0
-    if "--hypothesis" in args:
-        i = args.index("--hypothesis")
-        hyp = int(args[i + 1])
-        del args[i : i + 2]
-    n = int(args[0]) if args else 1_000_000
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "n", nargs="?", type=int, default=1_000_000, help="random and mutated inputs in all"
+    )
+    ap.add_argument(
+        "--hypothesis",
+        type=int,
+        default=0,
+        metavar="K",
+        help="then the suite's hypothesis properties with K examples each (0: skip)",
+    )
+    a = ap.parse_args()
+    n, hyp = a.n, a.hypothesis
     rng = random.Random(1)
     motion = builtin_motion("flip", 30.0, 4.0)
     cfg = preset("default", motion.skeleton)

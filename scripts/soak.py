@@ -11,6 +11,7 @@ Usage: python scripts/soak.py [MINUTES] [PRESET]   (default 60 minutes, preset d
 
 from __future__ import annotations
 
+import argparse
 import resource
 import sys
 import tempfile
@@ -38,8 +39,13 @@ def rss_mb() -> float:
 
 
 def main() -> int:
-    minutes = float(sys.argv[1]) if len(sys.argv) > 1 else 60.0
-    name = sys.argv[2] if len(sys.argv) > 2 else "default"
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("minutes", nargs="?", type=float, default=60.0, help="(default 60)")
+    ap.add_argument("preset", nargs="?", default="default", help="(default default)")
+    a = ap.parse_args()
+    minutes, name = a.minutes, a.preset
+    if not minutes > 1:
+        ap.error(f"minutes must be over 1 (memory is checked against minute 1): {minutes}")
     clip = resample(builtin_motion("flip", seconds=20.0), 30)
     cfg = preset(name, clip.skeleton)
     keys = cfg.layout.keys_from_motion(clip)
