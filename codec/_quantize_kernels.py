@@ -37,7 +37,8 @@ def _llr(p0, p1, clip):
 
 @jit
 def _gray_llrs(x_hat, sigma, n_bits, clip, out):
-    """Exact per-bit LLRs of Gray-coded ``n_bits`` integers under N(x_hat, sigma^2).
+    """Per-bit LLRs of Gray-coded ``n_bits`` integers under N(x_hat, sigma^2) (exact but
+    where a wide window reaches an end of the range: see MAX_GRID).
 
     ``x_hat`` and ``sigma`` are in quantisation steps; the integer is ``round(x)`` clipped to
     ``[0, 2^n_bits - 1]`` (mass beyond the ends lumps onto them). Bit ``j`` (from the LSB) of
@@ -89,8 +90,9 @@ def _gray_one(mu, sigma_i, n_bits, clip, out, i, cdf):
     # (a long outage's, or a narrow range a peer's config chose) costs no more than that.
     # Bits finer than a cell have as many ones as zeros in every cell but the two end
     # values' (all their bits below the MSB are 0): half the mass between the ends, exact
-    # for a density flat across a cell (against tests/naive.py's sum over every value: at
-    # most 0.12 off in LLR, tests/codec/test_quantize.py; a window inside the range is exact)
+    # for a density flat across a cell (against tests/naive.py's sum over every value up
+    # to about 0.15 off in LLR: 0.152 the worst a review found, an estimate 4.3 sigma past
+    # an end, where the density falls 30 % across a cell; a window inside the range is exact)
     while ((hi_q - lo_q + 1) >> j0) > MAX_GRID:
         j0 += 1
     if j0:

@@ -125,7 +125,7 @@ class Quantizer:
         resolution at ``x_hat`` (measured at 0.1234: errors of 0.01 at 130 ulp, 0.1 at 13
         ulp, 1 at 1 ulp); the stream's sigma floors keep it hundreds of ulp above. Fixed
         point is exact but where the 9-sigma window is more than 128 steps wide and crosses
-        an end of the range: there its cost is bounded and an LLR is up to about 0.12 off.
+        an end of the range: there its cost is bounded and an LLR is up to about 0.15 off.
 
         Returns
         -------

@@ -854,8 +854,13 @@ class StreamDecoder:
         cand = lost[usable]
         sigma = np.maximum(sd_lost[usable], self._floor[cand][:, None])
         have = self._red_have[slot][:, cand] & ~self._have[slot, cand][None]
-        # the LLRs of the searches are paid first; the kernel gets what is left
-        llr_us = _llr_us(c) * n
+        # the LLRs of the searches are paid first (for the keys with an estimate: the
+        # others take none), and the kernel gets what is left: a frame whose searches all
+        # run to their worst decodes fewer of them than `budget` (44 of 53 for 100 keys at
+        # 120 fps, where the ninth session's count gave 39), one of short searches more
+        llr_us = (
+            _llr_us(c) * int(np.isfinite(est_lost[rest[:n]]).all(axis=1).sum()) if timed else 0.0
+        )
         res = self._syndromes.decode(
             cand,
             self._red[slot][:, cand],

@@ -82,8 +82,9 @@ US_PER_CANDIDATE = 0.25
 
 
 def key_us_rc(max_candidates: int) -> float:
-    """Modelled worst time (us) to decode one rc key searching ``max_candidates``."""
-    return KEY_US_BASE + US_PER_CANDIDATE * max_candidates
+    """Modelled worst time (us) to decode one rc key searching ``max_candidates``: the
+    search scores one more before it knows it has too many (the kernel's worst case)."""
+    return KEY_US_BASE + US_PER_CANDIDATE * (max_candidates + 1)
 
 
 @dataclass

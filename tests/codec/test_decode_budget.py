@@ -109,3 +109,43 @@ def test_a_config_whose_keys_are_never_pinned_keeps_the_key_count_budget(
     res = time_worst_frames(rig_120, cfg)  # type: ignore[arg-type]
     assert res["frames_timed"] > 0 and res["all_keys_lost"]
     assert 0 < res["recovered_share"] <= budget / cfg.n_keys + 1e-9
+
+
+def test_a_frame_of_worst_case_searches_spends_its_budget_and_no_more(
+    rig_120: object, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every estimate's sigma widened until each search runs to its worst (65 candidates
+    scored at 120 fps): the kernel skips the keys the budget cannot pay for, each frame
+    spends at most its budget and, in the heaviest ones, all but one key's worth of it.
+    Paid its LLRs first, such a frame searches 44-51 of a 100-key frame's lost keys (44
+    if every search runs to its worst; 53 worst-case keys of budget; the ninth session's
+    count gave 39)."""
+    from codec.curves import RingCurves
+
+    real_estimate = RingCurves.estimate
+
+    def wide(self: RingCurves, *a: object, **k: object) -> tuple[object, object, object]:
+        est, sigma, held = real_estimate(self, *a, **k)  # type: ignore[arg-type]
+        return est, sigma * 300.0, held
+
+    monkeypatch.setattr(RingCurves, "estimate", wide)
+    monkeypatch.setattr(decoder, "EARLY_ML", False)
+    tries: list[tuple[int, int]] = []
+    real_decode = syndromes.SyndromeDecoder.decode
+
+    def decode(self: syndromes.SyndromeDecoder, *a: object, **k: object) -> object:
+        res = real_decode(self, *a, **k)  # type: ignore[arg-type]
+        tries.append((len(a[0]), res.skipped))  # type: ignore[arg-type]
+        return res
+
+    monkeypatch.setattr(syndromes.SyndromeDecoder, "decode", decode)
+    cfg = preset("interactive", rig_120.skeleton, fps=120.0)  # type: ignore[attr-defined]
+    budget = decoder.recover_budget(cfg)
+    calls = _spend_checked(monkeypatch)
+    res = time_worst_frames(rig_120, cfg)  # type: ignore[arg-type]
+    assert res["frames_timed"] > 0 and res["all_keys_lost"]
+    assert calls and all(spent <= b + 1e-9 for b, spent in calls)
+    worst_key = 1.0  # (the budget's unit: one worst-case search)
+    assert max(spent for _, spent in calls) > budget - worst_key
+    heavy = [(n, skipped) for n, skipped in tries if skipped]
+    assert heavy and all(40 <= n - skipped < budget for n, skipped in heavy)

@@ -23,6 +23,7 @@ from codec.ldpc.ml import (
 )
 from codec.ldpc.mother import RateCompatibleCode, irreducible_polynomial, stacks_to_full_rank
 from codec.quantize import Quantizer
+from codec.stream.syndromes import KEY_US_BASE, US_PER_CANDIDATE, key_us_rc
 from tests import naive
 
 pytestmark = pytest.mark.kernels
@@ -288,8 +289,9 @@ def test_a_budget_tries_keys_in_order_while_it_pays_for_their_worst_case() -> No
     free = decode_ml(*args, params)
     assert (free.status[:5] == EXACT).all() and (free.status[5:] == ML).all()
     assert 1 < free.candidates[5:].max() <= 64 and free.spent_us == 0.0
-    key_us, cand_us = 4.0, 0.25
-    worst = key_us + cand_us * 65
+    # the decoder's time model: its worst case for a key is what the kernel may spend
+    key_us, cand_us = KEY_US_BASE, US_PER_CANDIDATE
+    worst = key_us_rc(64)
     # what each key costs when tried: an exact one scores no candidate
     cost = key_us + cand_us * np.where(free.status == EXACT, 0, free.candidates)
     for n_worst in (0, 3, 12, 40):
@@ -313,7 +315,7 @@ def test_a_budget_tries_keys_in_order_while_it_pays_for_their_worst_case() -> No
     wargs = (code, have, z, q.llrs(est, wide), est, wide, quant, np.ones(n, bool), 16, False)
     assert (decode_ml(*wargs, flat).candidates[5:] == 9).all()  # every search overflows
     res = decode_ml(
-        *wargs, flat, budget_us=5 * key_us + 7 * (key_us + 9 * cand_us), key_us=key_us,
+        *wargs, flat, budget_us=5 * key_us + 7 * key_us_rc(8), key_us=key_us,
         candidate_us=cand_us,
     )  # fmt: skip
     assert (res.status != SKIPPED).sum() == 12
