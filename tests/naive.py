@@ -17,7 +17,9 @@ Oracle -> kernel (and the wrapper that calls it):
   (``codec.curves.estimate_lost``); the same on a ring: :func:`ring_window` ->
   ``codec._curve_kernels._interp_ring`` (``codec.curves.RingCurves``)
 * :func:`pack_values`, :func:`unpack_values` -> ``codec._quantize_kernels`` (``codec.stream.
-  encoder``); :func:`finish_frame` -> ``codec.stream._frame_kernels._finish_frame``
+  encoder``); :func:`finish_frame` -> ``codec.stream._frame_kernels._finish_frame``;
+  :func:`bone_anchors`, :func:`broken_bones` -> ``_bone_anchors``, ``_broken_bones`` there
+  (``codec.stream.syndromes``)
 * :func:`forward_kinematics` -> ``codec._ik_kernels._fk`` (``codec.skeleton``)
 * :func:`rotation_between` -> ``codec._ik_kernels._swing``; :func:`kabsch` -> the Procrustes
   step of ``codec._ik_kernels._ik``; :func:`inverse_kinematics` -> ``_ik`` itself
@@ -606,6 +608,36 @@ def write_packet(
     status[slot, key_ids[put]] = got
     guess[slot, key_ids[seen]] = False
     return int((~new).sum()), int(fix.sum())
+
+
+def broken_bones(
+    keys: IntArray,
+    ok: NDArray[np.bool_],
+    values: FloatArray,
+    known: NDArray[np.bool_],
+    frame: FloatArray,
+    child: IntArray,
+    parent: IntArray,
+    bone: FloatArray,
+    tol: float,
+) -> NDArray[np.bool_]:
+    """Which keys decoded in one call (``ok``) break a rigid bone by more than ``tol``,
+    with a joint known before the call or decoded in it (both ends, if decoded here, are
+    marked). Stands for ``codec.stream._frame_kernels._broken_bones``."""
+    row = np.full(len(known), -1, dtype=np.int64)
+    row[keys[ok]] = np.flatnonzero(ok)
+    cur = frame.copy()
+    cur[keys[ok]] = values[ok]
+    have = known.copy()
+    have[keys[ok]] = True
+    c, p, length = child, parent[child], bone[child]
+    use = have[c] & have[p] & ((row[c] >= 0) | (row[p] >= 0))
+    c, p, length = c[use], p[use], length[use]
+    broken = np.abs(np.linalg.norm(cur[c] - cur[p], axis=1) - length) > tol
+    bad = np.zeros(len(keys), dtype=bool)
+    for r in (row[c[broken]], row[p[broken]]):
+        bad[r[r >= 0]] = True
+    return bad
 
 
 def bone_anchors(

@@ -7,6 +7,10 @@ against (``finish_frame``).
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from .._jit import jit
 
 # JointStatus values (codec.stream.keys), as plain ints for the kernel
@@ -127,3 +131,37 @@ def _bone_anchors(keys, known, frame, parent, bone, child_ptr, child_idx, anc, a
                 alen[r, c] = bone[ch]
                 c += 1
         cnt[r] = c
+
+
+@jit
+def _broken_bones(keys, ok, values, known, frame, child, parent, bone, tol, bad):
+    """The rc decoder's bone check of one decode call: ``bad (L,)`` is set for every key
+    decoded here (``ok``, value ``values[i]`` for key ``keys[i]``) that lies more than
+    ``tol`` off a rigid bone's length (``child``: each bone by its child key, ``parent``,
+    ``bone``) from a joint of its frame known before the call (``known``, ``frame``) or
+    decoded in it, and for that joint too if it was decoded here. ``tests/naive.py``:
+    ``broken_bones``."""
+    row = np.full(known.shape[0], -1, dtype=np.int64)
+    for i in range(keys.shape[0]):
+        if ok[i]:
+            row[keys[i]] = i
+    bad[:] = False
+    for b in range(child.shape[0]):
+        c = child[b]
+        p = parent[c]
+        rc = row[c]
+        rp = row[p]
+        if rc < 0 and rp < 0:
+            continue
+        if not ((known[c] or rc >= 0) and (known[p] or rp >= 0)):
+            continue
+        s = 0.0
+        for a in range(3):
+            xc = values[rc, a] if rc >= 0 else frame[c, a]
+            xp = values[rp, a] if rp >= 0 else frame[p, a]
+            s += (xc - xp) * (xc - xp)
+        if abs(math.sqrt(s) - bone[c]) > tol:
+            if rc >= 0:
+                bad[rc] = True
+            if rp >= 0:
+                bad[rp] = True

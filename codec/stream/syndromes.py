@@ -38,7 +38,7 @@ from ..ldpc.ml import (
     decode_exact_ring,
     decode_ml_prepared,
 )
-from ._frame_kernels import _bone_anchors
+from ._frame_kernels import _bone_anchors, _broken_bones
 from .config import StreamConfig
 
 FloatArray = NDArray[np.float64]
@@ -438,19 +438,11 @@ class SyndromeDecoder:
         broke a bone by more than 3 cm, against 8 of 8711 right ones; on the tuning clips it
         took the wrong share of `default` from 0.10 % to 0.02 % and MPJPE down at every
         point."""
-        row = np.full(self.config.n_keys, -1, dtype=np.int64)
-        row[keys[ok]] = np.flatnonzero(ok)
-        cur = frame.copy()
-        cur[keys[ok]] = values[ok]
-        have = known.copy()
-        have[keys[ok]] = True
-        c, p, length = self._bone_child, self.parent[self._bone_child], self.bone[self._bone_child]
-        use = have[c] & have[p] & ((row[c] >= 0) | (row[p] >= 0))
-        c, p, length = c[use], p[use], length[use]
-        broken = np.abs(np.linalg.norm(cur[c] - cur[p], axis=1) - length) > self._bone_tol
-        bad = np.zeros(len(keys), dtype=bool)
-        for r in (row[c[broken]], row[p[broken]]):
-            bad[r[r >= 0]] = True
+        bad = np.empty(len(keys), dtype=bool)
+        _broken_bones(
+            keys, ok, values, known, frame, self._bone_child, self.parent, self.bone,
+            self._bone_tol, bad,
+        )  # fmt: skip
         ok &= ~bad
 
     def _decode_ldpc(

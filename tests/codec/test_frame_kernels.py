@@ -16,6 +16,7 @@ from codec.skeleton import Skeleton, forward_kinematics
 from codec.stream import PRESETS, preset
 from codec.stream._frame_kernels import (
     _bone_anchors,
+    _broken_bones,
     _finish_frame,
     _write_keys,
     _write_redundancy,
@@ -275,3 +276,37 @@ def test_bone_anchors_equal_the_oracle() -> None:
         np.testing.assert_array_equal(anc, want[0])
         np.testing.assert_array_equal(alen, want[1])
         np.testing.assert_array_equal(cnt, want[2])
+
+
+def test_bone_check_equals_the_oracle() -> None:
+    """The rc decoder's bone check on a real rig: keys decoded at random, some near their
+    bones' lengths and some off, against joints known before the call or decoded in it."""
+    from codec.stream.syndromes import SyndromeDecoder
+
+    motion = load_motion(str(DATA / "003_01.bvh")) if (DATA / "003_01.bvh").exists() else FLIP
+    dec = SyndromeDecoder(preset("default", motion.skeleton))
+    n_keys = len(dec.parent)
+    rng = np.random.default_rng(8)
+    seen: set[bool] = set()
+    for _ in range(40):
+        frame = rng.normal(scale=0.3, size=(n_keys, 3))
+        known = rng.random(n_keys) < rng.random()
+        keys = rng.permutation(n_keys)[: rng.integers(1, n_keys)].astype(np.int64)
+        ok = rng.random(len(keys)) < 0.7
+        values = rng.normal(scale=0.3, size=(len(keys), 3))
+        # place some decoded keys exactly a bone's length (+- a little) from their parent
+        for i in np.flatnonzero(ok & (dec.parent[keys] >= 0))[::2]:
+            k, p = keys[i], dec.parent[keys[i]]
+            d = rng.normal(size=3)
+            values[i] = frame[p] + d / np.linalg.norm(d) * (dec.bone[k] + rng.normal(0, 0.01))
+        bad = np.empty(len(keys), dtype=bool)
+        _broken_bones(
+            keys, ok, values, known, frame, dec._bone_child, dec.parent, dec.bone,
+            dec._bone_tol, bad,
+        )  # fmt: skip
+        want = naive.broken_bones(
+            keys, ok, values, known, frame, dec._bone_child, dec.parent, dec.bone, dec._bone_tol
+        )
+        np.testing.assert_array_equal(bad, want)
+        seen.update(bool(x) for x in want[ok])
+    assert seen == {False, True}  # both kinds of decoded key met
