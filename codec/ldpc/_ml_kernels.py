@@ -306,11 +306,12 @@ def _ml_decode_batch(
             if have[i, b] and used < max_slices:
                 mask |= 1 << i
                 used += 1
-        free_out[o] = k - rank_table[mask] if mask else k
+        f = k - rank_table[mask] if mask else k
+        free_out[o] = f
         cand_out[o] = 0
         post_out[o] = 0.0
         need_us = key_us
-        if free_out[o] > 0 and usable[b]:
+        if f > 0 and usable[b]:
             need_us += candidate_us * (max_cand + 1)
         if spent + need_us > budget_us:
             status_out[o] = SKIPPED
@@ -335,7 +336,6 @@ def _ml_decode_batch(
                     par = _parity(rows[row, 0] & x[0]) ^ _parity(rows[row, 1] & x[1])
                     if par != np.uint64((red[i, b, t >> 3] >> (7 - (t & 7))) & 1):
                         consistent = False
-        f = k - rank_table[mask] if mask else k
         if not consistent:
             status_out[o] = INCONSISTENT
             continue

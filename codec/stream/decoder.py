@@ -856,7 +856,7 @@ class StreamDecoder:
         have = self._red_have[slot][:, cand] & ~self._have[slot, cand][None]
         # the LLRs of the searches are paid first (for the keys with an estimate: the
         # others take none), and the kernel gets what is left: a frame whose searches all
-        # run to their worst decodes fewer of them than `budget` (44 of 53 for 100 keys at
+        # run to their worst decodes fewer of them than `budget` (45 of 53 for 100 keys at
         # 120 fps, where the ninth session's count gave 39), one of short searches more
         llr_us = (
             _llr_us(c) * int(np.isfinite(est_lost[rest[:n]]).all(axis=1).sum()) if timed else 0.0
@@ -881,7 +881,7 @@ class StreamDecoder:
         # an anchor or a shifted estimate, come on top; bench decode's times include them)
         if timed:
             return (llr_us + res.spent_us) / self._key_us
-        return n_pin * self._pinned_cost + n
+        return float(n)  # (by keys: nothing is pinned outside the timed pass)
 
     def _pinned(self, red_have: NDArray[np.bool_]) -> NDArray[np.bool_]:
         """``rc``: which keys (columns of ``red_have (n_off, L)``) have the syndromes that

@@ -356,10 +356,10 @@ class SyndromeDecoder:
                 self._period, ok_est, vbits, is_float, self.ml_params, anc, alen, cnt,
                 budget_us if n_pass == 0 else math.inf, KEY_US_BASE, US_PER_CANDIDATE,
             )  # fmt: skip
+            n_skipped = int((res.status == SKIPPED).sum())
             if n_pass == 0:
-                spent = res.spent_us
-                skipped = int((res.status == SKIPPED).sum())
-            attempted += len(rows) - int((res.status == SKIPPED).sum())
+                spent, skipped = res.spent_us, n_skipped
+            attempted += len(rows) - n_skipped
             tried[rows] = cnt
             vals = self._values(kr, res.bits)
             good = res.ok & np.isfinite(vals).all(axis=1)

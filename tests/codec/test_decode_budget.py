@@ -117,7 +117,7 @@ def test_a_frame_of_worst_case_searches_spends_its_budget_and_no_more(
     """Every estimate's sigma widened until each search runs to its worst (65 candidates
     scored at 120 fps): the kernel skips the keys the budget cannot pay for, each frame
     spends at most its budget and, in the heaviest ones, all but one key's worth of it.
-    Paid its LLRs first, such a frame searches 44-51 of a 100-key frame's lost keys (44
+    Paid its LLRs first, such a frame searches 45-51 of a 100-key frame's lost keys (45
     if every search runs to its worst; 53 worst-case keys of budget; the ninth session's
     count gave 39)."""
     from codec.curves import RingCurves
