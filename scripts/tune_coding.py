@@ -54,6 +54,8 @@ def parse_candidate(text: str) -> tuple[str, str, dict[str, Any]]:
                 over[k] = v
     if "offsets" in over and isinstance(over["offsets"], int):
         over["offsets"] = (over["offsets"],)
+    elif over.get("offsets") == "":  # offsets= : none
+        over["offsets"] = ()
     return name, base, over
 
 
