@@ -59,11 +59,17 @@ def main() -> int:
         metavar="K",
         help="then the suite's hypothesis properties with K examples each (0: skip)",
     )
+    ap.add_argument(
+        "--preset",
+        default="default",
+        help="the stream whose packets are mutated and fed to its decoder (default: default; "
+        "interactive-slep feeds FEC parity too)",
+    )
     a = ap.parse_args()
     n, hyp = a.n, a.hypothesis
     rng = random.Random(1)
     motion = builtin_motion("flip", 30.0, 4.0)
-    cfg = preset("default", motion.skeleton)
+    cfg = preset(a.preset, motion.skeleton)
     keys = cfg.layout.keys_from_motion(motion)
     enc = StreamEncoder(cfg, session_id=77)
     valid = [p for k in keys for p in enc.push(k)] + enc.flush() + enc.config_packets()

@@ -117,6 +117,13 @@ def main() -> int:
     ap.add_argument("--clips", default=",".join(TUNING_CLIPS))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json")
+    ap.add_argument(
+        "--versus",
+        default="",
+        metavar="A,B",
+        help="also print each candidate's MPJPE over the better of candidates A and B per "
+        "clip, as the README's baselines tables do (mean over clips, and the worst clip)",
+    )
     ap.add_argument("--fps", type=float, default=30.0, help="frame rate the clips are resampled to")
     ap.add_argument(
         "--ml",
@@ -178,7 +185,38 @@ def main() -> int:
             f"{n:>14}  {'  '.join(cells)}  wrong {wrong}/{rec} = {wrong / max(rec, 1):.4f}  "
             f"{mine[0]['bytes']} B/frame (first clip)  {mine[0]['delay']:.2f} s"
         )
+    if a.versus:
+        _versus(rows, [n for n, _, _ in cands], a.versus.split(","), points, clips)
     return 0
+
+
+def _versus(
+    rows: list[dict[str, Any]],
+    names: list[str],
+    base: list[str],
+    points: list[tuple[float, ...]],
+    clips: list[str],
+) -> None:
+    """Per point: the candidate's MPJPE over the better baseline on each clip (means over
+    seeds), averaged over clips, and the worst clip."""
+
+    def mm(name: str, clip: str, lo: float, bu: float) -> float:
+        v = [
+            r["mpjpe"]
+            for r in rows
+            if (r["name"], r["clip"], r["loss"], r["burst"]) == (name, clip, lo, bu)
+        ]
+        return float(np.mean(v))
+
+    print(f"\nagainst the better of {' and '.join(base)} per clip (mean over clips; worst):")
+    for n in names:
+        if n in base:
+            continue
+        cells = []
+        for lo, bu in points:
+            r = [mm(n, c, lo, bu) / min(mm(b, c, lo, bu) for b in base) for c in clips]
+            cells.append(f"{lo:g}/{bu:g}: {np.mean(r):.3f}x (worst {max(r):.2f})")
+        print(f"{n:>14}  {'  '.join(cells)}")
 
 
 if __name__ == "__main__":

@@ -303,6 +303,13 @@ class StreamDecoder:
         c = self.config
         for code in c.codes:
             code.warm_up()
+        # zfec's coders of each group (built on first use: 2-7 ms inside the first block)
+        layouts = [self._fec.layout] if self._fec is not None else []
+        layouts += [lay.layout for lay, _, _ in self._slep.layers] if self._slep else []
+        for lay in layouts:
+            lay._codecs  # noqa: B018
+        if c.strategy == "slep":  # a packet's syndromes, computed as it arrives
+            key_syndromes(c, np.zeros(1, dtype=np.int64), np.zeros((1, 3)))
         if c.sends_syndromes:
             c.quantizer.llrs(np.zeros((1, 3)), 0.01)
             # the syndrome step's own calls take the kernel paths: sigma per value, decoded
