@@ -8,7 +8,7 @@ seeds=${2:-10}
 D=${MOCAP_DATA:-$(dirname "$0")/../../shared/data/cmu}
 mkdir -p "$out"
 clips=(--clip "$D/07_05-walk.amc" --clip "$D/131_04-dance.amc" --clip "$D/85_14-neo.bvh")
-strategies=default,default-copy,default-fec,interactive,interactive-slep,interactive-copy,interactive-fec,paper,duplicate
+strategies=default,default-copy,default-fec,interactive,interactive-copy,interactive-fec,paper,duplicate
 for point in 0.74/35 0.5/10 0.3/5; do
   mocap-node sim "${clips[@]}" --strategies "$strategies" --loss "${point%/*}" \
     --burst "${point#*/}" --seeds "$seeds" --json "$out/${point/\//_}.json"

@@ -18,7 +18,6 @@ from typing import Any
 CLASSES = {
     "default": ("default", "default-copy", "default-fec"),
     "interactive": ("interactive", "interactive-copy", "interactive-fec"),
-    "interactive-slep": ("interactive-slep", "interactive-copy", "interactive-fec"),
     "live": ("live", "live-copy", "live-fec"),
     "paper": ("paper", "duplicate"),
 }

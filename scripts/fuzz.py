@@ -63,7 +63,7 @@ def main() -> int:
         "--preset",
         default="default",
         help="the stream whose packets are mutated and fed to its decoder (default: default; "
-        "interactive-slep feeds FEC parity too)",
+        "a -fec preset feeds FEC parity too)",
     )
     a = ap.parse_args()
     n, hyp = a.n, a.hypothesis

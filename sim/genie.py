@@ -9,10 +9,7 @@
   redundancy, to the nodes' own decoder, whose interpolation is the real one (and which
   knows a restored key from its packet's send time, not only from its frame's deadline).
   For ``fec`` (an MDS erasure code: a group is rebuilt exactly when enough of it arrives)
-  and the strategies without redundancy, the run is its own genie. For ``slep`` a key
-  group is restored when its packet or a description arrived, or when its block's coarse
-  layer can be decoded (enough of its shares arrived: the syndromes all come back), as if
-  the syndromes always decoded.
+  and the strategies without redundancy, the run is its own genie.
 * ``wrong_share``: keys the decoder accepted as recovered that are not the truth the
   encoder sent (after quantisation), over all recovered keys.
 """
@@ -26,15 +23,7 @@ from numpy.typing import NDArray
 
 from codec.skeleton import Motion, positions
 from codec.stream import JointStatus, StreamConfig
-from codec.wire import (
-    PACKET_OVERHEAD,
-    FecShare,
-    Fragments,
-    LeadIn,
-    Packet,
-    PacketHeader,
-    PacketType,
-)
+from codec.wire import PACKET_OVERHEAD, Fragments, LeadIn, Packet, PacketHeader, PacketType
 
 from .channel import LossModel, TraceReplay
 
@@ -76,18 +65,10 @@ def genie_config(config: StreamConfig) -> StreamConfig | None:
     ``config``'s schedule (``None``: the strategy is its own genie): the same quantisers,
     interleaver, offsets (so the same delay and look-ahead) and keys per packet, so each of
     its packets carries the keys of one packet of ``config``."""
-    if config.strategy not in ("ildpc", "duplicate", "slep"):
+    if config.strategy not in ("ildpc", "duplicate"):
         return None
     per = config.keys_per_packet
-    # (slep without offsets: no redundancy in its packets, an interleaved stream's delay)
-    kind = "interleaved" if config.strategy == "slep" and not config.offsets else "duplicate"
-    g = config.replace(
-        strategy=kind,
-        syndrome_code="ldpc",
-        fec_parity=0,
-        fine_parity=0,
-        name=f"{config.name}-genie",
-    )
+    g = config.replace(strategy="duplicate", syndrome_code="ldpc", name=f"{config.name}-genie")
     return g.replace(max_packet_size=PACKET_OVERHEAD + per * g.fragment_size)
 
 
@@ -119,56 +100,6 @@ def _restored(
     return out
 
 
-def _slep_restored(
-    config: StreamConfig, packets: list[list[bytes]], decisions: list[bool]
-) -> set[tuple[int, int]]:
-    """``slep``: the (frame, key group) pairs some arriving packet carried or described, or
-    whose block's coarse-layer group got enough shares to be decoded."""
-    flat = [p for tick in packets for p in tick]
-    if len(flat) != len(decisions):
-        raise AssertionError(
-            f"the genie's copy of the stream has {len(flat)} packets, the run sent "
-            f"{len(decisions)}: the loss pattern would hit other keys"
-        )
-    lay = config.fec_layout
-    w, ppf = lay.window, lay.packets_per_frame
-    inv, perm = config.schedule.inv, config.schedule.perm
-    got: dict[tuple[int, int], int] = {}  # (block start, group) -> shares that arrived
-    data = [(p, lost) for p, lost in zip(flat, decisions) if Packet.parse(p).kind != PacketType.FEC]
-    out = _restored(config, [[p for p, _ in data]], [lost for _, lost in data])
-    for p, lost in zip(flat, decisions):
-        pkt = Packet.parse(p)
-        if lost:
-            continue
-        if pkt.kind == PacketType.DATA:
-            t = int.from_bytes(pkt.payload[1:3], "little")
-            j = int(inv[t % w]) * ppf + pkt.payload[0] // config.keys_per_packet
-            key = (t - t % w, lay.share_of(j)[0])
-        elif pkt.kind == PacketType.FEC:
-            share = FecShare.parse(pkt.payload, *_layer_size(config, pkt.payload))
-            if share.index >= lay.n_parity:  # the fine layer's
-                continue
-            key = (share.block_time, lay.share_of(lay.n_data + share.index)[0])
-        else:
-            continue
-        got[key] = got.get(key, 0) + 1
-    for (b0, grp), n in got.items():
-        if n >= lay.group_k(grp):
-            for j in range(grp, lay.n_data, lay.groups):
-                pos, part = divmod(j, ppf)
-                out.add((b0 + int(perm[pos]), part))
-    return out
-
-
-def _layer_size(config: StreamConfig, payload: bytes) -> tuple[int, int]:
-    """The share size and parity count to parse a slep FEC payload with (its layer's)."""
-    lay = config.fec_layout
-    index = int.from_bytes(payload[2:4], "little")
-    if index < lay.n_parity or not config.fine_parity:
-        return lay.share_size, lay.n_parity
-    return config.fine_layout.share_size, lay.n_parity + config.fine_layout.n_parity
-
-
 def genie_mpjpe(motion: Motion, config: StreamConfig, recorder: Recorder, run: StreamRun) -> float:
     """MPJPE (mm) of the genie of ``config``'s schedule on the loss pattern ``recorder``
     saw while ``run`` streamed ``motion``: a key group of a frame is restored whenever a
@@ -190,12 +121,7 @@ def genie_mpjpe(motion: Motion, config: StreamConfig, recorder: Recorder, run: S
     keys = g.layout.keys_from_motion(motion)
     enc = StreamEncoder(g, session_id=1)
     ticks = [enc.push(keys[t]) for t in range(motion.n_frames)] + enc.flush_ticks()
-    if config.strategy == "slep":  # its own packets say which groups its parity restored
-        own = StreamEncoder(config, session_id=1)
-        sent = [own.push(keys[t]) for t in range(motion.n_frames)] + own.flush_ticks()
-        restored = _slep_restored(config, sent, decisions)
-    else:
-        restored = _restored(g, ticks, decisions)
+    restored = _restored(g, ticks, decisions)
     rx = StreamReceiver(margin_s=0.0, start_frame=0)
     for p in enc.config_packets():
         rx.handle(p, 0.0)

@@ -16,7 +16,7 @@ from ..errors import ConfigError, FragmentError
 from ..interleave import KINDS, Schedule
 from ..ldpc import LdpcCode, LdpcParams
 from ..ldpc.mother import MAX_K as MAX_RC_BITS
-from ..ldpc.mother import MAX_SLICES, RateCompatibleCode, SyndromeSlice
+from ..ldpc.mother import RateCompatibleCode, SyndromeSlice
 from ..quantize import Quantizer
 from ..skeleton import Skeleton
 from ..wire import (
@@ -42,7 +42,7 @@ from .schema import (
     check_config_dict,
 )
 
-STRATEGIES = ("simple", "interleaved", "ildpc", "duplicate", "fec", "slep")
+STRATEGIES = ("simple", "interleaved", "ildpc", "duplicate", "fec")
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,16 +55,11 @@ class StreamConfig:
     fps : frame rate
     strategy : ``simple`` / ``interleaved`` (the paper's baselines: no redundancy),
         ``ildpc`` (syndromes of frame t + D_L), ``duplicate`` (a copy of frame t + D_L's keys),
-        ``fec`` (zfec parity packets over each interleaving block: :mod:`codec.stream.fec`),
-        ``slep`` (systematic lossy error protection: zfec parity over the ``rc`` syndromes of
-        each block's keys; the receiver computes the syndromes of the keys that arrived, so
-        the parity rebuilds those of the lost ones, decoded with their estimates:
-        :mod:`codec.stream.fec`)
+        ``fec`` (zfec parity packets over each interleaving block: :mod:`codec.stream.fec`)
     representation : ``positions`` (the IK representation) or ``fk`` (local rotations)
     interleaver, window : kind and length ``D_I`` (frames) of the interleaver
     offsets : the ``D_L`` of each redundancy stream, each <= max(window, 1)... see ``validate``
-    syndrome_bits : ``m``, syndrome bits per key and offset (``ildpc``; ``slep``: per key),
-        check bits included
+    syndrome_bits : ``m``, syndrome bits per key and offset (``ildpc``), check bits included
     check_bits : dense verification rows inside ``m`` (``ldpc`` code only)
     syndrome_code : ``ildpc``: ``ldpc`` (the paper's: one regular LDPC matrix per offset,
         each syndrome decoded alone by BP + OSD) or ``rc`` (rate-compatible: the offsets'
@@ -78,12 +73,8 @@ class StreamConfig:
     performer : who the stream shows (``send --performer``), so a receiver of several
         senders can tell them apart; ``""``: unnamed (left out of the wire form, so the
         config of an unnamed stream and its hash are what they were before the field)
-    fec_parity : ``fec``, ``slep``: parity packets per block, in percent of its data packets
-        (left out of the wire form for the other strategies, where it is 0); ``slep``: those
-        of its coarse layer, every slice of a key's syndrome but the last
-    fine_parity : ``slep``: the parity packets of its fine layer (the last slice: with the
-        coarse ones, a key is exact whatever its estimate), in percent of the data packets;
-        0 (left out of the wire form): that slice is not sent
+    fec_parity : ``fec``: parity packets per block, in percent of its data packets (left
+        out of the wire form for the other strategies, where it is 0)
     """
 
     skeleton: Skeleton
@@ -104,7 +95,6 @@ class StreamConfig:
     performer: str = ""
     fec_parity: int = 0
     syndrome_code: str = "ldpc"
-    fine_parity: int = 0
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -132,17 +122,10 @@ class StreamConfig:
         redundant = self.strategy in ("ildpc", "duplicate")
         if redundant and not self.offsets:
             raise ConfigError(f"strategy {self.strategy} needs at least one offset D_L")
-        if not redundant and self.strategy != "slep" and self.offsets:  # (slep: optional)
+        if not redundant and self.offsets:
             object.__setattr__(self, "offsets", ())
-        if not self.sends_fec and self.fec_parity:
-            raise ConfigError(
-                f"fec_parity applies to strategies fec and slep only, got {self.strategy}"
-            )
-        if self.fine_parity and (self.strategy != "slep" or self.slep_slices < 2):
-            raise ConfigError(
-                "fine_parity applies to strategy slep with at least two slices "
-                "(syndrome_bits < the key's bits)"
-            )
+        if self.strategy != "fec" and self.fec_parity:
+            raise ConfigError(f"fec_parity applies to strategy fec only, got {self.strategy}")
         for d in self.offsets:
             if not 1 <= d <= max(self.window, 255):
                 raise ConfigError(f"offset D_L={d} must be in [1, D_I] (D_I={self.window})")
@@ -165,23 +148,11 @@ class StreamConfig:
                 f"unknown syndrome_code {self.syndrome_code!r}; expected one of "
                 f"{', '.join(SYNDROME_CODES)}"
             )
-        if self.strategy == "slep" and self.syndrome_code != "rc":
-            raise ConfigError("strategy slep sends rc syndromes: set syndrome_code = rc")
-        if self.strategy == "slep" and not 1 <= self.syndrome_bits <= self.key_bits:
-            raise ConfigError(
-                f"syndrome_bits must be in [1, {self.key_bits}] (the key's data bits)"
-            )
-        if self.strategy == "slep" and self.n_slots > MAX_SLICES:
-            raise ConfigError(
-                f"slep: {len(self.offsets)} offsets and {self.slep_slices} block slices "
-                f"exceed the mother code's {MAX_SLICES} slices: fewer offsets or longer "
-                "syndromes"
-            )
-        if not self.sends_syndromes and self.syndrome_code != "ldpc":
+        if self.strategy != "ildpc" and self.syndrome_code != "ldpc":
             # as offsets for strategies without redundancy: a config derived from an ildpc
             # one (a genie, a copy baseline) keeps no syndrome code it has no use for
             object.__setattr__(self, "syndrome_code", "ldpc")
-        if self.sends_syndromes:
+        if self.strategy == "ildpc":
             k = self.key_bits
             if not 1 <= self.syndrome_bits <= k:
                 raise ConfigError(f"syndrome_bits must be in [1, {k}] (the key's data bits)")
@@ -189,9 +160,8 @@ class StreamConfig:
                 # a syndrome covers k bits: a rotation key of more bits would be protected
                 # only in part (and decoded with the wrong quantiser)
                 raise ConfigError(
-                    f"the skeleton has a ROTATION key: {self.strategy} needs "
-                    f"angle_quantizer.bits = quantizer.bits ({k // 3}), got "
-                    f"{self.angle_quantizer.bits}"
+                    f"the skeleton has a ROTATION key: ildpc needs angle_quantizer.bits = "
+                    f"quantizer.bits ({k // 3}), got {self.angle_quantizer.bits}"
                 )
             if self.has_mother and self.check_bits:
                 raise ConfigError("check_bits apply to syndrome_code ldpc only (rc has none)")
@@ -208,17 +178,15 @@ class StreamConfig:
                 f"max_packet_size {self.max_packet_size} cannot hold one fragment "
                 f"({PACKET_OVERHEAD + extra} + {self.fragment_size} bytes)"
             )
-        if self.representation == "fk" and self.sends_syndromes:
-            raise ConfigError(f"{self.strategy} sends positions: use representation='positions'")
+        if self.representation == "fk" and self.strategy in ("ildpc",):
+            raise ConfigError("ildpc sends positions: use representation='positions'")
         if len(self.performer) > MAX_NAME_CHARS or not self.performer.isprintable():
             raise ConfigError(
                 f"performer name: at most {MAX_NAME_CHARS} printable characters, "
                 f"got {self.performer!r}"
             )
-        if self.sends_fec:
+        if self.strategy == "fec":
             self.fec_layout  # noqa: B018 - checks the parity and the block's size
-        if self.fine_parity:
-            self.fine_layout  # noqa: B018
 
     # -- derived ------------------------------------------------------------------------------
     @cached_property
@@ -242,38 +210,9 @@ class StreamConfig:
         return (3 * bits + 7) // 8
 
     @property
-    def sends_syndromes(self) -> bool:
-        return self.strategy in ("ildpc", "slep")
-
-    @property
-    def sends_fec(self) -> bool:
-        """Whether zfec parity packets go out (``fec``: over the data, ``slep``: over the
-        syndromes)."""
-        return self.strategy in ("fec", "slep")
-
-    @property
-    def slep_slices(self) -> int:
-        """``slep``: the slices of a key's block syndrome, enough to pin it down (the
-        mother code's last ones, after the offsets'): the coarse layer all but the last
-        (one if there is one), the fine layer the last."""
-        if self.strategy != "slep":
-            return 0
-        return -(-self.key_bits // max(1, self.syndrome_bits))
-
-    @property
-    def coarse_slices(self) -> int:
-        return max(1, self.slep_slices - 1) if self.strategy == "slep" else 0
-
-    @property
-    def n_slots(self) -> int:
-        """Syndromes (or copies) a key can get: one per offset; ``slep``: its block's
-        slices too."""
-        return len(self.offsets) + self.slep_slices
-
-    @property
     def redundancy_bytes(self) -> int:
-        """Bytes per key and slot: syndrome or copy (``slep``: not in the fragment)."""
-        if self.sends_syndromes:
+        """Bytes per fragment and offset: syndrome or copy."""
+        if self.strategy == "ildpc":
             return (self.syndrome_bits + 7) // 8
         if self.strategy == "duplicate":
             return self.value_bytes
@@ -301,28 +240,20 @@ class StreamConfig:
 
     @property
     def bytes_per_frame(self) -> int:
-        """Bytes on the wire per frame, headers included (config carousel excluded); ``fec``,
-        ``slep``: their parity packets' share, rounded up."""
+        """Bytes on the wire per frame, headers included (config carousel excluded); ``fec``:
+        its parity packets' share, rounded up."""
         data = self.n_keys * self.fragment_size + self.packets_per_frame * PACKET_OVERHEAD
-        if not self.sends_fec:
+        if self.strategy != "fec":
             return data
-        lays = (self.fec_layout, self.fine_layout) if self.fine_parity else (self.fec_layout,)
-        parity = sum(lay.n_parity * lay.parity_packet_size for lay in lays)
-        return data + -(-parity // self.fec_layout.window)
+        lay = self.fec_layout
+        return data + -(-lay.n_parity * lay.parity_packet_size // lay.window)
 
     @cached_property
     def fec_layout(self) -> FecLayout:
-        """The ``fec`` / ``slep`` share layout (:mod:`codec.stream.fec`)."""
-        if not self.sends_fec:
+        """The ``fec`` strategy's share layout (:mod:`codec.stream.fec`)."""
+        if self.strategy != "fec":
             raise ConfigError(f"strategy {self.strategy} sends no fec parity")
         return FecLayout.of(self)
-
-    @cached_property
-    def fine_layout(self) -> FecLayout:
-        """``slep``: the share layout of its fine layer."""
-        if not self.fine_parity:
-            raise ConfigError("no fine layer: fine_parity is 0")
-        return FecLayout.of(self, fine=True)
 
     @property
     def key_time_modulus(self) -> int:
@@ -349,20 +280,22 @@ class StreamConfig:
     def has_mother(self) -> bool:
         """Whether the offsets' syndromes are row slices of one mother code (``ildpc`` with
         ``rc``), decoded jointly by ML."""
-        return self.sends_syndromes and self.syndrome_code == "rc"
+        return self.strategy == "ildpc" and self.syndrome_code == "rc"
 
     @cached_property
     def mother(self) -> RateCompatibleCode:
         """``rc``: the mother code whose row slices are the offsets' syndromes."""
         if not self.has_mother:
             raise ConfigError("only syndrome_code rc has a mother code")
-        return RateCompatibleCode(self.key_bits, self.syndrome_bits, self.n_slots, self.code_seed)
+        return RateCompatibleCode(
+            self.key_bits, self.syndrome_bits, len(self.offsets), self.code_seed
+        )
 
     @cached_property
     def codes(self) -> tuple[LdpcCode, ...] | tuple[SyndromeSlice, ...]:
         """Per offset, what computes its syndrome: an LDPC code (``ldpc``: different seeds,
         so two syndromes add up) or a slice of the mother code (``rc``)."""
-        if not self.sends_syndromes:
+        if self.strategy != "ildpc":
             return ()
         if self.has_mother:
             return self.mother.slices
@@ -398,8 +331,6 @@ class StreamConfig:
             del d["performer"]  # optional on the wire: see the class docstring
         if not self.fec_parity:
             del d["fec_parity"]
-        if not self.fine_parity:
-            del d["fine_parity"]
         if self.syndrome_code == "ldpc":
             del d["syndrome_code"]
         return d
@@ -535,28 +466,6 @@ def _presets() -> dict[str, dict[str, Any]]:
             "quantizer": FIXED16,
             "angle_quantizer": ANGLE16,
         },
-        # interactive, systematic lossy error protection (slep): the same delay (2 x 15 - 1
-        # = 29 frames), no descriptions at offsets; each key's rc syndrome in three 16-bit
-        # slices, the first two (the coarse layer) protected by zfec parity of 200 % of the
-        # block's data packets, the last (the fine layer: with the coarse one a key is exact
-        # whatever its estimate) by 100 %; the receiver computes the syndromes of the keys
-        # that arrived, so the parity rebuilds the lost keys' (README "Wyner-Ziv parity").
-        # Chosen on the tuning clips over 9 layer splits and 4 offsets-and-parity hybrids
-        # (12 seeds), at at most `interactive`'s bytes on every clip's skeleton.
-        "interactive-slep": {
-            "strategy": "slep",
-            "representation": "positions",
-            "interleaver": "spread",
-            "window": 15,
-            "offsets": (),
-            "syndrome_bits": 16,
-            "check_bits": 0,
-            "syndrome_code": "rc",
-            "fec_parity": 200,
-            "fine_parity": 100,
-            "quantizer": FIXED16,
-            "angle_quantizer": ANGLE16,
-        },
         # live (games, VR): under 150 ms of added delay (no interleaving, 2 + 3 - 1 = 4
         # frames = 133 ms at 30 fps); three 32-bit syndromes at the next three frames; small
         # packets (256 bytes: a frame of 35 keys in 4), so one loss takes few keys
@@ -647,9 +556,7 @@ PRESETS = tuple(_all_presets())
 # where frames alone gave it 2.5 s of its 10 and let a 0.6 s burst through (README "Frame
 # rates"). The paper's presets keep the paper's frames; `radio` is for links too slow for
 # high rates.
-TIMED_PRESETS = frozenset(
-    {"default", "equal-delay", "interactive", "interactive-slep", "live", *_BASELINES}
-)
+TIMED_PRESETS = frozenset({"default", "equal-delay", "interactive", "live", *_BASELINES})
 
 
 def _delay_frames(window: int, offsets: list[int]) -> int:
@@ -731,6 +638,6 @@ def preset(name: str, skeleton: Skeleton, **overrides: Any) -> StreamConfig:
     fields = preset_at(name, REFERENCE_FPS if frames_given else rate)
     kw = {**fields, **overrides}
     scaled = name in TIMED_PRESETS and not frames_given and rate != REFERENCE_FPS
-    if scaled and kw.get("strategy") in ("fec", "slep") and kw.get("fec_parity"):
+    if scaled and kw.get("strategy") == "fec" and kw.get("fec_parity"):
         kw["window"] = _fec_window_that_fits(skeleton, kw)
     return StreamConfig(skeleton=skeleton, name=name, **kw)

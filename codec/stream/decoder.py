@@ -36,8 +36,8 @@ from ..wire import Fragments, LeadIn, Packet, PacketType, extend_frame
 from . import syndromes
 from ._frame_kernels import _finish_frame, _write_keys, _write_redundancy
 from .config import StreamConfig
-from .encoder import key_syndromes, unpack_values
-from .fec import FecReceiver, SlepReceiver, Syndromes
+from .encoder import unpack_values
+from .fec import FecReceiver
 from .keys import JointStatus
 from .syndromes import KEY_US_BASE, MIN_CANDIDATES, US_PER_CANDIDATE, SyndromeDecoder, key_us_rc
 
@@ -230,7 +230,7 @@ class StreamDecoder:
         self.ahead = min(look_ahead, 4 * self.back)
         self.ring = 1 << int(np.ceil(np.log2(self.back + look_ahead + 8)))
         r, k = self.ring, self.k
-        n_off = c.n_slots
+        n_off = len(c.offsets)
         self._frame_of = np.full(r, -(1 << 62), dtype=np.int64)
         self._vals = np.zeros((r, k, 3))
         self._have = np.zeros((r, k), dtype=bool)
@@ -277,7 +277,6 @@ class StreamDecoder:
         self._cheapest_search = (_llr_us(c) + KEY_US_BASE + US_PER_CANDIDATE) / self._key_us
         self.max_early_s = min(MAX_EARLY_S, max(MIN_EARLY_S, EARLY_SHARE_OF_MARGIN * margin_s))
         self._fec = FecReceiver(c) if c.strategy == "fec" else None
-        self._slep = SlepReceiver(c) if c.strategy == "slep" else None
         self._copies = c.strategy == "duplicate"
         self._rebuilding = False
         # no frame plays before the session's first DATA packet: a LEAD_IN packet sets the
@@ -287,9 +286,7 @@ class StreamDecoder:
         self._keys_seen = False
         # mother codes: a frame's lost keys with syndromes are decoded once early, as soon as
         # the last packet that could carry them was due (see _decode_early)
-        # (slep: a block's syndromes come together, once it can be decoded; its frames
-        # are decoded at their deadlines)
-        self._early = c.has_mother and EARLY_ML and c.strategy == "ildpc"
+        self._early = c.has_mother and EARLY_ML
         self._carriers = np.array([0, *c.offsets], dtype=np.int64)  # u - these carry u
         # (bounded: at most 1 + offsets frames complete a tick, over the ticks it may hold)
         self._early_queue: deque[int] = deque(maxlen=(len(c.offsets) + 1) * EARLY_SCAN_TICKS)
@@ -303,14 +300,9 @@ class StreamDecoder:
         c = self.config
         for code in c.codes:
             code.warm_up()
-        # zfec's coders of each group (built on first use: 2-7 ms inside the first block)
-        layouts = [self._fec.layout] if self._fec is not None else []
-        layouts += [lay.layout for lay, _, _ in self._slep.layers] if self._slep else []
-        for lay in layouts:
-            lay._codecs  # noqa: B018
-        if c.strategy == "slep":  # a packet's syndromes, computed as it arrives
-            key_syndromes(c, np.zeros(1, dtype=np.int64), np.zeros((1, 3)))
-        if c.sends_syndromes:
+        if self._fec is not None:  # zfec's coders of each group (built on first use)
+            self._fec.layout._codecs  # noqa: B018
+        if c.strategy == "ildpc":
             c.quantizer.llrs(np.zeros((1, 3)), 0.01)
             # the syndrome step's own calls take the kernel paths: sigma per value, decoded
             # bits back to values (both compiled inside the first playout otherwise)
@@ -346,7 +338,7 @@ class StreamDecoder:
     def push_packet(self, pkt: Packet, arrival: float) -> bool:
         """:meth:`push` for a packet already parsed (the receive session parses each once)."""
         t_in = _time.perf_counter()
-        fec = pkt.kind == PacketType.FEC and (self._fec is not None or self._slep is not None)
+        fec = pkt.kind == PacketType.FEC and self._fec is not None
         lead_in = pkt.kind == PacketType.LEAD_IN
         if pkt.kind != PacketType.DATA and not fec and not lead_in:
             return False
@@ -488,38 +480,18 @@ class StreamDecoder:
         self.stage_s["ring"] += _time.perf_counter() - t_ring
         if self._fec is not None:
             self._fec_data(t, int(key_ids[0]), pkt)
-        if self._slep is not None and t >= 0:  # (slep rebuilds no packets: this one came)
-            syn = key_syndromes(c, key_ids, vals)
-            self._write_syndromes(self._slep.data(t, int(key_ids[0]), syn))
         return True
 
     # -- fec (codec.stream.fec): parity shares in, rebuilt DATA packets pushed -------------
     def _fec_parity(self, pkt: Packet) -> bool:
+        assert self._fec is not None
         try:
-            if self._slep is not None:
-                self._write_syndromes(self._slep.parity(pkt, self._ref_frame, self.next_out))
-                return True
-            assert self._fec is not None
             rebuilt = self._fec.parity(pkt, self._ref_frame, self.next_out)
         except FragmentError as e:
             self.stats.rejected[_reason(e)] += 1
             return False
         self._push_rebuilt(rebuilt)
         return True
-
-    def _write_syndromes(self, rebuilt: list[Syndromes]) -> None:
-        """slep: the syndromes a block rebuilt, into the ring as the keys' one slot (those
-        of frames already played, or beyond the ring, are of no use)."""
-        for t, first, first_slot, syn in rebuilt:
-            if (
-                self.next_out is None
-                or not self.next_out <= t < self.next_out + self.ring - self.back - 1
-            ):
-                continue
-            ids = np.arange(first, first + len(syn), dtype=np.int64)
-            slot = self._slot(t)
-            for j in range(syn.shape[1]):
-                _write_redundancy(self._red, self._red_have, slot, first_slot + j, ids, syn[:, j])
 
     def _fec_data(self, t: int, first_key: int, pkt: Packet) -> None:
         assert self._fec is not None
@@ -679,7 +651,7 @@ class StreamDecoder:
         return out
 
     def _llr_s(self) -> float:
-        return self._syndromes.llr_s if self.config.sends_syndromes else 0.0
+        return self._syndromes.llr_s if self.config.strategy == "ildpc" else 0.0
 
     def _lap(self, stage: str) -> None:
         """Add the time since the last lap to ``stage``."""
@@ -694,8 +666,6 @@ class StreamDecoder:
         if self._fec is not None and self.session_id is not None:
             # a fec group whose last shares were lost is rebuilt when its block is due
             self._push_rebuilt(self._fec.due(t, self.session_id, self.generation or 0))
-        if self._slep is not None:
-            self._write_syndromes(self._slep.due(t))
         c = self.config
         slot = self._slot(t)
         lost = np.flatnonzero(~self._have[slot])
@@ -719,7 +689,7 @@ class StreamDecoder:
             self._lap("decode")  # (the early pass is decoding: bench decode's stages)
         est, sigma, held = self._curves.estimate(t, self.back, self.ahead, lost)
         self._lap("interpolate")
-        if len(lost) and c.n_slots:
+        if len(lost) and c.offsets:
             llr_s = self._llr_s()
             self._recover(t, slot, lost, est, sigma, budget)
             self._lap("decode")

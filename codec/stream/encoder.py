@@ -48,20 +48,6 @@ def unpack_values(
     return out
 
 
-def key_syndromes(
-    config: StreamConfig, key_ids: NDArray[np.int64], vals: FloatArray
-) -> NDArray[np.uint8]:
-    """``slep``: the packed block syndromes ``(N, slices, bytes)`` of keys ``key_ids`` with
-    values ``vals (N, 3)``, as the encoder computed them (values that arrived are the
-    quantised ones exactly, so a receiver gets the same bytes)."""
-    v = np.ascontiguousarray(vals, dtype=np.float64)
-    raw = np.empty((len(v), config.value_bytes), dtype=np.uint8)
-    bits = np.empty((len(v), config.key_bits), dtype=np.uint8)
-    rot = np.ascontiguousarray(config.layout.is_rotation()[key_ids])
-    _pack_values(v, rot, _quant_table(config), raw, bits)
-    return config.mother.packed_syndromes(bits)[:, len(config.offsets) :]
-
-
 @lru_cache(maxsize=64)
 def _quant_table(config: StreamConfig) -> NDArray[np.float64]:
     """The pack kernels' view of the two quantisers (rows translation, rotation):
@@ -115,16 +101,8 @@ class StreamEncoder:
             (config.lead if self._lead_in else 0, len(config.offsets), k, config.redundancy_bytes),
             dtype=np.uint8,
         )
-        # fec, slep: the parity shares of the block being sent (computed at its first send
-        # tick); slep's shares are its frames' syndromes, kept here
-        self._fec = FecLayout.of(config) if config.sends_fec else None
-        self._syn = np.zeros(
-            (self._ring if config.strategy == "slep" else 0, k, config.slep_slices,
-             config.redundancy_bytes),
-            dtype=np.uint8,
-        )  # fmt: skip
-        self._fine = FecLayout.of(config, fine=True) if config.fine_parity else None
-        self._fine_parity: tuple[int, list[bytes]] | None = None
+        # fec: the parity shares of the block being sent (computed at its first send tick)
+        self._fec = FecLayout.of(config) if config.strategy == "fec" else None
         self._parity: tuple[int, list[bytes]] | None = None
 
     # -- config carousel -----------------------------------------------------------------------
@@ -152,8 +130,6 @@ class StreamEncoder:
         # redundancy that protects frame t rides with frame t - D_L; computed once, here
         # (rc: every offset's slice in one product)
         packed = c.mother.packed_syndromes(bits) if c.has_mother else None
-        if packed is not None and c.strategy == "slep":
-            self._syn[slot] = packed[:, len(c.offsets) :]  # (the block's slices: the last)
         for i, d in enumerate(c.offsets):
             if t - d < 0 and not self._lead_in:
                 continue
@@ -241,8 +217,7 @@ class StreamEncoder:
         return out, absent
 
     def _parity_packets(self, tick: int, f: int) -> list[bytes]:
-        """fec, slep: the parity packets due with the block's frame sent at ``tick``
-        (slep's fine layer after its coarse one, its indices after the coarse ones)."""
+        """fec: the parity packets due with the block's frame sent at ``tick``."""
         c, lay = self.config, self._fec
         assert lay is not None
         w = c.schedule.window
@@ -252,45 +227,19 @@ class StreamEncoder:
         if self._parity is None or self._parity[0] != start:
             # the whole block is captured by its first send tick (the stream's end: the
             # frames never captured count as empty shares, lost to the receiver)
-            self._parity = (start, lay.parity(self._block_shares(start, lay)))
-            if self._fine is not None:
-                self._fine_parity = (start, self._fine.parity(self._block_shares(start, None)))
+            data = []
+            for pos in range(w):
+                g = start + int(c.schedule.perm[pos])
+                pl = self._payloads(g)[0] if g < self.n_pushed else []
+                for part in range(lay.packets_per_frame):
+                    data.append(lay.pad(pl[part][1] if pl else b""))
+            self._parity = (start, lay.parity(data))
         pos = int(c.schedule.inv[f % w])
         bt = start % c.key_time_modulus
-        out = [
+        return [
             self._packet(PacketType.FEC, 0, FecShare(bt, q, self._parity[1][q]).pack())
             for q in lay.parity_at(pos)
         ]
-        if self._fine is not None and self._fine_parity is not None:
-            n = lay.n_parity
-            out += [
-                self._packet(PacketType.FEC, 0, FecShare(bt, n + q, self._fine_parity[1][q]).pack())
-                for q in self._fine.parity_at(pos)
-            ]
-        return out
-
-    def _block_shares(self, start: int, lay: FecLayout | None) -> list[bytes]:
-        """The data shares of the block starting at frame ``start``, padded: fec, its DATA
-        payloads; slep, its DATA packets' keys' coarse slices (``lay``) or fine slice
-        (``None``)."""
-        c = self.config
-        share = lay if lay is not None else self._fine
-        assert share is not None
-        per = c.keys_per_packet
-        data = []
-        for pos in range(c.schedule.window):
-            g = start + int(c.schedule.perm[pos])
-            if g >= self.n_pushed:
-                pl = []
-            elif c.strategy == "slep":
-                syn = self._syn[g % self._ring]
-                syn = syn[:, : c.coarse_slices] if lay is not None else syn[:, -1]
-                pl = [syn[lo : lo + per].tobytes() for lo in range(0, c.n_keys, per)]
-            else:
-                pl = [p for _, p in self._payloads(g)[0]]
-            for part in range(share.packets_per_frame):
-                data.append(share.pad(pl[part] if pl else b""))
-        return data
 
     def _packet(self, kind: PacketType, count: int, payload: bytes, absent: int = 0) -> bytes:
         head = PacketHeader(kind, self.session_id, self._next_seq(), self.generation, count, absent)

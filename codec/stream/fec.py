@@ -56,26 +56,18 @@ class FecLayout:
     packets_per_frame: int
     keys_per_packet: int
     n_keys: int
-    unit: int  # bytes a key adds to a share: its fragment (fec), its syndrome (slep)
+    fragment_size: int
     parity_percent: int
 
     @classmethod
-    def of(cls, config: StreamConfig, fine: bool = False) -> FecLayout:
-        """The layout of ``config``'s parity: ``fec``'s; ``slep``'s coarse layer (its
-        shares: the coarse slices of each DATA packet's keys) or, ``fine``, its fine one."""
-        if config.strategy != "slep":
-            unit, parity = config.fragment_size, config.fec_parity
-        elif fine:
-            unit, parity = config.redundancy_bytes, config.fine_parity
-        else:
-            unit, parity = config.coarse_slices * config.redundancy_bytes, config.fec_parity
+    def of(cls, config: StreamConfig) -> FecLayout:
         return cls(
             config.schedule.window,
             config.packets_per_frame,
             config.keys_per_packet,
             config.n_keys,
-            unit,
-            parity,
+            config.fragment_size,
+            config.fec_parity,
         )
 
     def __post_init__(self) -> None:
@@ -100,8 +92,8 @@ class FecLayout:
 
     @property
     def share_size(self) -> int:
-        """The largest share: a frame's first packet's payload (fec) or syndromes (slep)."""
-        return self.count(0) * self.unit
+        """The largest DATA payload: a frame's first packet."""
+        return self.count(0) * self.fragment_size
 
     @property
     def parity_packet_size(self) -> int:
@@ -273,25 +265,23 @@ class _Block:
         return np.concatenate([data, par])
 
 
-class _BlockShares:
-    """What ``fec`` and ``slep`` receivers share: FEC packets checked and filed as parity
-    shares of their block, a DATA packet's place in its block, and a share's frame."""
+class FecReceiver:
+    """The decoder's side of ``fec``: files DATA and FEC packets as shares of their block
+    and returns the DATA packets a group rebuilds, for the decoder to push."""
 
-    def __init__(self, config: StreamConfig, layout: FecLayout | None = None) -> None:
+    def __init__(self, config: StreamConfig) -> None:
         self.config = config
-        self.layout = FecLayout.of(config) if layout is None else layout
+        self.layout = FecLayout.of(config)
         self.blocks = FecBlocks(self.layout)
+        self.rejected = 0  # rebuilt packets that did not fit their place (a forged share)
 
-    def _add_parity(
-        self, pkt: Packet, ref_frame: int | None, next_out: int | None, base: int = 0
-    ) -> tuple[int, list[tuple[int, bytes]]]:
-        """File a FEC packet's share (its index counted from ``base``): (its block's first
-        frame, the shares it rebuilds); raises :class:`FragmentError` for one that is
-        malformed or does not fit the playout window."""
+    def parity(
+        self, pkt: Packet, ref_frame: int | None, next_out: int | None
+    ) -> list[tuple[int, Packet]]:
+        """A FEC packet; raises :class:`FragmentError` for one that is malformed or does not
+        fit the playout window."""
         lay, c = self.layout, self.config
-        share = FecShare.parse(pkt.payload, lay.share_size, base + lay.n_parity)
-        if share.index < base:
-            raise FragmentError("fec parity index belongs to another layer")
+        share = FecShare.parse(pkt.payload, lay.share_size, lay.n_parity)
         if ref_frame is None or next_out is None:
             raise FragmentError("fec packet before any data packet")
         w, modulus = lay.window, c.key_time_modulus
@@ -303,41 +293,7 @@ class _BlockShares:
         if not next_out - w < b0 <= next_out + c.latency_frames:
             raise FragmentError("fec block outside the playout window")
         self.blocks.forget_before(next_out)
-        return b0, self.blocks.add(b0, lay.n_data + share.index - base, share.data)
-
-    def _place(self, t: int, first_key: int, count: int) -> tuple[int, int] | None:
-        """(block start, share index) of frame ``t``'s DATA packet that starts at key
-        ``first_key`` with ``count`` keys; ``None``: not one of the encoder's packets."""
-        lay = self.layout
-        part, rest = divmod(first_key, lay.keys_per_packet)
-        if rest or part >= lay.packets_per_frame or count != lay.count(part):
-            return None
-        w = lay.window
-        b0 = t - t % w
-        return b0, int(self.config.schedule.inv[t % w]) * lay.packets_per_frame + part
-
-    def _frame_of(self, b0: int, j: int) -> tuple[int, int, int]:
-        """(frame, part, keys) of data share ``j`` of the block starting at ``b0``."""
-        lay = self.layout
-        pos, part = divmod(j, lay.packets_per_frame)
-        return b0 + int(self.config.schedule.perm[pos]), part, lay.count(part)
-
-
-class FecReceiver(_BlockShares):
-    """The decoder's side of ``fec``: files DATA and FEC packets as shares of their block
-    and returns the DATA packets a group rebuilds, for the decoder to push."""
-
-    def __init__(self, config: StreamConfig) -> None:
-        super().__init__(config)
-        self.rejected = 0  # rebuilt packets that did not fit their place (a forged share)
-
-    def parity(
-        self, pkt: Packet, ref_frame: int | None, next_out: int | None
-    ) -> list[tuple[int, Packet]]:
-        """A FEC packet; raises :class:`FragmentError` for one that is malformed or does not
-        fit the playout window."""
-        b0, shares = self._add_parity(pkt, ref_frame, next_out)
-        return self._rebuilt(b0, shares, pkt)
+        return self._rebuilt(b0, self.blocks.add(b0, lay.n_data + share.index, share.data), pkt)
 
     def due(self, t: int, session: int, generation: int) -> list[tuple[int, Packet]]:
         """Frame ``t`` is about to play: what its block can rebuild."""
@@ -347,11 +303,14 @@ class FecReceiver(_BlockShares):
 
     def data(self, t: int, first_key: int, pkt: Packet) -> list[tuple[int, Packet]]:
         """A DATA packet of frame ``t`` the decoder accepted."""
-        place = self._place(t, first_key, pkt.header.count)
-        if place is None:
-            return []  # no share of any block
-        b0, j = place
-        return self._rebuilt(b0, self.blocks.add(b0, j, self.layout.pad(pkt.payload)), pkt)
+        lay = self.layout
+        part, rest = divmod(first_key, lay.keys_per_packet)
+        if rest or part >= lay.packets_per_frame or pkt.header.count != lay.count(part):
+            return []  # not one of the encoder's packets: no share of any block
+        w = lay.window
+        b0 = t - t % w
+        j = int(self.config.schedule.inv[t % w]) * lay.packets_per_frame + part
+        return self._rebuilt(b0, self.blocks.add(b0, j, lay.pad(pkt.payload)), pkt)
 
     def _rebuilt(
         self, b0: int, shares: list[tuple[int, bytes]], pkt: Packet
@@ -359,79 +318,14 @@ class FecReceiver(_BlockShares):
         lay, c = self.layout, self.config
         out = []
         for j, payload in shares:
-            t, part, n = self._frame_of(b0, j)
-            raw = payload[: n * lay.unit]
+            pos, part = divmod(j, lay.packets_per_frame)
+            t = b0 + int(c.schedule.perm[pos])
+            n = lay.count(part)
+            raw = payload[: n * lay.fragment_size]
             kt = t % c.key_time_modulus
             if raw[0] != part * lay.keys_per_packet or raw[1] | raw[2] << 8 != kt:
                 self.rejected += 1
                 continue
             head = PacketHeader(PacketType.DATA, pkt.session, 0, pkt.generation, n, 0)
             out.append((t, Packet(head, raw)))
-        return out
-
-
-#: what a ``slep`` block rebuilds: (frame, its first key, the ring slot of the first slice,
-#: the keys' syndromes ``(n, slices, bytes)``)
-Syndromes = tuple[int, int, int, NDArray[np.uint8]]
-
-
-class SlepReceiver:
-    """The decoder's side of ``slep``: a DATA packet that arrived is a share of its block
-    in each layer by its keys' syndromes (computed here as the encoder did: the receiver
-    knows them exactly), a FEC packet a parity share of one layer (the coarse one's
-    indices first); once a group can be decoded, the syndromes of its lost packets' keys
-    come back for the decoder to decode with their estimates. A forged parity share can
-    make them wrong: the decoder's posterior and plausibility checks then reject most, and
-    ``send --key`` authenticates the rest away."""
-
-    def __init__(self, config: StreamConfig) -> None:
-        c = config
-        self.config = c
-        n_off = len(c.offsets)
-        # (layer, the ring slot of its first slice, its slices)
-        self.layers = [(_BlockShares(c, FecLayout.of(c)), n_off, c.coarse_slices)]
-        if c.fine_parity:
-            fine = _BlockShares(c, FecLayout.of(c, fine=True))
-            self.layers.append((fine, n_off + c.slep_slices - 1, 1))
-
-    def parity(self, pkt: Packet, ref_frame: int | None, next_out: int | None) -> list[Syndromes]:
-        """A FEC packet; raises :class:`FragmentError` for one that is malformed or does not
-        fit the playout window."""
-        if len(pkt.payload) < FEC_HEAD.size:
-            raise FragmentError("fec packet is truncated")
-        index = FEC_HEAD.unpack_from(pkt.payload)[1]
-        coarse = self.layers[0][0].layout.n_parity
-        i, base = (0, 0) if index < coarse or len(self.layers) == 1 else (1, coarse)
-        return self._syndromes(i, *self.layers[i][0]._add_parity(pkt, ref_frame, next_out, base))
-
-    def due(self, t: int) -> list[Syndromes]:
-        """Frame ``t`` is about to play: what its block can rebuild."""
-        b0 = t - t % self.layers[0][0].layout.window
-        return [
-            s
-            for i, lay in enumerate(self.layers)
-            for s in self._syndromes(i, b0, lay[0].blocks.due(b0))
-        ]
-
-    def data(self, t: int, first_key: int, syndromes: NDArray[np.uint8]) -> list[Syndromes]:
-        """The block syndromes ``(n, slices, bytes)`` of a DATA packet of frame ``t`` that
-        arrived."""
-        out = []
-        for i, (lay, slot, n) in enumerate(self.layers):
-            place = lay._place(t, first_key, len(syndromes))
-            if place is None:
-                return []
-            b0, j = place
-            share = syndromes[:, slot - len(self.config.offsets) :][:, :n].tobytes()
-            out += self._syndromes(i, b0, lay.blocks.add(b0, j, lay.layout.pad(share)))
-        return out
-
-    def _syndromes(self, i: int, b0: int, shares: list[tuple[int, bytes]]) -> list[Syndromes]:
-        lay, slot, n = self.layers[i]
-        unit = lay.layout.unit
-        out = []
-        for j, payload in shares:
-            t, part, count = lay._frame_of(b0, j)
-            raw = np.frombuffer(payload[: count * unit], dtype=np.uint8)
-            out.append((t, part * lay.layout.keys_per_packet, slot, raw.reshape(count, n, -1)))
         return out

@@ -61,15 +61,10 @@ _TOP: dict[str, type] = {
     "max_packet_size": int,
     "name": str,
 }
-# optional: a stream without a performer name, with no fec parity (or no fine-layer parity)
-# or with the ldpc syndrome code leaves the field out
+# optional: a stream without a performer name, with no fec parity or with the ldpc syndrome
+# code leaves the field out
 # (see StreamConfig)
-_OPTIONAL: dict[str, type] = {
-    "performer": str,
-    "fec_parity": int,
-    "fine_parity": int,
-    "syndrome_code": str,
-}
+_OPTIONAL: dict[str, type] = {"performer": str, "fec_parity": int, "syndrome_code": str}
 _SKELETON: dict[str, type] = {"names": list, "parents": list, "offsets": list, "channels": list}
 _QUANTIZER: dict[str, type] = {"kind": str, "bits": int, "lo": float, "hi": float}
 _CHANNELS = frozenset(f"{axis}{kind}" for axis in "XYZ" for kind in ("position", "rotation"))
@@ -93,9 +88,8 @@ def check_config_dict(d: Any) -> None:
         if not d["performer"].isprintable():
             raise ConfigError("performer: printable characters only")
     _range("window", d["window"], 1, MAX_WINDOW)
-    for name in ("fec_parity", "fine_parity"):
-        if name in d:
-            _range(name, d[name], 1, MAX_PARITY_PERCENT)
+    if "fec_parity" in d:
+        _range("fec_parity", d["fec_parity"], 1, MAX_PARITY_PERCENT)
     offsets = d["offsets"]
     if len(offsets) > MAX_REDUNDANCY_OFFSETS:
         raise ConfigError(f"config: at most {MAX_REDUNDANCY_OFFSETS} offsets, got {len(offsets)}")

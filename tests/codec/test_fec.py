@@ -82,7 +82,7 @@ def test_config_checks_and_wire_form() -> None:
         _fec(fec_parity=401)
     with pytest.raises(ConfigError, match="exceeds 2048 shares"):
         _fec(window=600, fec_parity=400)
-    with pytest.raises(ConfigError, match="applies to strategies fec and slep only"):
+    with pytest.raises(ConfigError, match="applies to strategy fec only"):
         preset("default", FLIP.skeleton, fec_parity=10)
     d = cfg.to_dict()
     d["fec_parity"] = 0
