@@ -222,13 +222,18 @@ def parse(text: str, where: str = "<config>") -> ConfigFile:
                 fields[k] = tuple(wire[k])
             elif isinstance(base[k], float):
                 fields[k] = float(wire[k])
-            else:
-                fields[k] = wire.get(k, base[k])
+            else:  # (a field the wire form left out is at its default: the file set it so)
+                fields[k] = wire[k] if k in wire else _FIELD_DEFAULTS[k]
         # the checks between fields (check_bits < syndrome_bits, ...), on a stand-in
         StreamConfig(skeleton=_STAND_IN, **fields)
     except ConfigError as e:
         raise ConfigError(f"{where}{_where_in(text, str(e))}: {e}") from None
     return ConfigFile(where, fields)
+
+
+#: what a field the wire form leaves out at its default (performer, fec_parity,
+#: syndrome_code) is
+_FIELD_DEFAULTS = {f.name: f.default for f in dataclasses.fields(StreamConfig)}
 
 
 def _where_in(text: str, message: str) -> str:

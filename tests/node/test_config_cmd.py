@@ -56,6 +56,22 @@ def test_a_file_may_start_from_a_preset(tmp_path: Path) -> None:
     assert cfg.syndrome_bits == preset("interactive", FLIP.skeleton).syndrome_bits
 
 
+def test_a_field_set_back_to_its_default_is_taken(tmp_path: Path) -> None:
+    """Fields the wire form leaves out at their default (performer, fec_parity,
+    syndrome_code) are the file's when it sets them, not the preset's."""
+    f = tmp_path / "ldpc.toml"
+    f.write_text('preset = "interactive"\nsyndrome_code = "ldpc"\nsyndrome_bits = 48\n')
+    assert preset("interactive", FLIP.skeleton).syndrome_code == "rc"
+    assert config_file.load(f).build(FLIP.skeleton).syndrome_code == "ldpc"
+    named = tmp_path / "named.toml"
+    named.write_text('preset = "interactive"\nperformer = ""\n')
+    assert config_file.load(named).build(FLIP.skeleton).performer == ""
+    fec = tmp_path / "fec.toml"
+    fec.write_text('preset = "interactive-fec"\nfec_parity = 0\n')  # not the preset's 127
+    with pytest.raises(ConfigError, match=r"fec\.toml.*fec_parity must be in \[1, 400\]"):
+        config_file.load(fec).build(FLIP.skeleton)
+
+
 def test_a_preset_at_another_rate_keeps_its_times(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
