@@ -277,6 +277,8 @@ class StreamDecoder:
         self._cheapest_search = (_llr_us(c) + KEY_US_BASE + US_PER_CANDIDATE) / self._key_us
         self.max_early_s = min(MAX_EARLY_S, max(MIN_EARLY_S, EARLY_SHARE_OF_MARGIN * margin_s))
         self._fec = FecReceiver(c) if c.strategy == "fec" else None
+        most = 2 * self._fec.layout.n_parity if self._fec is not None else 0
+        self._parity_waiting: deque[Packet] = deque(maxlen=most)
         self._copies = c.strategy == "duplicate"
         self._rebuilding = False
         # no frame plays before the session's first DATA packet: a LEAD_IN packet sets the
@@ -480,11 +482,19 @@ class StreamDecoder:
         self.stage_s["ring"] += _time.perf_counter() - t_ring
         if self._fec is not None:
             self._fec_data(t, int(key_ids[0]), pkt)
+            while self._parity_waiting and self._ref_frame is not None:
+                self._fec_parity(self._parity_waiting.popleft())
         return True
 
     # -- fec (codec.stream.fec): parity shares in, rebuilt DATA packets pushed -------------
     def _fec_parity(self, pkt: Packet) -> bool:
         assert self._fec is not None
+        if self._ref_frame is None:
+            # before the session's first DATA packet nothing places a block: kept (at most
+            # two blocks' parity) for when one comes, so a stream whose first data packets
+            # were lost still rebuilds them
+            self._parity_waiting.append(pkt)
+            return True
         try:
             rebuilt = self._fec.parity(pkt, self._ref_frame, self.next_out)
         except FragmentError as e:

@@ -125,6 +125,41 @@ def test_lost_data_packets_are_rebuilt_exactly() -> None:
     assert evaluate(run, FLIP).exact_share == 1.0
 
 
+def test_parity_before_the_first_data_packet_waits_for_it() -> None:
+    """Frame 0's data lost: its block's parity comes before any data packet places the block,
+    and is kept until one does (it was refused, and frame 0 held the rest pose)."""
+    cfg = _fec(window=2, interleaver="none", fec_parity=50)  # one share, sent with frame 0
+    pk, _ = _stream(cfg)
+    kinds = [(Packet.parse(p).kind, Packet.parse(p).payload[1:3]) for p in pk]
+    first_data = next(i for i, (k, t) in enumerate(kinds) if k == PacketType.DATA and t != b"\0\0")
+    assert any(k == PacketType.FEC for k, _ in kinds[:first_data])  # the case this is about
+    loss = _lose(pk, lambda i, p: p.kind == PacketType.DATA and p.payload[1:3] == b"\0\0")
+    run = simulate_stream(FLIP, cfg, loss)
+    assert np.all(run.key_status[0] == JointStatus.RECOVERED)
+    truth = expected_keys(cfg, cfg.layout.keys_from_motion(FLIP))
+    assert np.array_equal(run.keys, truth[run.frame_index])
+
+
+def test_parity_waiting_for_data_is_bounded() -> None:
+    """A flood of FEC packets before any data keeps two blocks' parity at most, and the
+    genuine stream after it still decodes exactly."""
+    cfg = _fec()
+    pk, times = _stream(cfg)
+    dec = StreamDecoder(cfg, session_id=7, margin_s=0.0, start_frame=0)  # (a receive session's)
+    fec = next(p for p in pk if Packet.parse(p).kind == PacketType.FEC)
+    for _ in range(10 * cfg.fec_layout.n_parity):
+        dec.push(fec, 0.0)
+    assert len(dec._parity_waiting) == 2 * cfg.fec_layout.n_parity
+    out = []
+    for p, at in zip(pk, times):
+        dec.push(p, at)
+        out += dec.pop(at)
+    out += dec.flush(FLIP.n_frames)
+    assert not dec._parity_waiting
+    truth = expected_keys(cfg, cfg.layout.keys_from_motion(FLIP))
+    assert np.array_equal(np.array([o.keys for o in out]), truth[: len(out)])
+
+
 def test_too_few_shares_keep_what_arrived_and_interpolate() -> None:
     cfg = _fec(fec_parity=20)
     pk, _ = _stream(cfg)
