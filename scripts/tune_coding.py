@@ -153,6 +153,10 @@ def main() -> int:
             kind = int if k == "max_candidates" else float
             syndromes.ML_PARAMS = replace(syndromes.ML_PARAMS, **{k: kind(v)})  # type: ignore[arg-type]
     cands = [parse_candidate(c) for c in a.candidates]
+    versus = [v for v in a.versus.split(",") if v]
+    unknown = sorted(set(versus) - {n for n, _, _ in cands})
+    if unknown or len(versus) not in (0, 2):
+        ap.error(f"--versus takes two candidates' names, got {a.versus!r}")
     points = [tuple(float(x) for x in p.split("/")) for p in a.points.split(",")]
     clips = a.clips.split(",")
     jobs = [
@@ -185,8 +189,8 @@ def main() -> int:
             f"{n:>14}  {'  '.join(cells)}  wrong {wrong}/{rec} = {wrong / max(rec, 1):.4f}  "
             f"{mine[0]['bytes']} B/frame (first clip)  {mine[0]['delay']:.2f} s"
         )
-    if a.versus:
-        _versus(rows, [n for n, _, _ in cands], a.versus.split(","), points, clips)
+    if versus:
+        _versus(rows, [n for n, _, _ in cands], versus, points, clips)
     return 0
 
 

@@ -490,9 +490,18 @@ class StreamDecoder:
     def _fec_parity(self, pkt: Packet) -> bool:
         assert self._fec is not None
         if self._ref_frame is None:
-            # before the session's first DATA packet nothing places a block: kept (at most
-            # two blocks' parity) for when one comes, so a stream whose first data packets
-            # were lost still rebuilds them
+            # before the session's first DATA packet nothing places a block: a well-formed
+            # share is kept (the first two blocks' parity at most: a stream's first blocks
+            # are what this is for) for when one comes, so a stream whose first data
+            # packets were lost still rebuilds them
+            try:
+                self._fec.check_parity(pkt)
+            except FragmentError as e:
+                self.stats.rejected[_reason(e)] += 1
+                return False
+            if len(self._parity_waiting) == self._parity_waiting.maxlen:
+                self.stats.rejected["fec parity before any data: two blocks' kept"] += 1
+                return False
             self._parity_waiting.append(pkt)
             return True
         try:
@@ -514,13 +523,13 @@ class StreamDecoder:
         if not packets or self._anchor is None:
             return
         c = self.config
-        was = self._replaying
+        was = self._rebuilding, self._replaying  # (nested: waiting parity replayed inside)
         self._rebuilding = self._replaying = True
         try:
             for t, p in packets:
                 self.push_packet(p, self._anchor + c.schedule.tick_of(t) / c.fps)
         finally:
-            self._rebuilding, self._replaying = False, was
+            self._rebuilding, self._replaying = was
 
     def _vote(self, bad: bool, fits_ring: bool, arrival: float) -> bool:
         """Whether the clock or the playout point is wrong: over REANCHOR_S from the first

@@ -275,18 +275,25 @@ class FecReceiver:
         self.blocks = FecBlocks(self.layout)
         self.rejected = 0  # rebuilt packets that did not fit their place (a forged share)
 
+    def check_parity(self, pkt: Packet) -> FecShare:
+        """A FEC packet's share, checked as far as it can be without the stream's clock;
+        raises :class:`FragmentError` for one that is malformed."""
+        lay, c = self.layout, self.config
+        share = FecShare.parse(pkt.payload, lay.share_size, lay.n_parity)
+        if share.block_time >= c.key_time_modulus or share.block_time % lay.window:
+            raise FragmentError("fec block time is not the start of a block")
+        return share
+
     def parity(
         self, pkt: Packet, ref_frame: int | None, next_out: int | None
     ) -> list[tuple[int, Packet]]:
         """A FEC packet; raises :class:`FragmentError` for one that is malformed or does not
         fit the playout window."""
         lay, c = self.layout, self.config
-        share = FecShare.parse(pkt.payload, lay.share_size, lay.n_parity)
+        share = self.check_parity(pkt)
         if ref_frame is None or next_out is None:
             raise FragmentError("fec packet before any data packet")
         w, modulus = lay.window, c.key_time_modulus
-        if share.block_time >= modulus or share.block_time % w:
-            raise FragmentError("fec block time is not the start of a block")
         b0 = extend_frame(ref_frame, share.block_time, modulus)
         # blocks in flight lie between the one playing and the latency ahead: at most
         # MAX_BLOCKS_KEPT of them, so a share outside cannot evict a block still needed

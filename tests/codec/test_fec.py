@@ -140,6 +140,29 @@ def test_parity_before_the_first_data_packet_waits_for_it() -> None:
     assert np.array_equal(run.keys, truth[run.frame_index])
 
 
+def test_blocks_rebuilt_from_waiting_parity_are_recovered_keys() -> None:
+    """The first two blocks' data all lost: their parity waited for the first data packet,
+    and every key they rebuild plays as RECOVERED (a rebuild inside another one left the
+    rest marked RECEIVED), each counted as lost once."""
+    cfg = _fec(fec_parity=100)
+    pk, _ = _stream(cfg)
+    data = [i for i, p in enumerate(pk) if Packet.parse(p).kind == PacketType.DATA]
+    early = {i for i in data if int.from_bytes(Packet.parse(pk[i]).payload[1:3], "little") < 30}
+    rx = StreamDecoder(cfg, session_id=7, margin_s=0.0, start_frame=0)
+    pk2, times = _stream(cfg)
+    out = []
+    for i, (p, at) in enumerate(zip(pk2, times)):
+        if i not in early:
+            rx.push(p, at)
+        out += rx.pop(at)
+    out += rx.flush(FLIP.n_frames)
+    status = np.array([o.key_status for o in out])
+    assert np.all(status[:30] == JointStatus.RECOVERED)
+    assert rx.stats.keys_lost == rx.stats.keys_recovered == 30 * cfg.n_keys
+    truth = expected_keys(cfg, cfg.layout.keys_from_motion(FLIP))
+    assert np.array_equal(np.array([o.keys for o in out]), truth[: len(out)])
+
+
 def test_parity_waiting_for_data_is_bounded() -> None:
     """A flood of FEC packets before any data keeps two blocks' parity at most, and the
     genuine stream after it still decodes exactly."""
@@ -147,9 +170,13 @@ def test_parity_waiting_for_data_is_bounded() -> None:
     pk, times = _stream(cfg)
     dec = StreamDecoder(cfg, session_id=7, margin_s=0.0, start_frame=0)  # (a receive session's)
     fec = next(p for p in pk if Packet.parse(p).kind == PacketType.FEC)
-    for _ in range(10 * cfg.fec_layout.n_parity):
-        dec.push(fec, 0.0)
-    assert len(dec._parity_waiting) == 2 * cfg.fec_layout.n_parity
+    pkt = Packet.parse(fec)
+    for bad in (pkt.payload[:-1], pkt.payload[:2] + b"\xff\xff" + pkt.payload[4:]):
+        assert not dec.push(Packet(pkt.header, bad).pack(), 0.0)  # checked before it waits
+    assert not dec._parity_waiting and dec.stats.packets_rejected == 2
+    kept = [dec.push(fec, 0.0) for _ in range(10 * cfg.fec_layout.n_parity)]
+    assert sum(kept) == len(dec._parity_waiting) == 2 * cfg.fec_layout.n_parity
+    assert not any(kept[2 * cfg.fec_layout.n_parity :])  # the first are kept, not the last
     out = []
     for p, at in zip(pk, times):
         dec.push(p, at)
