@@ -210,7 +210,9 @@ def parse(text: str, where: str = "<config>") -> ConfigFile:
     # fields the wire form leaves out at their default (performer, fec_parity) stay out
     always = set(StreamConfig(skeleton=_STAND_IN).to_dict())
     for f in dataclasses.fields(StreamConfig):
-        if f.name in wire and f.name not in always and wire[f.name] == f.default:
+        v = wire.get(f.name)
+        # (of the default's type only: `false` or 0.0 for an int is the schema's type error)
+        if f.name not in always and type(v) is type(f.default) and v == f.default:
             del wire[f.name]
     try:
         check_config_dict(wire)

@@ -66,6 +66,11 @@ def test_a_field_set_back_to_its_default_is_taken(tmp_path: Path) -> None:
     named = tmp_path / "named.toml"
     named.write_text('preset = "interactive"\nperformer = ""\n')
     assert config_file.load(named).build(FLIP.skeleton).performer == ""
+    for bad, want in (("fec_parity = false", "int, got bool"), ("fec_parity = 0.0", "int")):
+        typed = tmp_path / "typed.toml"
+        typed.write_text(f'preset = "interactive"\n{bad}\n')  # not taken as the default 0
+        with pytest.raises(ConfigError, match=rf"typed\.toml:2: fec_parity: expected {want}"):
+            config_file.load(typed).build(FLIP.skeleton)
     fec = tmp_path / "fec.toml"
     fec.write_text('preset = "interactive-fec"\nfec_parity = 0\n')  # not the preset's 127
     with pytest.raises(ConfigError, match=r"fec\.toml.*fec_parity must be in \[1, 400\]"):
