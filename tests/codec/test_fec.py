@@ -145,13 +145,12 @@ def test_blocks_rebuilt_from_waiting_parity_are_recovered_keys() -> None:
     and every key they rebuild plays as RECOVERED (a rebuild inside another one left the
     rest marked RECEIVED), each counted as lost once."""
     cfg = _fec(fec_parity=100)
-    pk, _ = _stream(cfg)
+    pk, times = _stream(cfg)
     data = [i for i, p in enumerate(pk) if Packet.parse(p).kind == PacketType.DATA]
     early = {i for i in data if int.from_bytes(Packet.parse(pk[i]).payload[1:3], "little") < 30}
     rx = StreamDecoder(cfg, session_id=7, margin_s=0.0, start_frame=0)
-    pk2, times = _stream(cfg)
     out = []
-    for i, (p, at) in enumerate(zip(pk2, times)):
+    for i, (p, at) in enumerate(zip(pk, times)):
         if i not in early:
             rx.push(p, at)
         out += rx.pop(at)

@@ -57,15 +57,12 @@ def test_a_file_may_start_from_a_preset(tmp_path: Path) -> None:
 
 
 def test_a_field_set_back_to_its_default_is_taken(tmp_path: Path) -> None:
-    """Fields the wire form leaves out at their default (performer, fec_parity,
-    syndrome_code) are the file's when it sets them, not the preset's."""
+    """Fields the wire form leaves out at their default (fec_parity, syndrome_code; and
+    performer, which no preset sets) are the file's when it sets them, not the preset's."""
     f = tmp_path / "ldpc.toml"
     f.write_text('preset = "interactive"\nsyndrome_code = "ldpc"\nsyndrome_bits = 48\n')
     assert preset("interactive", FLIP.skeleton).syndrome_code == "rc"
     assert config_file.load(f).build(FLIP.skeleton).syndrome_code == "ldpc"
-    named = tmp_path / "named.toml"
-    named.write_text('preset = "interactive"\nperformer = ""\n')
-    assert config_file.load(named).build(FLIP.skeleton).performer == ""
     for bad, want in (("fec_parity = false", "int, got bool"), ("fec_parity = 0.0", "int")):
         typed = tmp_path / "typed.toml"
         typed.write_text(f'preset = "interactive"\n{bad}\n')  # not taken as the default 0
