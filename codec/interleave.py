@@ -49,14 +49,17 @@ class Schedule:
 
     Block ``b`` holds frames ``[b D, (b+1) D)``. Its last frame is captured at tick
     ``(b+1) D - 1``; after ``lead`` more ticks (``D_L``, so frame ``t + D_L`` exists for the
-    syndromes) the block is sent one frame per tick, in the permuted order.
+    syndromes) the block is sent one frame per tick, in the permuted order. ``trail``: the
+    redundancy of frame ``t`` rides with frames up to ``t + trail`` instead (trailing
+    offsets), which a frame's playout waits for.
     """
 
-    def __init__(self, kind: str, window: int, lead: int, seed: int = 0) -> None:
-        if lead < 0:
-            raise ConfigError(f"lead must be >= 0 frames, got {lead}")
+    def __init__(self, kind: str, window: int, lead: int, seed: int = 0, trail: int = 0) -> None:
+        if lead < 0 or trail < 0:
+            raise ConfigError(f"lead and trail must be >= 0 frames, got {lead} and {trail}")
         self.window = max(1, window)
         self.lead = lead
+        self.trail = trail
         self.perm = np.array(permutation(kind, self.window, seed), dtype=np.int64)
         self.inv = np.empty_like(self.perm)
         self.inv[self.perm] = np.arange(self.window)
@@ -97,5 +100,7 @@ class Schedule:
     def latency_frames(self) -> int:
         """Capture-to-playout delay of every frame, in frame periods: the wait for its block
         and ``lead`` (``D + lead - 1`` at most), the block's transmission (``D``), and one
-        period for the last packet to arrive: ``2 D + lead - 1``."""
-        return 2 * self.window + self.lead - 1
+        period for the last packet to arrive: ``2 D + lead - 1``; trailing redundancy comes
+        up to ``trail`` frames later (the frame ``trail`` on is sent at most that much
+        later): ``2 D + trail - 1``."""
+        return 2 * self.window + self.lead + self.trail - 1

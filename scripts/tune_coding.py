@@ -29,6 +29,7 @@ from codec.stream.config import preset
 from node.sources import load_motion
 from sim.channel import parse_loss
 from sim.experiment import evaluate, simulate_stream
+from sim.genie import Recorder, genie_mpjpe
 
 DATA = "/work/shared/data/cmu/"
 TUNING_CLIPS = ("003_01.bvh", "003_02.bvh", "03_03.bvh", "135_06-martialArts.amc")
@@ -80,12 +81,13 @@ def _motion(clip: str, fps: float = 30.0) -> Any:
 
 
 def run_one(
-    args: tuple[str, str, dict[str, Any], str, float, float, int, float],
+    args: tuple[str, str, dict[str, Any], str, float, float, int, float, bool, bool],
 ) -> dict[str, Any]:
-    name, base, over, clip, loss, burst, seed, fps = args
+    name, base, over, clip, loss, burst, seed, fps, in_ms, with_genie = args
     m = _motion(clip, fps)
     cfg = preset(base, m.skeleton, fps=m.fps, **over)
-    run = simulate_stream(m, cfg, parse_loss(f"ge:{loss},{burst}", seed))
+    rec_loss = Recorder(parse_loss(f"{'ge-ms' if in_ms else 'ge'}:{loss},{burst}", seed))
+    run = simulate_stream(m, cfg, rec_loss)
     met = evaluate(run, m)
     truth = cfg.layout.keys_from_motion(m)[run.frame_index]
     rot = cfg.layout.is_rotation()
@@ -102,6 +104,7 @@ def run_one(
         "burst": burst,
         "seed": seed,
         "mpjpe": met.mpjpe_mm,
+        "genie": genie_mpjpe(m, cfg, rec_loss, run) if with_genie else float("nan"),
         "recovered": int(rec.sum()),
         "wrong": int((rec & ~exact).sum()),
         "bytes": cfg.bytes_per_frame,
@@ -113,7 +116,17 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("candidates", nargs="+")
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--points", default="0.74/35,0.5/10,0.3/5")
+    ap.add_argument(
+        "--points",
+        default="0.74/35,0.5/10,0.3/5",
+        help="channel points LOSS/BURST, the burst in packets (ge), or in milliseconds "
+        "with an ms suffix (ge-ms: 0.3/167ms); all points in one unit",
+    )
+    ap.add_argument(
+        "--genie",
+        action="store_true",
+        help="also print each candidate's genie bound (sim.genie) per point",
+    )
     ap.add_argument("--clips", default=",".join(TUNING_CLIPS))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json")
@@ -157,10 +170,15 @@ def main() -> int:
     unknown = sorted(set(versus) - {n for n, _, _ in cands})
     if unknown or len(versus) not in (0, 2):
         ap.error(f"--versus takes two candidates' names, got {a.versus!r}")
-    points = [tuple(float(x) for x in p.split("/")) for p in a.points.split(",")]
+    in_ms = a.points.endswith("ms")
+    if any(p.endswith("ms") != in_ms for p in a.points.split(",")):
+        ap.error(f"--points: give every burst in packets or every one in ms, got {a.points!r}")
+    points = [
+        tuple(float(x) for x in p.removesuffix("ms").split("/")) for p in a.points.split(",")
+    ]
     clips = a.clips.split(",")
     jobs = [
-        (n, b, o, clip, lo, bu, s, a.fps)
+        (n, b, o, clip, lo, bu, s, a.fps, in_ms, a.genie)
         for n, b, o in cands
         for clip in clips
         for lo, bu in points
@@ -173,8 +191,8 @@ def main() -> int:
             json.dump(rows, f)
     ref = cands[0][0]
 
-    def mean(name: str, lo: float, bu: float) -> float:
-        v = [r["mpjpe"] for r in rows if r["name"] == name and (r["loss"], r["burst"]) == (lo, bu)]
+    def mean(name: str, lo: float, bu: float, field: str = "mpjpe") -> float:
+        v = [r[field] for r in rows if r["name"] == name and (r["loss"], r["burst"]) == (lo, bu)]
         return float(np.mean(v))
 
     for n, _, _ in cands:
@@ -185,6 +203,8 @@ def main() -> int:
         for lo, bu in points:
             mm = mean(n, lo, bu)
             cells.append(f"{lo:g}/{bu:g}: {mm:6.2f} mm ({mm / mean(ref, lo, bu):.3f}x)")
+            if a.genie:
+                cells[-1] += f" genie {mean(n, lo, bu, 'genie'):6.2f}"
         print(
             f"{n:>14}  {'  '.join(cells)}  wrong {wrong}/{rec} = {wrong / max(rec, 1):.4f}  "
             f"{mine[0]['bytes']} B/frame (first clip)  {mine[0]['delay']:.2f} s"
@@ -204,9 +224,9 @@ def _versus(
     """Per point: the candidate's MPJPE over the better baseline on each clip (means over
     seeds), averaged over clips, and the worst clip."""
 
-    def mm(name: str, clip: str, lo: float, bu: float) -> float:
+    def mm(name: str, clip: str, lo: float, bu: float, field: str = "mpjpe") -> float:
         v = [
-            r["mpjpe"]
+            r[field]
             for r in rows
             if (r["name"], r["clip"], r["loss"], r["burst"]) == (name, clip, lo, bu)
         ]
@@ -218,8 +238,12 @@ def _versus(
             continue
         cells = []
         for lo, bu in points:
-            r = [mm(n, c, lo, bu) / min(mm(b, c, lo, bu) for b in base) for c in clips]
+            best = [min(mm(b, c, lo, bu) for b in base) for c in clips]
+            r = [mm(n, c, lo, bu) / bb for c, bb in zip(clips, best)]
             cells.append(f"{lo:g}/{bu:g}: {np.mean(r):.3f}x (worst {max(r):.2f})")
+            g = [mm(n, c, lo, bu, "genie") / bb for c, bb in zip(clips, best)]
+            if np.all(np.isfinite(g)):
+                cells[-1] += f" genie {np.mean(g):.3f}x"
         print(f"{n:>14}  {'  '.join(cells)}")
 
 

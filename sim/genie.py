@@ -91,7 +91,9 @@ def _restored(
         if pkt.kind == PacketType.LEAD_IN:  # frame -j before the stream: redundancy only
             h = pkt.header
             lead = LeadIn.parse(pkt.payload, h.count, g.fragment_layout, h.absent)
-            t, grp = -lead.key_time, lead.first // per
+            # (trailing offsets: a frame after the stream's end, its key time the frame's)
+            t = lead.key_time if g.trail else -lead.key_time
+            grp = lead.first // per
         else:
             t = int.from_bytes(pkt.payload[1:3], "little")  # key time: frame < 2^16 here
             grp = pkt.payload[0] // per
@@ -116,7 +118,7 @@ def genie_mpjpe(motion: Motion, config: StreamConfig, recorder: Recorder, run: S
     decisions = recorder.decisions
     if g is None or not decisions:
         return evaluate(run, motion).mpjpe_mm
-    if motion.n_frames + 2 * g.window + g.lead >= 1 << 16:
+    if motion.n_frames + 2 * g.window + g.lead + g.trail >= 1 << 16:
         raise ValueError("the genie reads key times as frame numbers: clip too long")
     keys = g.layout.keys_from_motion(motion)
     enc = StreamEncoder(g, session_id=1)

@@ -36,6 +36,7 @@ from .schema import (
     MAX_NAME_CHARS,
     MAX_PACKET_SIZE,
     MAX_SEED,
+    MAX_TRAIL,
     MAX_WINDOW,
     MIN_FPS,
     SYNDROME_CODES,
@@ -126,7 +127,16 @@ class StreamConfig:
             object.__setattr__(self, "offsets", ())
         if self.strategy != "fec" and self.fec_parity:
             raise ConfigError(f"fec_parity applies to strategy fec only, got {self.strategy}")
+        if self.offsets and min(self.offsets) < 0 < max(self.offsets):
+            raise ConfigError(
+                f"offsets {list(self.offsets)} mix signs: all lead the data (D_L > 0, the "
+                "paper's) or all trail it (D_L < 0)"
+            )
         for d in self.offsets:
+            if d < 0:  # trailing: frame t carries frame t - |d|'s redundancy, any window
+                if not 1 <= -d <= MAX_TRAIL:
+                    raise ConfigError(f"a trailing offset D_L={d} must be in [-{MAX_TRAIL}, -1]")
+                continue
             if not 1 <= d <= max(self.window, 255):
                 raise ConfigError(f"offset D_L={d} must be in [1, D_I] (D_I={self.window})")
             if self.window > 1 and d > self.window:
@@ -261,11 +271,17 @@ class StreamConfig:
 
     @property
     def lead(self) -> int:
-        return max(self.offsets, default=0)
+        """Frames the data waits for the redundancy it carries (leading offsets)."""
+        return max(0, *self.offsets) if self.offsets else 0
+
+    @property
+    def trail(self) -> int:
+        """Frames a frame's last redundancy comes after its data (trailing offsets)."""
+        return max(0, *(-d for d in self.offsets)) if self.offsets else 0
 
     @cached_property
     def schedule(self) -> Schedule:
-        return Schedule(self.interleaver, self.window, self.lead, self.code_seed)
+        return Schedule(self.interleaver, self.window, self.lead, self.code_seed, self.trail)
 
     @property
     def latency_frames(self) -> int:
@@ -560,8 +576,9 @@ TIMED_PRESETS = frozenset({"default", "equal-delay", "interactive", "live", *_BA
 
 
 def _delay_frames(window: int, offsets: list[int]) -> int:
-    """Schedule.latency_frames of a window and its rising offsets: 2 D_I + D_L - 1."""
-    return 2 * window + (offsets[-1] if offsets else 0) - 1
+    """Schedule.latency_frames of a window and its offsets (rising in size; trailing ones
+    negative): 2 D_I + |D_L| - 1."""
+    return 2 * window + (abs(offsets[-1]) if offsets else 0) - 1
 
 
 def preset_at(name: str, fps: float) -> dict[str, Any]:
@@ -582,6 +599,9 @@ def preset_at(name: str, fps: float) -> dict[str, Any]:
     if name not in TIMED_PRESETS or not (math.isfinite(scale) and scale > 0) or scale == 1.0:
         return fields
     w_ref, off_ref = fields["window"], list(fields.get("offsets", ()))
+    # trailing offsets (negative) scale as their sizes, which rise like leading ones
+    sign = -1 if off_ref and off_ref[0] < 0 else 1
+    off_ref = [abs(d) for d in off_ref]
     window = w_ref
     if window > 1:
         window = min(MAX_WINDOW, max(1, round(window * scale)))
@@ -590,10 +610,13 @@ def preset_at(name: str, fps: float) -> dict[str, Any]:
     offsets: list[int] = []
     for d in off_ref:
         d = max(1, round(d * scale), offsets[-1] + 1 if offsets else 1)
-        offsets.append(min(d, window) if window > 1 else d)
+        if sign < 0:  # (no window bounds a trailing offset)
+            offsets.append(min(d, MAX_TRAIL))
+        else:
+            offsets.append(min(d, window) if window > 1 else d)
     budget = _delay_frames(w_ref, off_ref) * scale
     while _delay_frames(window, offsets) > budget:
-        if window > max(offsets[-1] if offsets else 1, 1):
+        if window > (1 if sign < 0 else max(offsets[-1] if offsets else 1, 1)):
             window -= 1
         elif offsets and offsets[-1] > (offsets[-2] + 1 if len(offsets) > 1 else 1):
             offsets[-1] -= 1
@@ -603,13 +626,14 @@ def preset_at(name: str, fps: float) -> dict[str, Any]:
         of = preset_at(_BASELINES[name][0], fps)
         want = _delay_frames(of["window"], list(of["offsets"]))
         while _delay_frames(window, offsets) < want:
-            if offsets and (window == 1 or offsets[-1] < window):
+            grow = sign < 0 and offsets[-1] < MAX_TRAIL if offsets else False
+            if offsets and (grow or window == 1 or offsets[-1] < window):
                 offsets[-1] += 1
             elif window < MAX_WINDOW and _delay_frames(window + 1, offsets) <= want:
                 window += 1
             else:  # (a fec window a frame short, as at 30 fps; default-fec past 120 fps)
                 break
-    fields["window"], fields["offsets"] = window, tuple(offsets)
+    fields["window"], fields["offsets"] = window, tuple(sign * d for d in offsets)
     return fields
 
 

@@ -365,14 +365,30 @@ class StreamDecoder:
             self.stats.rejected[_reason(e)] += 1
             return False
         if lead_in:
-            # frame -j before the stream: it protects frames D_L - j >= 0 and carries no
-            # values; every check below takes its first protected frame (``fit``)
-            j = lead.key_time
             present = [self.config.offsets[i] for i in layout.present(h.absent)]
-            if not present or not 1 <= j <= min(present):
+            if not present:
                 self.stats.rejected["lead-in frame out of range"] += 1
                 return False
-            t, fit = -j, min(present) - j
+            if present[0] < 0:
+                # trailing offsets: frame t after the stream's end (a lead-out), protecting
+                # frames t + D_L; checked as the latest of them
+                if lead.key_time >= self.config.key_time_modulus:
+                    self.stats.rejected["key time out of range"] += 1
+                    return False
+                ref = self._ref_frame if self._ref_frame is not None else lead.key_time
+                t = extend_frame(ref, lead.key_time, self.config.key_time_modulus)
+                fit = t + max(present)
+                if fit < 0:
+                    self.stats.rejected["lead-in frame out of range"] += 1
+                    return False
+            else:
+                # frame -j before the stream: it protects frames D_L - j >= 0 and carries no
+                # values; every check below takes its first protected frame (``fit``)
+                j = lead.key_time
+                if not 1 <= j <= min(present):
+                    self.stats.rejected["lead-in frame out of range"] += 1
+                    return False
+                t, fit = -j, min(present) - j
             send_t = self.config.schedule.tick_of(t) / self.config.fps
             return self._push_fragments(pkt, lead, t, fit, send_t, np.zeros((0, 3)), arrival, t_in)
         key_ids = frags.key_ids
@@ -449,7 +465,7 @@ class StreamDecoder:
         self.stats.fragments += len(key_ids)
         if fit < self.next_out:
             self.stats.late += 1
-        if t >= 0:  # a LEAD_IN frame has no keys of its own
+        if not isinstance(frags, LeadIn):  # a LEAD_IN frame has no keys of its own
             slot = self._slot(t)
             # a packet a fec group rebuilt holds recovered keys, not received ones
             got = JointStatus.RECOVERED if self._rebuilding else JointStatus.RECEIVED

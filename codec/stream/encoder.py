@@ -88,8 +88,10 @@ class StreamEncoder:
         self.n_pushed = 0
         self._tick = 0
         k = config.n_keys
-        # a frame waits up to 2 D_I + D_L ticks between capture and send
-        self._ring = 1 << int(np.ceil(np.log2(2 * config.window + config.lead + 2)))
+        # a frame waits up to 2 D_I + D_L ticks between capture and send; with trailing
+        # offsets its redundancy waits in the slot of the frame |D_L| later that carries it
+        span = 2 * config.window + config.lead + config.trail + 2
+        self._ring = 1 << int(np.ceil(np.log2(span)))
         self._values = np.zeros((self._ring, k, config.value_bytes), dtype=np.uint8)
         self._red = np.zeros(
             (self._ring, len(config.offsets), k, config.redundancy_bytes), dtype=np.uint8
@@ -158,6 +160,11 @@ class StreamEncoder:
         c = self.config
         tail = np.arange(max(0, self.n_pushed - 2 * c.window - c.lead), self.n_pushed)
         end = int(c.schedule.send_tick(tail).max()) if len(tail) else self._tick
+        if c.trail and self.n_pushed:
+            # trailing offsets: the last frames' redundancy rides with frames after the
+            # stream (lead-out packets), up to the frame |D_L| after the last one
+            after = np.arange(self.n_pushed, self.n_pushed + c.trail)
+            end = max(end, int(c.schedule.send_tick(after).max()))
         if self._fec is not None and self.n_pushed:
             # the last block's parity is spread over its whole send period
             w = c.schedule.window
@@ -175,12 +182,29 @@ class StreamEncoder:
             return [] if j is None else self._lead_in_packets(j)
         parity = self._parity_packets(tick, f) if self._fec is not None else []
         if f >= self.n_pushed:
-            return parity
+            return self._lead_out_packets(f) if c.trail else parity
         return self._data_packets(f) + parity
 
     def _data_packets(self, f: int) -> list[bytes]:
         payloads, absent = self._payloads(f)
         return [self._packet(PacketType.DATA, n, p, absent) for n, p in payloads]
+
+    def _lead_out_packets(self, f: int) -> list[bytes]:
+        """Trailing offsets: the LEAD_IN packets of frame ``f`` after the stream's end, which
+        carry the redundancy of the last frames ``f + D_L`` (D_L < 0), as frame ``f`` would."""
+        c = self.config
+        absent = sum(1 << i for i, d in enumerate(c.offsets) if not 0 <= f + d < self.n_pushed)
+        if absent == (1 << len(c.offsets)) - 1:
+            return []
+        return self._redundancy_packets(f % c.key_time_modulus, self._red[f % self._ring], absent)
+
+    def _redundancy_packets(self, key_time: int, red: NDArray[np.uint8], absent: int) -> list[bytes]:
+        c = self.config
+        out = []
+        for lo in range(0, c.n_keys, c.keys_per_packet):
+            part = LeadIn(key_time, lo, red[:, lo : lo + c.keys_per_packet], absent)
+            out.append(self._packet(PacketType.LEAD_IN, len(part.key_ids), part.pack(), absent))
+        return out
 
     def _lead_in_packets(self, j: int) -> list[bytes]:
         """The LEAD_IN packets of frame -j: the redundancy of frames D_L - j >= 0."""
@@ -189,19 +213,17 @@ class StreamEncoder:
         absent = sum(1 << i for i, d in enumerate(c.offsets) if d < j or d - j >= self.n_pushed)
         if absent == (1 << len(c.offsets)) - 1:
             return []
-        red = self._lead_red[j - 1]
-        out = []
-        for lo in range(0, c.n_keys, c.keys_per_packet):
-            part = LeadIn(j, lo, red[:, lo : lo + c.keys_per_packet], absent)
-            out.append(self._packet(PacketType.LEAD_IN, len(part.key_ids), part.pack(), absent))
-        return out
+        return self._redundancy_packets(j, self._lead_red[j - 1], absent)
 
     def _payloads(self, f: int) -> tuple[list[tuple[int, bytes]], int]:
         """Frame ``f``'s DATA payloads (fragment count, bytes) and their absent mask."""
         c = self.config
         slot = f % self._ring
-        # frame t + D_L was never captured (the stream ended): flagged absent, left out
-        absent = sum(1 << i for i, d in enumerate(c.offsets) if f + d >= self.n_pushed)
+        # frame t + D_L was never captured (the stream ended, or, trailing, had not begun):
+        # flagged absent, left out
+        absent = sum(
+            1 << i for i, d in enumerate(c.offsets) if not 0 <= f + d < self.n_pushed
+        )
         out: list[tuple[int, bytes]] = []
         per = c.keys_per_packet
         for lo in range(0, c.n_keys, per):

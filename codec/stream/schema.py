@@ -28,6 +28,9 @@ MIN_FPS, MAX_FPS = 1.0, 240.0
 # Interleaving window D_I in frames: the broadcast class allows <= 10 s of added delay,
 # i.e. 2 D_I + D_L <= 10 s; 600 frames is 5 s at 120 fps. The decoder's rings grow with it.
 MAX_WINDOW = 600
+# Trailing offsets (D_L < 0: a frame carries the redundancy of frames |D_L| before it) add
+# |D_L| to the delay as a window does 2 D_I: at most the delay MAX_WINDOW allows.
+MAX_TRAIL = 2 * MAX_WINDOW
 # Ones per column of the sparse parity matrix: short regular LDPC codes use 3 or 4; the cost
 # per block grows steeply past that (k = m = 96: 9 us at 3, 32 us at 4, 79 us at 8), and
 # the decoder's per-frame budget (codec.stream.decoder.recover_budget) models up to 4.
@@ -94,7 +97,11 @@ def check_config_dict(d: Any) -> None:
     if len(offsets) > MAX_REDUNDANCY_OFFSETS:
         raise ConfigError(f"config: at most {MAX_REDUNDANCY_OFFSETS} offsets, got {len(offsets)}")
     for i, o in enumerate(offsets):
-        _range(f"offsets[{i}]", _typed(f"offsets[{i}]", o, int), 1, MAX_WINDOW)
+        _typed(f"offsets[{i}]", o, int)
+        if o < 0:  # trailing (StreamConfig checks that the signs agree)
+            _range(f"offsets[{i}]", o, -MAX_TRAIL, -1)
+        else:
+            _range(f"offsets[{i}]", o, 1, MAX_WINDOW)
     _range("syndrome_bits", d["syndrome_bits"], 0, 96)
     _range("check_bits", d["check_bits"], 0, 96)
     if d["strategy"] == "ildpc" and d["check_bits"] >= max(d["syndrome_bits"], 1):
