@@ -173,9 +173,7 @@ def main() -> int:
     in_ms = a.points.endswith("ms")
     if any(p.endswith("ms") != in_ms for p in a.points.split(",")):
         ap.error(f"--points: give every burst in packets or every one in ms, got {a.points!r}")
-    points = [
-        tuple(float(x) for x in p.removesuffix("ms").split("/")) for p in a.points.split(",")
-    ]
+    points = [tuple(float(x) for x in p.removesuffix("ms").split("/")) for p in a.points.split(",")]
     clips = a.clips.split(",")
     jobs = [
         (n, b, o, clip, lo, bu, s, a.fps, in_ms, a.genie)

@@ -468,14 +468,17 @@ def _presets() -> dict[str, dict[str, Any]]:
             "quantizer": FIXED16,
             "angle_quantizer": ANGLE16,
         },
-        # interactive: under 1 s of added delay (2 D_I + D_L - 1 = 29 frames at 30 fps);
-        # three rate-compatible syndromes of 32 bits at offsets 2, 5 and 8
+        # interactive: under 1 s of added delay (2 D_I + |D_L| - 1 = 29 frames at 30 fps);
+        # three rate-compatible syndromes of 32 bits trailing the data by 8, 16 and 24
+        # frames over a 3-frame spread interleaver (twelfth session, README "Trailing
+        # redundancy": the data goes first, so a lone syndrome meets a two-sided estimate;
+        # it beat 2, 5, 8 over 11 at every point on the tuning clips, in packets and in time)
         "interactive": {
             "strategy": "ildpc",
             "representation": "positions",
             "interleaver": "spread",
-            "window": 11,
-            "offsets": (2, 5, 8),
+            "window": 3,
+            "offsets": (-8, -16, -24),
             "syndrome_bits": 32,
             "check_bits": 0,
             "syndrome_code": "rc",
@@ -508,17 +511,21 @@ def _presets() -> dict[str, dict[str, Any]]:
 # (scripts/tune_baselines.py) on clips 003_01, 003_02, 03_03 and 135_06, never the evaluation
 # clips 07_05, 131_04, 85_14-neo: see README "Baselines".
 _BASELINES: dict[str, tuple[str, dict[str, Any]]] = {
+    # trailing copies (twelfth session; before: leading copies at 12, 21 over 140 frames,
+    # 11.20 / 1.04 / 0.70 mm on the tuning clips where these give 6.25 / 1.22 / 0.58)
     "default-copy": (
         "default",
-        {"strategy": "duplicate", "interleaver": "spread", "window": 140, "offsets": (12, 21)},
+        {"strategy": "duplicate", "interleaver": "spread", "window": 70, "offsets": (-80, -161)},
     ),
     "default-fec": (
         "default",
         {"strategy": "fec", "interleaver": "spread", "window": 150, "fec_parity": 133},
     ),
+    # trailing copies (twelfth session; before: leading copies at 5, 10 over 10 frames, which
+    # the trailing ones beat at every point on the tuning clips)
     "interactive-copy": (
         "interactive",
-        {"strategy": "duplicate", "interleaver": "spread", "window": 10, "offsets": (5, 10)},
+        {"strategy": "duplicate", "interleaver": "spread", "window": 4, "offsets": (-11, -22)},
     ),
     "interactive-fec": (
         "interactive",

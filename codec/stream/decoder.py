@@ -455,8 +455,12 @@ class StreamDecoder:
             first_due = int(
                 np.ceil((arrival - self._anchor - self.margin_s) * c.fps - c.latency_frames)
             )
-            # (a LEAD_IN packet: the session's start is frame 0)
+            # (a LEAD_IN packet: the session's start is frame 0; trailing offsets, a packet
+            # less than |D_L| frames into the session: its redundancy reaches frame 0, so the
+            # session's first frames, whose own packets were lost, still play)
             block = fit - fit % c.schedule.window if t >= 0 else 0
+            if c.trail and fit < c.trail:
+                block = 0
             self.next_out = max(0, block, first_due)
         if not anchored and self._misfit(fit, send_t, arrival) is not None:
             return self._count_misfit("late" if fit < self.next_out else "too far")

@@ -198,7 +198,9 @@ class StreamEncoder:
             return []
         return self._redundancy_packets(f % c.key_time_modulus, self._red[f % self._ring], absent)
 
-    def _redundancy_packets(self, key_time: int, red: NDArray[np.uint8], absent: int) -> list[bytes]:
+    def _redundancy_packets(
+        self, key_time: int, red: NDArray[np.uint8], absent: int
+    ) -> list[bytes]:
         c = self.config
         out = []
         for lo in range(0, c.n_keys, c.keys_per_packet):
@@ -221,9 +223,7 @@ class StreamEncoder:
         slot = f % self._ring
         # frame t + D_L was never captured (the stream ended, or, trailing, had not begun):
         # flagged absent, left out
-        absent = sum(
-            1 << i for i, d in enumerate(c.offsets) if not 0 <= f + d < self.n_pushed
-        )
+        absent = sum(1 << i for i, d in enumerate(c.offsets) if not 0 <= f + d < self.n_pushed)
         out: list[tuple[int, bytes]] = []
         per = c.keys_per_packet
         for lo in range(0, c.n_keys, per):

@@ -57,6 +57,9 @@ def test_keys_their_syndromes_pin_down_are_not_cut_short_by_the_budget(
     assert calls and all(spent <= b + 1e-9 for b, spent in calls)
 
 
+LEADING = {"window": 44, "offsets": (8, 20, 32)}
+
+
 def test_ml_searches_are_charged_what_they_score_within_the_budget(
     rig_120: object, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -67,7 +70,9 @@ def test_ml_searches_are_charged_what_they_score_within_the_budget(
     spends more than its budget. (The early pass is off, so every decode is a deadline
     pass's.)"""
     monkeypatch.setattr(decoder, "EARLY_ML", False)
-    cfg = preset("interactive", rig_120.skeleton, fps=120.0)  # type: ignore[attr-defined]
+    # (the leading schedule `interactive` had before its offsets trailed: bench decode's
+    # worst frame is built for it)
+    cfg = preset("interactive", rig_120.skeleton, fps=120.0, **LEADING)  # type: ignore[attr-defined]
     assert cfg.offsets == (8, 20, 32) and worst_every(cfg.offsets) == 8
     budget = decoder.recover_budget(cfg)
     assert budget < cfg.n_keys
@@ -139,7 +144,9 @@ def test_a_frame_of_worst_case_searches_spends_its_budget_and_no_more(
         return res
 
     monkeypatch.setattr(syndromes.SyndromeDecoder, "decode", decode)
-    cfg = preset("interactive", rig_120.skeleton, fps=120.0)  # type: ignore[attr-defined]
+    # (the leading schedule `interactive` had before its offsets trailed: bench decode's
+    # worst frame is built for it)
+    cfg = preset("interactive", rig_120.skeleton, fps=120.0, **LEADING)  # type: ignore[attr-defined]
     budget = decoder.recover_budget(cfg)
     calls = _spend_checked(monkeypatch)
     res = time_worst_frames(rig_120, cfg)  # type: ignore[arg-type]

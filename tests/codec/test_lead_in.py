@@ -105,7 +105,7 @@ def _stream(cfg: StreamConfig, lead_in: bool) -> list[tuple[int, bytes]]:
     return out
 
 
-@pytest.mark.parametrize("name", ["default", "default-copy", "interactive", "live"])
+@pytest.mark.parametrize("name", ["default", "duplicate", "paper", "live"])
 def test_lead_in_carries_what_the_stream_end_leaves_out(name: str) -> None:
     cfg = preset(name, WALK.skeleton, fps=WALK.fps)
     with_lead = _stream(cfg, True)
@@ -157,7 +157,7 @@ def _play(
     return out + dec.flush(WALK.n_frames)
 
 
-@pytest.mark.parametrize("name", ["default", "default-copy"])
+@pytest.mark.parametrize("name", ["default", "duplicate"])
 def test_first_frames_come_back_from_the_lead_in(name: str) -> None:
     """Every DATA packet of frames below the lead is lost; the rest arrive. With the
     lead-in, frames 0 .. D_2 - 1 (two or more slices or a copy from it) are exact."""

@@ -37,7 +37,7 @@ def test_a_timed_preset_keeps_its_times(name: str, fps: float) -> None:
         assert abs(cfg.window / fps - ref.window / REFERENCE_FPS) <= 1.5 / fps + 0.5 / REFERENCE_FPS
     for d, d_ref in zip(cfg.offsets, ref.offsets, strict=True):
         assert abs(d / fps - d_ref / REFERENCE_FPS) <= 1.0 / fps + 1.0 / REFERENCE_FPS
-    assert list(cfg.offsets) == sorted(set(cfg.offsets))  # distinct, rising
+    assert list(cfg.offsets) == sorted(set(cfg.offsets), key=abs)  # distinct, rising in size
     if fps > REFERENCE_FPS:  # (at 24 fps one frame is already 42 ms of live's 150)
         assert cfg.latency_s <= BUDGET_S[_class(name)] + 1e-9
     if baseline:  # at least its class preset's delay, or a frame short (a fec window's step)
@@ -73,9 +73,9 @@ def test_explicit_fields_win_over_the_scaling() -> None:
 
 
 def test_few_frames_a_second_drop_the_interleaver_before_the_offsets_collide() -> None:
-    for fps in (4.5, 5.0, 6.0, 6.8):  # interactive's 11 frames would be 2, for 3 offsets
+    for fps in (4.5, 5.0, 6.0, 6.8):  # interactive's 3 frames would be 0 or 1, for 3 offsets
         cfg = preset("interactive", SK, fps=fps)
-        assert cfg.window == 1 and cfg.offsets == (1, 2, 3)
+        assert cfg.window == 1 and len(set(cfg.offsets)) == 3 and max(cfg.offsets) < 0
         assert cfg.latency_s <= BUDGET_S["interactive"]
 
 

@@ -193,7 +193,7 @@ def test_packets_far_ahead_of_the_clock_are_refused() -> None:
 def test_playout_delay_is_what_the_config_implies(name: str) -> None:
     cfg = preset(name, FLIP.skeleton)
     d = cfg.window if cfg.window > 1 else 1
-    assert cfg.latency_frames == 2 * d + cfg.lead - 1  # ~ 2 D_I / fps plus transmission
+    assert cfg.latency_frames == 2 * d + cfg.lead + cfg.trail - 1  # ~ 2 D_I / fps + D_L
     keys = cfg.layout.keys_from_motion(FLIP)
     enc = StreamEncoder(cfg, session_id=1)
     dec = StreamDecoder(cfg, margin_s=0.0, start_frame=0)

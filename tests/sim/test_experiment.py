@@ -38,9 +38,9 @@ def test_config_known_in_advance_matches_a_lossless_carousel() -> None:
 
 def test_late_join_starts_at_a_block_and_is_exact_from_there() -> None:
     cfg = preset("interactive", WALK.skeleton)
-    # a config every 30 frames: long enough a wait after the join that some of the held
+    # a config every 60 frames: long enough a wait after the join that some of the held
     # data's frames fall due before the config arrives
-    join, carousel = 100, 30
+    join, carousel = 61, 60
     run = simulate_stream(WALK, cfg, NoLoss(), carousel_every=carousel, join_at=join)
     idx = run.frame_index
     assert len(idx) > 0 and np.all(np.diff(idx) == 1)  # contiguous from its first frame
@@ -51,7 +51,7 @@ def test_late_join_starts_at_a_block_and_is_exact_from_there() -> None:
     # data that arrived before the first config was held and replayed, not dropped
     assert run.stats.packets_waiting_config > 0 and run.stats.frames_before_config > 0
     # everything after the first block is received whole
-    whole = idx >= idx[0] + 2 * cfg.window + cfg.lead
+    whole = idx >= idx[0] + 2 * cfg.window + cfg.lead + cfg.trail
     assert (run.key_status[whole] == JointStatus.RECEIVED).all()
     assert np.abs(run.positions[whole] - REF[idx[whole]]).max() < 2 * cfg.quantizer.step
 

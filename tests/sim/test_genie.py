@@ -44,13 +44,20 @@ def test_genie_stream_carries_the_same_key_groups(name: str) -> None:
     rec = Recorder(parse_loss("none"))
     simulate_stream(FLIP, cfg, rec)
     assert len(sent) == len(rec.decisions)  # the run's packets, one for one
-    data = [got for got in sent if got[0][0] >= 0]
+    n = FLIP.n_frames
+    data = [got for got in sent if 0 <= got[0][0] < n]
+    # every data packet carries every offset's slot, but where frame t + D_L is outside
+    # the stream (leading: after its end; trailing: before its start)
     assert all(
-        len(got) == 1 + len(cfg.offsets) or got[0][0] + cfg.lead >= FLIP.n_frames for got in data
+        len(got) == 1 + len(cfg.offsets) or got[0][0] + cfg.lead >= n or got[0][0] - cfg.trail < 0
+        for got in data
     )
-    # the lead-in (frames -j before the stream): only redundancy, of frames D_L - j >= 0
-    lead = [got[1:] for got in sent if got[0][0] < 0]
-    assert sorted({t for got in lead for t, _ in got}) == list(range(cfg.lead))
+    if cfg.trail:  # the lead-out (frames after the end): only redundancy, of the last frames
+        after = [got[1:] for got in sent if got[0][0] >= n]
+        assert sorted({t for got in after for t, _ in got}) == list(range(n - cfg.trail, n))
+    else:  # the lead-in (frames -j before the stream): only redundancy, of frames D_L - j >= 0
+        lead = [got[1:] for got in sent if got[0][0] < 0]
+        assert sorted({t for got in lead for t, _ in got}) == list(range(cfg.lead))
     # strategies that are their own genie
     assert genie_config(preset("default-fec", FLIP.skeleton)) is None
     assert genie_config(preset("interleaved", FLIP.skeleton)) is None
@@ -73,7 +80,8 @@ def _carried(cfg: object) -> list[list[tuple[int, int]]]:
         if pkt.kind == PacketType.LEAD_IN:  # frame -j: it carries no keys of its own
             h = pkt.header
             lead = LeadIn.parse(pkt.payload, h.count, g.fragment_layout, h.absent)
-            t, k = -lead.key_time, lead.first
+            # (trailing offsets: a frame after the stream's end, as its key time says)
+            t, k = (lead.key_time if g.trail else -lead.key_time), lead.first
         red = [(t + d, k) for i, d in enumerate(g.offsets) if not pkt.header.absent >> i & 1]
         out.append([(t, k), *red])
     return out
