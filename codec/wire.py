@@ -52,6 +52,11 @@ protected as the rest, at the bytes the stream's end leaves out (its absent slot
     3  .. per key, per redundancy offset not flagged absent (the offsets below j are):
           the syndrome or copy of the key at frame D_L - j
 
+With trailing offsets (D_L < 0: frame t carries the redundancy of frame t - |D_L|, sent after
+its data) no frame before the stream is needed, but the last frames' redundancy rides with
+frames after its end: the same payload then stands for frame t >= the stream's length (bytes
+0-1: its key time, as a DATA packet's) and carries the redundancy of frames t + D_L (a lead-out).
+
 FEC payload (:class:`FecShare`, the ``fec`` strategy; header count and mask 0): one parity
 share of an interleaving block's data packets (zfec, :mod:`codec.stream.fec`)::
 
