@@ -531,13 +531,15 @@ _BASELINES: dict[str, tuple[str, dict[str, Any]]] = {
         "interactive",
         {"strategy": "fec", "interleaver": "spread", "window": 15, "fec_parity": 127},
     ),
+    # trailing copies (twelfth session; before: leading at 1, 3, which the trailing ones beat
+    # at 30 %/5 and matched at 10 % in 100 ms bursts on the tuning clips)
     "live-copy": (
         "live",
         {
             "strategy": "duplicate",
             "interleaver": "none",
             "window": 1,
-            "offsets": (1, 3),
+            "offsets": (-1, -3),
             "max_packet_size": 256,
         },
     ),
