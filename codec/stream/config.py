@@ -33,6 +33,7 @@ from .keys import KeyLayout
 from .schema import (
     MAX_COLUMN_WEIGHT,
     MAX_FPS,
+    MAX_LATENCY_FRAMES,
     MAX_NAME_CHARS,
     MAX_PACKET_SIZE,
     MAX_SEED,
@@ -144,6 +145,11 @@ class StreamConfig:
                     f"offset D_L={d} exceeds the interleaving window D_I="
                     f"{self.window} (the paper's constraint D_L <= D_I)"
                 )
+        if self.latency_frames > MAX_LATENCY_FRAMES:
+            raise ConfigError(
+                f"delay of {self.latency_frames} frames (2 D_I + |D_L| - 1) exceeds the "
+                f"{MAX_LATENCY_FRAMES} a receiver takes"
+            )
         if (
             len(set(self.offsets)) != len(self.offsets)
             or len(self.offsets) > MAX_REDUNDANCY_OFFSETS
@@ -614,7 +620,7 @@ def preset_at(name: str, fps: float) -> dict[str, Any]:
     window = w_ref
     if window > 1:
         window = min(MAX_WINDOW, max(1, round(window * scale)))
-        if window < len(off_ref):
+        if window < len(off_ref) and sign > 0:  # (leading offsets must fit the window)
             window = 1
     offsets: list[int] = []
     for d in off_ref:
@@ -623,7 +629,7 @@ def preset_at(name: str, fps: float) -> dict[str, Any]:
             offsets.append(min(d, MAX_TRAIL))
         else:
             offsets.append(min(d, window) if window > 1 else d)
-    budget = _delay_frames(w_ref, off_ref) * scale
+    budget = min(_delay_frames(w_ref, off_ref) * scale, MAX_LATENCY_FRAMES)
     while _delay_frames(window, offsets) > budget:
         if window > (1 if sign < 0 else max(offsets[-1] if offsets else 1, 1)):
             window -= 1

@@ -489,7 +489,10 @@ class StreamDecoder:
             if pkt.header.absent >> i & 1:
                 continue
             tgt = t + d
-            if tgt < 0 or tgt >= self.next_out + self.ring - self.back - 1:
+            # (outside the ring's frames: a trailing offset's target far behind, in a packet
+            # replayed or held late, would take the slot of a newer frame and clear its keys)
+            lo = max(0, self.next_out - self.back)
+            if tgt < lo or tgt >= self.next_out + self.ring - self.back - 1:
                 continue
             s2 = self._slot(tgt)
             _write_redundancy(self._red, self._red_have, s2, i, key_ids, frags.redundancy[i])

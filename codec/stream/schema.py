@@ -29,8 +29,11 @@ MIN_FPS, MAX_FPS = 1.0, 240.0
 # i.e. 2 D_I + D_L <= 10 s; 600 frames is 5 s at 120 fps. The decoder's rings grow with it.
 MAX_WINDOW = 600
 # Trailing offsets (D_L < 0: a frame carries the redundancy of frames |D_L| before it) add
-# |D_L| to the delay as a window does 2 D_I: at most the delay MAX_WINDOW allows.
+# |D_L| to the delay as a window does 2 D_I. Each is at most MAX_TRAIL, and a config's delay
+# at most MAX_LATENCY_FRAMES, the most leading offsets can give (D_L <= D_I <= MAX_WINDOW), so
+# the receiver's rings stay within the bounds they had (decoder.RING_MOST).
 MAX_TRAIL = 2 * MAX_WINDOW
+MAX_LATENCY_FRAMES = 3 * MAX_WINDOW - 1
 # Ones per column of the sparse parity matrix: short regular LDPC codes use 3 or 4; the cost
 # per block grows steeply past that (k = m = 96: 9 us at 3, 32 us at 4, 79 us at 8), and
 # the decoder's per-frame budget (codec.stream.decoder.recover_budget) models up to 4.

@@ -161,3 +161,89 @@ def test_a_receiver_whose_first_packets_were_lost_still_plays_from_frame_0() -> 
     out += dec.flush(WALK.n_frames)
     assert [o.index for o in out] == list(range(WALK.n_frames))
     assert (np.array([o.key_status for o in out[:6]]) == JointStatus.RECOVERED).all()
+
+
+def test_the_first_frames_send_no_slots_for_frames_before_the_stream() -> None:
+    cfg = _cfg(window=1, interleaver="none", offsets=(-3, -7, -12))
+    absent = {}
+    for _, raw in _stream(cfg):
+        pkt = Packet.parse(raw)
+        if pkt.kind == PacketType.DATA:
+            h = pkt.header
+            f = Fragments.parse(pkt.payload, h.count, cfg.fragment_layout, h.absent)
+            absent[f.key_time] = h.absent
+    assert absent[0] == 0b111 and absent[3] == 0b110 and absent[7] == 0b100
+    assert absent[12] == 0 and absent[100] == 0
+
+
+def test_a_late_replayed_packet_leaves_newer_frames_alone() -> None:
+    """With trailing offsets a packet's redundancy targets frames |D_L| before it. One
+    replayed 20 frames after its frame played reaches behind the ring (frame - 120 is past
+    the look-back), into the slot of a frame received but not yet played: it must not
+    clear that frame's keys."""
+    long_walk = builtin_motion("walk", fps=30, seconds=20)
+    cfg = preset(
+        "interactive", long_walk.skeleton, strategy="duplicate", window=1,
+        interleaver="none", offsets=(-10, -120),
+    )  # fmt: skip
+    enc = StreamEncoder(cfg, session_id=9)
+    keys = cfg.layout.keys_from_motion(long_walk)
+    dec = StreamDecoder(cfg, session_id=9, margin_s=0.0, start_frame=0)
+    sent: dict[int, Packet] = {}
+    out: list[OutputFrame] = []
+    ticks = [enc.push(keys[t]) for t in range(long_walk.n_frames)] + enc.flush_ticks()
+    for tick, tick_packets in enumerate(ticks):
+        out += dec.pop(tick / cfg.fps)
+        for raw in tick_packets:
+            pkt = Packet.parse(raw)
+            if pkt.kind == PacketType.DATA:
+                h = pkt.header
+                f = Fragments.parse(pkt.payload, h.count, cfg.fragment_layout, h.absent)
+                sent[f.key_time] = pkt
+            dec.push_packet(pkt, tick / cfg.fps)
+        if tick == 300:
+            assert dec.next_out is not None
+            stale = dec.next_out - 20
+            late_before = dec.stats.late
+            assert dec.push_packet(sent[stale], tick / cfg.fps)  # kept, as late
+            assert dec.stats.late == late_before + 1
+    out += dec.flush(long_walk.n_frames)
+    truth = cfg.quantizer.round_trip(keys)
+    assert [o.index for o in out] == list(range(long_walk.n_frames))
+    assert all((o.key_status == JointStatus.RECEIVED).all() for o in out)
+    assert np.array_equal(np.array([o.keys for o in out]), truth)
+
+
+def test_a_delay_beyond_what_a_receiver_takes_is_refused() -> None:
+    from codec.stream.schema import MAX_LATENCY_FRAMES, MAX_WINDOW
+
+    ok = _cfg(window=MAX_WINDOW, interleaver="spread", offsets=(-(MAX_WINDOW),))
+    assert ok.latency_frames == MAX_LATENCY_FRAMES
+    from codec.stream.decoder import RING_MOST
+
+    assert StreamDecoder(ok).ring <= RING_MOST  # within the rings a receiver had
+    with pytest.raises(ConfigError, match="exceeds the"):
+        _cfg(window=MAX_WINDOW, interleaver="spread", offsets=(-(MAX_WINDOW + 1),))
+
+
+def test_the_genie_restores_the_last_frames_from_the_lead_out() -> None:
+    """The genie (sim.genie) reads a lead-out packet as the frame after the stream's end that
+    it stands for: the last frames, their data lost, are restored from it."""
+    from sim.channel import NoLoss, TraceReplay
+    from sim.experiment import evaluate, simulate_stream
+    from sim.genie import Recorder, genie_mpjpe
+
+    cfg = _cfg(window=1, interleaver="none", offsets=(-2, -4, -9))
+    n, lay = WALK.n_frames, cfg.fragment_layout
+    lost = []
+    for _, raw in _stream(cfg):
+        pkt = Packet.parse(raw)
+        h = pkt.header
+        is_last = pkt.kind == PacketType.DATA and (
+            Fragments.parse(pkt.payload, h.count, lay, h.absent).key_time >= n - 6
+        )
+        lost.append(is_last)
+    rec = Recorder(TraceReplay(np.array(lost)))
+    run = simulate_stream(WALK, cfg, rec)
+    clean = evaluate(simulate_stream(WALK, cfg, NoLoss()), WALK).mpjpe_mm
+    assert genie_mpjpe(WALK, cfg, rec, run) == pytest.approx(clean, abs=1e-9)

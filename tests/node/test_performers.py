@@ -113,9 +113,7 @@ def test_two_performers_decode_as_each_would_alone_and_one_stopping_ends_only_it
     assert (stop_a - 15) / 30 + 2.0 <= ta.ended_at <= (stop_a - 1) / 30 + 2.0 + 1e-9
     idx_a = [f.index for f in out["a"]]
     assert idx_a == list(range(idx_a[0], idx_a[-1] + 1)) and idx_a[-1] >= stop_a - 1
-    # to the end, but for its latency and the frames due before its first config came
-    # (a config every 15 frames, at 30 % loss)
-    assert len(out["b"]) >= 600 - 30 - 15
+    assert len(out["b"]) >= 600 - 30  # to the end, but for its latency
     assert [t.performer for t in rx.live] == ["b"]
     assert [t.performer for t in rx.pop_ended()] == ["a"]
     # its figures: 30 % of packets lost, a share of them recovered by LDPC (the held frames

@@ -51,7 +51,7 @@ def test_late_join_starts_at_a_block_and_is_exact_from_there() -> None:
     # data that arrived before the first config was held and replayed, not dropped
     assert run.stats.packets_waiting_config > 0 and run.stats.frames_before_config > 0
     # everything after the first block is received whole
-    whole = idx >= idx[0] + 2 * cfg.window + cfg.lead + cfg.trail
+    whole = idx >= idx[0] + 2 * cfg.window + cfg.lead
     assert (run.key_status[whole] == JointStatus.RECEIVED).all()
     assert np.abs(run.positions[whole] - REF[idx[whole]]).max() < 2 * cfg.quantizer.step
 
