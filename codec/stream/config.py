@@ -278,12 +278,12 @@ class StreamConfig:
     @property
     def lead(self) -> int:
         """Frames the data waits for the redundancy it carries (leading offsets)."""
-        return max(0, *self.offsets) if self.offsets else 0
+        return max((0, *self.offsets))
 
     @property
     def trail(self) -> int:
         """Frames a frame's last redundancy comes after its data (trailing offsets)."""
-        return max(0, *(-d for d in self.offsets)) if self.offsets else 0
+        return -min((0, *self.offsets))
 
     @cached_property
     def schedule(self) -> Schedule:

@@ -485,14 +485,14 @@ class StreamDecoder:
                 self.stats.keys_lost += len(key_ids) - dup
                 self.stats.keys_recovered += len(key_ids) - dup
         exact_slots: list[int] = []
+        # the ring's frames: a target outside them (a trailing offset's, far behind, in a
+        # packet replayed or held late) would take the slot of a newer frame and clear its keys
+        lo, hi = max(0, self.next_out - self.back), self.next_out + self.ring - self.back - 1
         for i, d in enumerate(self.config.offsets):
             if pkt.header.absent >> i & 1:
                 continue
             tgt = t + d
-            # (outside the ring's frames: a trailing offset's target far behind, in a packet
-            # replayed or held late, would take the slot of a newer frame and clear its keys)
-            lo = max(0, self.next_out - self.back)
-            if tgt < lo or tgt >= self.next_out + self.ring - self.back - 1:
+            if tgt < lo or tgt >= hi:
                 continue
             s2 = self._slot(tgt)
             _write_redundancy(self._red, self._red_have, s2, i, key_ids, frags.redundancy[i])

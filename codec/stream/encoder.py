@@ -193,10 +193,17 @@ class StreamEncoder:
         """Trailing offsets: the LEAD_IN packets of frame ``f`` after the stream's end, which
         carry the redundancy of the last frames ``f + D_L`` (D_L < 0), as frame ``f`` would."""
         c = self.config
-        absent = sum(1 << i for i, d in enumerate(c.offsets) if not 0 <= f + d < self.n_pushed)
+        absent = self._absent(f)
         if absent == (1 << len(c.offsets)) - 1:
             return []
         return self._redundancy_packets(f % c.key_time_modulus, self._red[f % self._ring], absent)
+
+    def _absent(self, f: int) -> int:
+        """The offsets whose frame ``f + D_L`` is outside the stream (never captured: after
+        its end, or, trailing, before its start): frame ``f``'s slots for them are left out."""
+        return sum(
+            1 << i for i, d in enumerate(self.config.offsets) if not 0 <= f + d < self.n_pushed
+        )
 
     def _redundancy_packets(
         self, key_time: int, red: NDArray[np.uint8], absent: int
@@ -221,9 +228,7 @@ class StreamEncoder:
         """Frame ``f``'s DATA payloads (fragment count, bytes) and their absent mask."""
         c = self.config
         slot = f % self._ring
-        # frame t + D_L was never captured (the stream ended, or, trailing, had not begun):
-        # flagged absent, left out
-        absent = sum(1 << i for i, d in enumerate(c.offsets) if not 0 <= f + d < self.n_pushed)
+        absent = self._absent(f)
         out: list[tuple[int, bytes]] = []
         per = c.keys_per_packet
         for lo in range(0, c.n_keys, per):
