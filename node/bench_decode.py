@@ -2,15 +2,19 @@
 
 Every n-th frame loses all of its own packets while packets carrying its redundancy arrive,
 so that frame needs the whole path: parse, deinterleave, interpolate every key,
-LDPC-decode every key, IK. n is chosen per config (:func:`worst_every`) so that as many of
-a target's redundancy carriers as possible are targets too, but not all: one slice left
-(the costliest rc decode, ML over a coset at playout) rather than two that pin the key down
-on arrival. Timed per frame period: the packets that arrive in it plus the
-``poll`` that outputs the frame, through the receive session the render node runs, on the
-wall clock and on the thread's CPU clock (which a busy machine's other processes do not
-inflate), with the time of each stage of the path. With ``performers`` > 1, that many
-sessions of the same stream are decoded by one receive session (one render node with several
-performers, sharing its decode budget) and a period's time is theirs together.
+LDPC-decode every key, IK. The pattern is chosen per config (:func:`worst_pattern`) so that
+a target is left the redundancy of one offset: one slice (the costliest rc decode, ML over
+a coset) rather than two that pin the key down on arrival. Where the offsets allow it, the
+carriers lost with a target are targets too (n divides their offsets: :func:`worst_every`);
+where they do not (trailing -8, -16, -24: whatever n divides two of them divides the
+third), the packets of the frames that carry the other offsets are dropped as well, and
+those frames' keys are lost with them. Timed per frame period: the packets that arrive in
+it plus the ``poll`` that outputs the frame, through the receive session the render node
+runs, on the wall clock and on the thread's CPU clock (which a busy machine's other
+processes do not inflate), with the time of each stage of the path. With ``performers`` >
+1, that many sessions of the same stream are decoded by one receive session (one render
+node with several performers, sharing its decode budget) and a period's time is theirs
+together.
 
 ``grow_rig`` widens any clip's rig (copies of its limbs) to a given number of keys;
 ``receiver_cpu`` is the render node's CPU per second of stream at a given loss, for sizing a
@@ -25,7 +29,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -158,13 +162,65 @@ def worst_every(offsets: tuple[int, ...]) -> int:
     return best
 
 
+@dataclass(frozen=True)
+class WorstPattern:
+    """Which frames' packets the worst-frame bench drops: every ``every``-th frame (a
+    target: its own packets), and the packets that carry a target's redundancy at the
+    offsets ``dropped`` (those frames' own keys go with them: collateral frames, decoded
+    too, in other periods or the same). A target is left the redundancy of one offset."""
+
+    every: int
+    dropped: tuple[int, ...] = ()
+    # the pattern starts this many frames before the first timed target, so that every
+    # timed target's carriers at the offsets n divides are lost too (they are targets)
+    span: int = 0
+
+    def lost(self, frame: int | None, warm: int) -> bool:
+        if frame is None:
+            return False
+        hit = self._hit
+        return hit(frame, warm - self.span) or any(hit(frame + d, warm) for d in self.dropped)
+
+    def target(self, frame: int | None, warm: int) -> bool:
+        return frame is not None and self._hit(frame, warm)
+
+    def _hit(self, frame: int, warm: int) -> bool:
+        return frame >= warm and frame % self.every == 0
+
+
+# the longest target period the search tries (a sparser pattern times too few frames)
+MOST_EVERY = 64
+
+
+def worst_pattern(offsets: tuple[int, ...]) -> WorstPattern:
+    """The worst frame for ``offsets``: each target left one offset's redundancy (the
+    costliest rc decode: an ML search over its coset). First worst_every's pattern, whose
+    lost carriers are targets themselves (no collateral frames), where it leaves one
+    offset; else (offsets whose differences share every factor with each other: the
+    trailing -8, -16, -24) the densest period and kept offset for which dropping the other
+    offsets' carriers leaves each target exactly one."""
+    n = worst_every(offsets)
+    span = max((abs(d) for d in offsets), default=0)
+    if len(offsets) < 2 or sum(d % n == 0 for d in offsets) == len(offsets) - 1:
+        return WorstPattern(n, (), span)
+    for n in range(2, MOST_EVERY + 1):
+        for keep in sorted(offsets, key=abs):
+            pat = WorstPattern(n, tuple(d for d in offsets if d != keep), span)
+            # target 0's carrier at `keep` (frame -keep) must arrive: not a target, and
+            # carrying no target's redundancy at a dropped offset
+            if not pat.lost(-keep, -(1 << 30)):
+                return pat
+    return WorstPattern(worst_every(offsets), (), span)
+
+
 def time_worst_frames(
     motion: Motion, cfg: StreamConfig, performers: int = 1, every: int | None = None
 ) -> dict[str, Any]:
     """One case: the worst-frame pattern on ``motion`` with ``cfg``, ``performers`` sessions
     of it decoded by one receive session (as one render node with several performers)."""
     keys = cfg.layout.keys_from_motion(motion)
-    every = worst_every(cfg.offsets) if every is None else every
+    span = max((abs(d) for d in cfg.offsets), default=0)
+    pat = worst_pattern(cfg.offsets) if every is None else WorstPattern(every, (), span)
     # one performer each (a receiver ends a session that falls silent while a newer one of
     # the same performer is live: a sender restart)
     encs = [
@@ -178,7 +234,7 @@ def time_worst_frames(
         for p in enc.config_packets():
             rx.handle(p, 0.0)
     decoders = rx.decoders
-    warm = 2 * cfg.window + cfg.lead + 30
+    warm = 2 * cfg.window + cfg.lead + cfg.trail + 30
     wall, cpu, all_lost = [], [], []
     stages: dict[str, list[float]] = {s: [] for s in BREAKDOWN}
     load = os.getloadavg()[0]
@@ -186,10 +242,7 @@ def time_worst_frames(
     for t in range(motion.n_frames):
         now = t / cfg.fps
         due = [
-            p
-            for enc in encs
-            for p in enc.push(keys[t])
-            if not _is_target(_frame_of(p, cfg), warm, every)
+            p for enc in encs for p in enc.push(keys[t]) if not pat.lost(_frame_of(p, cfg), warm)
         ]
         before = _stage_sum(decoders)
         c0, t0 = tt(), pc()
@@ -198,7 +251,7 @@ def time_worst_frames(
         t1 = pc()
         outs = rx.poll(now)
         t2, c2 = pc(), tt()
-        if not any(_is_target(o.index, warm, every) for o in outs):
+        if not any(pat.target(o.index, warm) for o in outs):
             continue
         wall.append((t2 - t0) * 1e3)
         cpu.append((c2 - c0) * 1e3)
@@ -209,7 +262,7 @@ def time_worst_frames(
         stages["session"].append((t2 - t1) * 1e3 - frame_stages)
         for s in STAGES:
             stages[s].append(d[s])
-        hit = [o for o in outs if _is_target(o.index, warm, every)]
+        hit = [o for o in outs if pat.target(o.index, warm)]
         all_lost.append(all(o.key_status.min() > 0 for o in hit))
     ms = np.array(wall) if wall else np.zeros(1)
     cpu_ms = np.array(cpu) if cpu else np.zeros(1)
@@ -223,6 +276,7 @@ def time_worst_frames(
         "performers": performers,
         "live_sessions": len(rx.decoders),  # all of them, to the end
         "frames_timed": len(wall),
+        "pattern": {"every": pat.every, "dropped_offsets": list(pat.dropped)},
         "frame_ms_p50": float(np.percentile(ms, 50)),
         "frame_ms_p99": float(np.percentile(ms, 99)),
         "frame_ms_max": float(ms.max()),
@@ -250,10 +304,6 @@ def _looped(m: Motion, n: int) -> Motion:
     idx = np.arange(n) % m.n_frames
     euler = None if m.euler is None else m.euler[idx]
     return Motion(m.skeleton, m.fps, m.rotations[idx], m.translations[idx], euler, m.source)
-
-
-def _is_target(frame: int | None, warm: int, every: int) -> bool:
-    return frame is not None and frame >= warm and frame % every == 0
 
 
 def bench_motion(

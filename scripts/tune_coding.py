@@ -158,6 +158,10 @@ def main() -> int:
             syndromes.ANCHOR_PASSES = int(v)
         elif k == "bone_tol":
             syndromes.BONE_TOL = float(v)
+        elif k == "cap_ms":
+            decoder.DECODE_CAP_MS = float(v) if float(v) > 0 else None
+        elif k == "charge":
+            syndromes.CHARGE_RETRIES = decoder.CHARGE_EARLY = bool(int(v))
         elif k == "early":
             decoder.EARLY_ML = bool(int(v))
         elif k == "sigma_scale":

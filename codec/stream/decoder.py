@@ -147,6 +147,13 @@ BLOCK_US = {1: 9.0, 2: 9.0, 3: 9.0, 4: 32.0}
 # the highest rate the limits allow) far within its deadline. At 30 fps it is 5 ms: a rig
 # of up to ~130 float32 keys still has every lost key decoded.
 DECODE_SHARE = 0.15
+# A cap on that share in milliseconds, for measuring (scripts/tune_coding.py --ml cap_ms=):
+# 1.25 ms at 30 fps (the 120-fps budget) cost `interactive` 8-14 % and `default` 12 % at
+# 74 %/35 on the tuning clips (thirteenth session, README "Decode time"), so none is set.
+DECODE_CAP_MS: float | None = None
+# The early pass's retries (keys that gained an anchor or a shifted estimate) are paid from
+# what its keys were charged at their worst (a switch for measuring, as CHARGE_RETRIES).
+CHARGE_EARLY = True
 
 
 def _llr_us(config: StreamConfig) -> float:
@@ -179,7 +186,10 @@ def recover_budget(config: StreamConfig) -> int:
     LLRs, the solve and each candidate it scored), the early pass and ``ldpc`` by keys; the
     keys it cannot pay for are interpolated. Deterministic: it depends on the config and
     the data only, never on the machine's load."""
-    return max(1, int(DECODE_SHARE * 1e6 / config.fps / _key_us(config)))
+    share_us = DECODE_SHARE * 1e6 / config.fps
+    if DECODE_CAP_MS is not None:
+        share_us = min(share_us, DECODE_CAP_MS * 1e3)
+    return max(1, int(share_us / _key_us(config)))
 
 
 def pinned_key_cost(config: StreamConfig) -> float:
@@ -905,6 +915,8 @@ class StreamDecoder:
         llr_us = (
             _llr_us(c) * int(np.isfinite(est_lost[rest[:n]]).all(axis=1).sum()) if timed else 0.0
         )
+        # (the early pass charges its keys at their worst: their retries fit in what is left)
+        early_us = budget * self._key_us if CHARGE_EARLY else math.inf
         res = self._syndromes.decode(
             cand,
             self._red[slot][:, cand],
@@ -913,7 +925,7 @@ class StreamDecoder:
             sigma,
             self._have[slot],
             self._vals[slot],
-            budget * self._key_us - llr_us if timed else math.inf,
+            budget * self._key_us - llr_us if timed else early_us,
         )
         self.stats.decode_attempts += res.attempts
         self.stats.decode_failures += res.failures
@@ -921,8 +933,8 @@ class StreamDecoder:
         if res.ok.any():
             self._accept(slot, cand[res.ok], res.values[res.ok])
             self._guess[slot, cand[res.ok & res.guess]] = True
-        # (the budget counts first tries: rc's retries in later passes, of keys that gained
-        # an anchor or a shifted estimate, come on top; bench decode's times include them)
+        # (rc's retries in later passes, of keys that gained an anchor or a shifted
+        # estimate, are paid from the same budget: syndromes.CHARGE_RETRIES)
         if timed:
             return (llr_us + res.spent_us) / self._key_us
         return float(n)  # (by keys: nothing is pinned outside the timed pass)

@@ -72,6 +72,11 @@ LEARN_FRAMES = 5
 LEARN_TOL = 0.003
 # Passes of rc decoding in a frame: keys recovered in one anchor their neighbours in the next.
 ANCHOR_PASSES = 3
+# ...and the later passes are paid from the first one's budget, so a frame spends at most
+# its budget in all (thirteenth session: before, the retries came on top, and a frame under
+# heavy loss decoded for up to 1.4x its budget; on the tuning clips the switch moved only
+# `interactive` at 74 %/35, 111.78 -> 112.56 mm, 12 seeds)
+CHARGE_RETRIES = True
 # The expected error of the interpolation is scaled by this for the ML likelihood.
 ML_SIGMA_SCALE = 1.0
 # Modelled time to decode one key with rc (decoder.recover_budget): the stacked solve, and
@@ -96,7 +101,7 @@ class Recovered:
     # (L,) recovered keys whose free bits the estimate chose (ML, or ldpc short of full
     # rank): a genuine key that comes later may show them wrong
     guess: NDArray[np.bool_]
-    spent_us: float = 0.0  # rc with a budget: what its first pass cost in the time model
+    spent_us: float = 0.0  # rc with a budget: what its passes cost in the time model
     skipped: int = 0  # rc with a budget: keys its first pass could not pay for (not tried)
 
 
@@ -349,16 +354,18 @@ class SyndromeDecoder:
         for n_pass in range(ANCHOR_PASSES):
             kr = keys[rows]
             anc, alen, cnt = self._anchors(kr, known, frame)
-            # (the first pass is budgeted; retries of keys that gained an anchor or a
-            # shifted estimate come on top, as the decoder's budget says)
+            # (retries of keys that gained an anchor or a shifted estimate are paid from
+            # what the earlier passes left)
             res = decode_ml_prepared(
                 code, have, red, rows, keys, llr_a, est, sig, self._lo, self._step,
                 self._period, ok_est, vbits, is_float, self.ml_params, anc, alen, cnt,
-                budget_us if n_pass == 0 else math.inf, KEY_US_BASE, US_PER_CANDIDATE,
+                budget_us - spent if CHARGE_RETRIES or n_pass == 0 else math.inf,
+                KEY_US_BASE, US_PER_CANDIDATE,
             )  # fmt: skip
             n_skipped = int((res.status == SKIPPED).sum())
+            spent += res.spent_us
             if n_pass == 0:
-                spent, skipped = res.spent_us, n_skipped
+                skipped = n_skipped
             attempted += len(rows) - n_skipped
             tried[rows] = cnt
             vals = self._values(kr, res.bits)

@@ -12,7 +12,7 @@ import pytest
 
 from codec.skeleton import resample
 from codec.stream import StreamDecoder, decoder, preset, syndromes
-from node.bench_decode import grow_rig, time_worst_frames, worst_every
+from node.bench_decode import bench_motion, grow_rig, time_worst_frames, worst_every, worst_pattern
 from sim.synth import builtin_motion
 
 
@@ -156,3 +156,36 @@ def test_a_frame_of_worst_case_searches_spends_its_budget_and_no_more(
     assert max(spent for _, spent in calls) > budget - worst_key
     heavy = [(n, skipped) for n, skipped in tries if skipped]
     assert heavy and all(40 <= n - skipped < budget for n, skipped in heavy)
+
+
+@pytest.mark.parametrize("fps", [30.0, 120.0])
+@pytest.mark.parametrize("name", ["default", "interactive", "live"])
+def test_bench_decodes_worst_frame_leaves_each_lost_key_one_slice(
+    name: str, fps: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """bench decode's worst frame (worst_pattern) for every schedule the presets use,
+    trailing offsets among them (-8, -16, -24: no period that divides two of them spares the
+    third): the target frames lose all their own packets and every key is left the
+    redundancy of exactly one offset, so it times ML searches, not keys pinned down by two
+    slices. (A copy is taken on arrival: the copies' worst frame has nothing to decode.)"""
+    motion, _ = bench_motion(None, fps, 25.0)  # (default: 11 s to warm up, 10 s of delay)
+    cfg = preset(name, motion.skeleton, fps=fps)
+    pat = worst_pattern(cfg.offsets)
+    warm = 2 * cfg.window + cfg.lead + cfg.trail + 30
+    seen: list[int] = []
+    real = StreamDecoder._recover
+
+    def recover(
+        self: StreamDecoder, t: int, slot: int, lost: object, *a: object, **k: object
+    ) -> float:
+        if pat.target(t, warm):
+            red = self._red_have[slot][:, lost]
+            seen.extend(red.sum(axis=0).tolist())
+        return real(self, t, slot, lost, *a, **k)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(StreamDecoder, "_recover", recover)
+    monkeypatch.setattr(decoder, "EARLY_ML", False)  # (every decode at its deadline)
+    res = time_worst_frames(motion, cfg)
+    assert res["frames_timed"] > 0 and res["all_keys_lost"]
+    assert res["pattern"] == {"every": pat.every, "dropped_offsets": list(pat.dropped)}
+    assert seen and set(seen) == {1}, sorted(set(seen))
