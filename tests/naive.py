@@ -19,7 +19,8 @@ Oracle -> kernel (and the wrapper that calls it):
 * :func:`pack_values`, :func:`unpack_values` -> ``codec._quantize_kernels`` (``codec.stream.
   encoder``); :func:`finish_frame` -> ``codec.stream._frame_kernels._finish_frame``;
   :func:`bone_anchors`, :func:`broken_bones` -> ``_bone_anchors``, ``_broken_bones`` there
-  (``codec.stream.syndromes``)
+  (``codec.stream.syndromes``); :func:`joint_bones` -> ``codec.stream._joint_kernels.
+  _joint_tree`` (``SyndromeDecoder._decode_joint``)
 * :func:`forward_kinematics` -> ``codec._ik_kernels._fk`` (``codec.skeleton``)
 * :func:`rotation_between` -> ``codec._ik_kernels._swing``; :func:`kabsch` -> the Procrustes
   step of ``codec._ik_kernels._ik``; :func:`inverse_kinematics` -> ``_ik`` itself
@@ -664,3 +665,42 @@ def bone_anchors(
                 anc[r, cnt[r]], alen[r, cnt[r]] = frame[ch], bone[ch]
                 cnt[r] += 1
     return anc, alen, cnt
+
+
+def joint_bones(
+    cand: FloatArray,
+    unary: FloatArray,
+    cnt: NDArray[np.int64],
+    parent: NDArray[np.int64],
+    length: FloatArray,
+    bone_sd: float,
+    nu: float,
+    other_logdens: float,
+) -> tuple[NDArray[np.int64], FloatArray]:
+    """``codec.stream._joint_kernels._joint_tree`` by enumerating every joint assignment of
+    the nodes' states (candidates ``0 .. cnt[i] - 1`` and ``T`` = other, where its unary
+    weight is finite): each node's most probable state and its marginal posterior."""
+    import itertools
+
+    n, t = cand.shape[0], cand.shape[1]
+    states = [
+        [a for a in range(cnt[i])] + ([t] if np.isfinite(unary[i, t]) else []) for i in range(n)
+    ]
+    marg = np.full((n, t + 1), -np.inf)
+    for assign in itertools.product(*states):
+        w = sum(unary[i, a] for i, a in enumerate(assign))
+        for i, a in enumerate(assign):
+            p = parent[i]
+            if p < 0:
+                continue
+            b = assign[p]
+            if a == t or b == t:
+                w += other_logdens
+            else:
+                e = (np.linalg.norm(cand[i, a] - cand[p, b]) - length[i]) / bone_sd
+                w += -0.5 * (nu + 1.0) * np.log1p(e * e / nu)
+        for i, a in enumerate(assign):
+            marg[i, a] = np.logaddexp(marg[i, a], w)
+    best = np.argmax(marg, axis=1)
+    tot = np.logaddexp.reduce(marg, axis=1)
+    return best, np.exp(marg[np.arange(n), best] - tot)

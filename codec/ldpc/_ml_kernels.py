@@ -132,6 +132,70 @@ def _score(
 
 
 @jit
+def _slice_mask(have, b, max_slices):
+    """The slices of key ``b`` that are stacked: the first ``max_slices`` that arrived."""
+    mask = 0
+    used = 0
+    for i in range(have.shape[0]):
+        if have[i, b] and used < max_slices:
+            mask |= 1 << i
+            used += 1
+    return mask
+
+
+@jit
+def _particular(rows, m, g_table, red, b, mask, x):
+    """Write into ``x`` the key of stacked set ``mask`` whose syndromes are key ``b``'s
+    (``red[i, b]``); returns whether it has them all (else they contradict each other)."""
+    x[0] = 0
+    x[1] = 0
+    r = 0
+    n_slices = red.shape[0]
+    for i in range(n_slices):
+        if (mask >> i) & 1:
+            for t in range(m):
+                if (red[i, b, t >> 3] >> (7 - (t & 7))) & 1:
+                    x[0] ^= g_table[mask, r, 0]
+                    x[1] ^= g_table[mask, r, 1]
+                r += 1
+    for i in range(n_slices):
+        if (mask >> i) & 1:
+            for t in range(m):
+                row = i * m + t
+                par = _parity(rows[row, 0] & x[0]) ^ _parity(rows[row, 1] & x[1])
+                if par != np.uint64((red[i, b, t >> 3] >> (7 - (t & 7))) & 1):
+                    return False
+    return True
+
+
+@jit
+def _keep_top(o, s, x, vals, top_x, top_v, top_s, top_n):
+    """Keep candidate ``x`` (values ``vals``, score ``s``) among key ``o``'s best
+    ``top_s.shape[1]`` so far, sorted best first."""
+    cap = top_s.shape[1]
+    if cap == 0 or s == -np.inf:
+        return
+    n = top_n[o]
+    if n == cap and s <= top_s[o, n - 1]:
+        return
+    p = n if n < cap else cap - 1
+    while p > 0 and top_s[o, p - 1] < s:
+        top_s[o, p] = top_s[o, p - 1]
+        top_x[o, p, 0] = top_x[o, p - 1, 0]
+        top_x[o, p, 1] = top_x[o, p - 1, 1]
+        for a in range(3):
+            top_v[o, p, a] = top_v[o, p - 1, a]
+        p -= 1
+    top_s[o, p] = s
+    top_x[o, p, 0] = x[0]
+    top_x[o, p, 1] = x[1]
+    for a in range(3):
+        top_v[o, p, a] = vals[a]
+    if n < cap:
+        top_n[o] = n + 1
+
+
+@jit
 def _popcount(v):
     n = 0
     while v:
@@ -283,7 +347,6 @@ def _ml_decode_batch(
     its worst case (``max_cand + 1`` candidates where bits are free and it has an
     estimate), else it is SKIPPED, so the call never spends more than the budget and a
     key tried is decoded as it would be without one. ``spent_out[0]``: what it spent."""
-    n_slices = have.shape[0]
     n_keys = sel.shape[0]
     k = llr.shape[1]
     basis = np.zeros((k, 2), dtype=np.uint64)
@@ -300,12 +363,7 @@ def _ml_decode_batch(
     for o in range(n_keys):
         b = sel[o]
         qi = keyq[b]
-        mask = 0
-        used = 0
-        for i in range(n_slices):
-            if have[i, b] and used < max_slices:
-                mask |= 1 << i
-                used += 1
+        mask = _slice_mask(have, b, max_slices)
         f = k - rank_table[mask] if mask else k
         free_out[o] = f
         cand_out[o] = 0
@@ -318,25 +376,7 @@ def _ml_decode_batch(
             continue
         spent += key_us
         # one key with these syndromes, and whether it has them all
-        x[0] = 0
-        x[1] = 0
-        r = 0
-        for i in range(n_slices):
-            if (mask >> i) & 1:
-                for t in range(m):
-                    if (red[i, b, t >> 3] >> (7 - (t & 7))) & 1:
-                        x[0] ^= g_table[mask, r, 0]
-                        x[1] ^= g_table[mask, r, 1]
-                    r += 1
-        consistent = True
-        for i in range(n_slices):
-            if (mask >> i) & 1:
-                for t in range(m):
-                    row = i * m + t
-                    par = _parity(rows[row, 0] & x[0]) ^ _parity(rows[row, 1] & x[1])
-                    if par != np.uint64((red[i, b, t >> 3] >> (7 - (t & 7))) & 1):
-                        consistent = False
-        if not consistent:
+        if not _particular(rows, m, g_table, red, b, mask, x):
             status_out[o] = INCONSISTENT
             continue
         if f == 0:
@@ -547,3 +587,185 @@ def _packed_syndromes(bits, col_bytes, out):
             if bits[b, j]:
                 for q in range(nb):
                     out[b, q] ^= col_bytes[j, q]
+
+
+@jit
+def _coset_box_batch(
+    rows,
+    m,
+    g_table,
+    rank_table,
+    null_table,
+    have,
+    red,
+    sel,
+    keyq,
+    est,
+    sigma,
+    lo,
+    step,
+    vbits,
+    usable,
+    anchors,
+    anchor_len,
+    n_anchor,
+    bone_sd,
+    max_slices,
+    nu,
+    half_width,
+    reach,
+    max_cells,
+    top_x,
+    top_v,
+    top_s,
+    top_n,
+    lse_out,
+    cells_out,
+):
+    """Every member of key ``b = sel[o]``'s coset whose values could lie within
+    ``half_width`` sigmas (and at least ``reach``) of its estimate, scored as
+    ``_ml_decode_batch`` scores them (its anchors included); the best ``top_s.shape[1]``
+    kept, best first, and the log of the sum over all of them (``lse_out``). Fixed-point
+    keys without a wrap only (``step`` > 0).
+
+    Where the search of ``_ml_decode_batch`` walks flips of the coset's cheapest
+    coordinates (a poor estimate's truth may need a costlier one), this walks the box: the
+    null space is reduced on the values' top bits first (each value's highest bits, in
+    turn), so a member is fixed by those pivot bits, and the members are the products of
+    each value's pivot patterns over the codes in its range (at most ``max_cells``
+    members: those nearest the estimate). ``cells_out[o]``: members scored (0: not
+    searched: no free bit, no estimate, inconsistent slices)."""
+    k = 3 * vbits
+    basis = np.zeros((k, 2), dtype=np.uint64)
+    piv = np.zeros(k, dtype=np.int64)
+    no_track = np.zeros((1, 1), dtype=np.uint64)
+    order = np.empty(k, dtype=np.int64)
+    for lev in range(vbits):  # each value's MSB, then the next bit of each, ...
+        for v in range(3):
+            order[lev * 3 + v] = v * vbits + vbits - 1 - lev
+    x0 = np.zeros(2, dtype=np.uint64)
+    x = np.zeros(2, dtype=np.uint64)
+    buf_u = np.zeros(1, dtype=np.uint32)
+    buf_f = buf_u.view(np.float32)
+    vals = np.zeros(3)
+    seen = np.zeros(1 << vbits, dtype=np.bool_)
+    pats = np.zeros((3, max_cells), dtype=np.int64)
+    n_pat = np.zeros(3, dtype=np.int64)
+    which = np.zeros(k, dtype=np.int64)  # pivot t: its value and its bit in the pattern
+    slot = np.zeros(k, dtype=np.int64)
+    cnt_v = np.zeros(3, dtype=np.int64)
+    idx = np.zeros(3, dtype=np.int64)
+    for o in range(sel.shape[0]):
+        b = sel[o]
+        qi = keyq[b]
+        top_n[o] = 0
+        lse_out[o] = -np.inf
+        cells_out[o] = 0
+        mask = _slice_mask(have, b, max_slices)
+        f = k - rank_table[mask] if mask else k
+        if f == 0 or not usable[b] or step[qi] <= 0.0:
+            continue
+        if not _particular(rows, m, g_table, red, b, mask, x0):
+            continue
+        for t in range(f):
+            if mask:
+                basis[t, 0] = null_table[mask, t, 0]
+                basis[t, 1] = null_table[mask, t, 1]
+            else:
+                basis[t, 0] = 0
+                basis[t, 1] = 0
+                basis[t, t >> 6] = _ONE << np.uint64(t & 63)
+        rank = _reduce(basis, f, order, no_track, 0, piv)
+        for v in range(3):
+            cnt_v[v] = 0
+        for t in range(rank):
+            v = piv[t] // vbits
+            which[t] = v
+            slot[t] = cnt_v[v]
+            cnt_v[v] += 1
+        # each value's pivot patterns over the codes in its range, nearest the estimate
+        # first (a pattern is constant over aligned runs of 2^(its lowest pivot bit) codes:
+        # one visit a run); where their product is over max_cells, each value's farthest
+        # patterns go first, the value with the most patterns first
+        total = 1
+        for v in range(3):
+            n_pat[v] = 0
+            low = vbits
+            for t in range(rank):
+                if which[t] == v:
+                    low = min(low, piv[t] - v * vbits)
+            w = max(half_width * sigma[b, v], reach)
+            q_lo = int(math.floor((est[b, v] - w - lo[qi]) / step[qi]))
+            q_hi = int(math.ceil((est[b, v] + w - lo[qi]) / step[qi]))
+            q_mid = int(math.floor((est[b, v] - lo[qi]) / step[qi] + 0.5))
+            top_q = (1 << vbits) - 1
+            q_lo, q_hi = max(0, q_lo), min(top_q, q_hi)
+            q_mid = min(max(q_mid, q_lo), q_hi)
+            if q_hi < q_lo:
+                total = 0
+                break
+            r_lo, r_hi, r_mid = q_lo >> low, q_hi >> low, q_mid >> low
+            # (at most 8 runs a pattern kept: a low pivot bit repeats its patterns)
+            for j in range(min(2 * (r_hi - r_lo) + 1, 8 * max_cells)):
+                run = r_mid + (j + 1) // 2 if j % 2 else r_mid - j // 2
+                if run < r_lo or run > r_hi:
+                    continue
+                q = run << low
+                g = q ^ (q >> 1)
+                pat = 0
+                for t in range(rank):
+                    if which[t] == v and (g >> (piv[t] - v * vbits)) & 1:
+                        pat |= 1 << slot[t]
+                if not seen[pat]:
+                    if n_pat[v] == max_cells:
+                        break
+                    seen[pat] = True
+                    pats[v, n_pat[v]] = pat
+                    n_pat[v] += 1
+            for i in range(n_pat[v]):
+                seen[pats[v, i]] = False
+        if total == 0:
+            continue
+        while n_pat[0] * n_pat[1] * n_pat[2] > max_cells:
+            v = 0
+            for u in range(1, 3):
+                if n_pat[u] > n_pat[v]:
+                    v = u
+            n_pat[v] -= 1
+        total = n_pat[0] * n_pat[1] * n_pat[2]
+        lse = -np.inf
+        for v in range(3):
+            idx[v] = 0
+        for _c in range(total):
+            x[0] = x0[0]
+            x[1] = x0[1]
+            for t in range(rank):
+                v = which[t]
+                want = (pats[v, idx[v]] >> slot[t]) & 1
+                if ((x[piv[t] >> 6] >> np.uint64(piv[t] & 63)) & _ONE) != np.uint64(want):
+                    x[0] ^= basis[t, 0]
+                    x[1] ^= basis[t, 1]
+            s, _ = _score(
+                x, vbits, False, est[b], sigma[b], lo[qi], step[qi], 0.0, nu, anchors[o],
+                anchor_len[o], n_anchor[o], bone_sd, vals, buf_u, buf_f,
+            )  # fmt: skip
+            if s > -np.inf:
+                lse = _lse_pair(lse, s)
+                _keep_top(o, s, x, vals, top_x, top_v, top_s, top_n)
+            for v in range(3):  # the next product of patterns
+                idx[v] += 1
+                if idx[v] < n_pat[v]:
+                    break
+                idx[v] = 0
+        lse_out[o] = lse
+        cells_out[o] = total
+
+
+@jit
+def _lse_pair(a, b):
+    """log(e^a + e^b), a possibly -inf."""
+    if a == -np.inf:
+        return b
+    if a > b:
+        return a + math.log1p(math.exp(b - a))
+    return b + math.log1p(math.exp(a - b))

@@ -291,3 +291,77 @@ def warm_up(code: RateCompatibleCode, value_bits: int, is_float: bool) -> None:
     rh = np.ones((1, code.n, 1), dtype=bool)
     one = np.zeros(1, dtype=np.int64)
     decode_exact_ring(code, r, rh, np.zeros((1, 1), dtype=bool), code.n, one, one)
+
+
+# coset_box walks each value's codes: at most this many bits a value
+MAX_BOX_BITS = 16
+
+
+@dataclass
+class BoxCandidates:
+    """:func:`coset_box`'s answer, per key of the batch: its best candidates (``x (B, T,
+    2)`` packed in the kernel's bit order, ``v (B, T, 3)`` values, ``s (B, T)`` scores, best
+    first; ``n (B,)`` of them), the log of the sum over every member scored (``lse``), and
+    how many it scored (``cells``: 0 where it did not search)."""
+
+    x: NDArray[np.uint64]
+    v: NDArray[np.float64]
+    s: NDArray[np.float64]
+    n: NDArray[np.int64]
+    lse: NDArray[np.float64]
+    cells: NDArray[np.int64]
+
+    def bits(
+        self, code: RateCompatibleCode, rows: NDArray[np.int64], pick: NDArray[np.int64]
+    ) -> NDArray[np.uint8]:
+        """The key bits (code order, as MlResult.bits) of candidate ``pick[i]`` of key
+        ``rows[i]``."""
+        x = self.x[rows, pick]
+        j = np.arange(code.k)
+        b = (x[:, j >> 6] >> (j & 63).astype(np.uint64)) & np.uint64(1)
+        return np.ascontiguousarray(b.astype(np.uint8)[:, code.perm])
+
+
+def coset_box(
+    code: RateCompatibleCode,
+    have: NDArray[np.bool_],
+    red: NDArray[np.uint8],
+    sel: NDArray[np.int64],
+    keyq: NDArray[np.int64],
+    est: NDArray[np.float64],
+    sigma: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    step: NDArray[np.float64],
+    usable: NDArray[np.bool_],
+    value_bits: int,
+    params: MlParams,
+    anchors: NDArray[np.float64],
+    anchor_len: NDArray[np.float64],
+    n_anchor: NDArray[np.int64],
+    half_width: float,
+    max_cells: int,
+    top: int,
+    reach: float = 0.0,
+) -> BoxCandidates:
+    """The coset members of keys ``sel`` whose values may lie within ``half_width``
+    sigmas of their estimates (at most ``max_cells`` a key, else none), scored as
+    :func:`decode_ml_prepared` scores candidates; its inputs laid out as there (fixed-point
+    values of at most MAX_BOX_BITS bits, no wrap). The ``top`` best of each are kept."""
+    if not 1 <= value_bits <= MAX_BOX_BITS:
+        raise InputError(f"coset_box takes values of 1 to {MAX_BOX_BITS} bits, got {value_bits}")
+    b = len(sel)
+    out = BoxCandidates(
+        np.zeros((b, top, 2), dtype=np.uint64),
+        np.zeros((b, top, 3)),
+        np.full((b, top), -np.inf),
+        np.zeros(b, dtype=np.int64),
+        np.full(b, -np.inf),
+        np.zeros(b, dtype=np.int64),
+    )
+    kernels._coset_box_batch(
+        code.rows, code.m, code.g_table, code.rank_table, code.null_table, have, red, sel,
+        keyq, est, sigma, lo, step, value_bits, usable, anchors, anchor_len, n_anchor,
+        float(params.bone_sd), code.max_slices, float(params.nu), float(half_width),
+        float(reach), int(max_cells), out.x, out.v, out.s, out.n, out.lse, out.cells,
+    )  # fmt: skip
+    return out

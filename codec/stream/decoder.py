@@ -147,6 +147,12 @@ BLOCK_US = {1: 9.0, 2: 9.0, 3: 9.0, 4: 32.0}
 # the highest rate the limits allow) far within its deadline. At 30 fps it is 5 ms: a rig
 # of up to ~130 float32 keys still has every lost key decoded.
 DECODE_SHARE = 0.15
+# ...and the joint step over the bones (codec.stream.syndromes.JOINT_TOP) has a budget of
+# its own, this share of the period, for the frame's passes together: at 30 fps 2 ms (a
+# frame of 26 keys decoded jointly is 0.9 ms in the time model, of 100 keys 3.4 ms, and
+# the rest are left to interpolation), at 120 fps 0.5 ms (thirteenth session, README
+# "Joint decoding over the bones").
+JOINT_SHARE = 0.06
 # A cap on that share in milliseconds, for measuring (scripts/tune_coding.py --ml cap_ms=):
 # 1.25 ms at 30 fps (the 120-fps budget) cost `interactive` 8-14 % and `default` 12 % at
 # 74 %/35 on the tuning clips (thirteenth session, README "Decode time"), so none is set.
@@ -280,6 +286,8 @@ class StreamDecoder:
         self.stage_s = dict.fromkeys(STAGES, 0.0)
         self._lap_t = 0.0
         self.recover_budget = recover_budget(c)
+        self.joint_budget_us = JOINT_SHARE * 1e6 / c.fps
+        self._joint_left = self.joint_budget_us  # of the frame being played
         self._pinned_cost = pinned_key_cost(c)
         # rc's deadline pass in microseconds of the model: a worst-case search (the unit of
         # the budget), and the least one can cost (its LLRs, the solve, one candidate)
@@ -726,6 +734,7 @@ class StreamDecoder:
         # every lost key's interpolation, once: recovering a key of this frame changes no
         # other key's curve, so the keys left to interpolation keep these estimates
         budget: float = self.recover_budget
+        self._joint_left = self.joint_budget_us
         if self._early and tick is not None:
             # a frame spends at most recover_budget over both passes: the early pass may
             # spend what frame t's own keys will not need (each counted whole, pinned or
@@ -926,7 +935,9 @@ class StreamDecoder:
             self._have[slot],
             self._vals[slot],
             budget * self._key_us - llr_us if timed else early_us,
+            self._joint_left,
         )
+        self._joint_left -= res.joint_us
         self.stats.decode_attempts += res.attempts
         self.stats.decode_failures += res.failures
         self.stats.keys_over_budget += res.skipped

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,15 +30,20 @@ from numpy.typing import NDArray
 from ..errors import InputError
 from ..ldpc import LdpcCode
 from ..ldpc.ml import (
+    AMBIGUOUS,
     EXACT,
+    IMPLAUSIBLE,
     INCONSISTENT,
+    MAX_BOX_BITS,
     NO_ESTIMATE,
     SKIPPED,
     MlParams,
+    coset_box,
     decode_exact_ring,
     decode_ml_prepared,
 )
 from ._frame_kernels import _bone_anchors, _broken_bones
+from ._joint_kernels import _joint_tree
 from .config import StreamConfig
 
 FloatArray = NDArray[np.float64]
@@ -56,6 +61,21 @@ MIN_CANDIDATES = 64
 # A decoded key more than this off a rigid bone's length from a known neighbour is
 # rejected (SyndromeDecoder._reject_broken_bones; 0: off). Values' unit (metres).
 BONE_TOL = 0.01
+# The joint step (SyndromeDecoder._decode_joint, codec.stream._joint_kernels): the keys a
+# frame's passes left ambiguous are decoded together over their rigid bones. A key's states
+# are the JOINT_TOP best members of its coset within JOINT_HALF_WIDTH sigmas, and at least
+# JOINT_REACH metres, of its estimate (at most JOINT_MAX_CELLS of them scored:
+# codec.ldpc.ml.coset_box), and the rest of them, which match a bone with the log density
+# JOINT_OTHER_LOGDENS (a perfect match is 0). Fitted on the tuning clips (thirteenth session,
+# README "Joint decoding over the bones"; 0 candidates: off).
+JOINT_TOP = 16
+JOINT_HALF_WIDTH = 4.0
+JOINT_REACH = 1.0
+JOINT_MAX_CELLS = 64
+JOINT_OTHER_LOGDENS = -8.0
+# Modelled time of the joint step (decoder.recover_budget's units): per bone between two
+# keys it decodes, per pair of their states (both passes of the tree; 0.021 measured).
+JOINT_US_PER_PAIR = 0.025
 # Keys decoded in a pass correct the estimates of the keys that failed in it by their
 # median estimate error (SyndromeDecoder._shift_estimates), from SHIFT_MIN_KEYS decoded keys
 # on; the new sigma is SHIFT_SIGMA_SCALE times the robust spread of those errors, but at
@@ -103,6 +123,7 @@ class Recovered:
     guess: NDArray[np.bool_]
     spent_us: float = 0.0  # rc with a budget: what its passes cost in the time model
     skipped: int = 0  # rc with a budget: keys its first pass could not pay for (not tried)
+    joint_us: float = 0.0  # rc: what its joint step cost in the time model (its own budget)
 
 
 class SyndromeDecoder:
@@ -180,6 +201,15 @@ class SyndromeDecoder:
         self._bone_child = np.flatnonzero(self.parent >= 0)  # each rigid bone by its child
         self._child_ptr = np.cumsum([0] + [len(ch) for ch in self.children]).astype(np.int64)
         self._child_idx = np.concatenate([np.zeros(0, np.int64), *self.children]).astype(np.int64)
+        # the joint step needs a bone between two keys, rc, and fixed-point values of at
+        # most MAX_BOX_BITS bits (codec.ldpc.ml.coset_box walks their codes)
+        q = self.config.quantizer
+        self._joint_bones = (
+            len(self._bone_child) > 0
+            and self.config.has_mother
+            and q.kind == "fixed"
+            and q.bits <= MAX_BOX_BITS
+        )
 
     def observe(self, values: FloatArray, received: NDArray[np.bool_]) -> None:
         """Learn the bones of joints with position channels from a frame's received keys
@@ -224,6 +254,7 @@ class SyndromeDecoder:
         known: NDArray[np.bool_] | None = None,
         frame: FloatArray | None = None,
         budget_us: float = math.inf,
+        joint_us: float = math.inf,
     ) -> Recovered:
         """Recover keys ``keys (L,)`` from ``red (n_off, L, bytes)``, the syndromes of each
         offset (read where ``have (n_off, L)`` is set), and the estimate ``est (L, 3)`` (NaN
@@ -256,7 +287,7 @@ class SyndromeDecoder:
             if known is None or frame is None:
                 known, frame = np.zeros(self.config.n_keys, dtype=bool), np.zeros((0, 3))
             return self._decode_rc(
-                keys, red, have, est, sigma, llr, ok_est, known, frame, budget_us
+                keys, red, have, est, sigma, llr, ok_est, known, frame, budget_us, joint_us
             )  # fmt: skip
         return self._decode_ldpc(keys, red, have, est, sigma, llr)
 
@@ -327,6 +358,7 @@ class SyndromeDecoder:
         known: NDArray[np.bool_],
         frame: FloatArray,
         budget_us: float = math.inf,
+        joint_us: float = math.inf,
     ) -> Recovered:
         code = self.config.mother
         ok = np.zeros(len(keys), dtype=bool)
@@ -351,6 +383,8 @@ class SyndromeDecoder:
         tried = np.full(len(keys), -1, dtype=np.int64)  # anchors a key was last tried with
         guess = np.zeros(len(keys), dtype=bool)
         spent, skipped, attempted = 0.0, 0, 0
+        status = np.full(len(keys), SKIPPED, dtype=np.int8)  # each key's last search
+        joint = 0.0
         for n_pass in range(ANCHOR_PASSES):
             kr = keys[rows]
             anc, alen, cnt = self._anchors(kr, known, frame)
@@ -362,6 +396,7 @@ class SyndromeDecoder:
                 budget_us - spent if CHARGE_RETRIES or n_pass == 0 else math.inf,
                 KEY_US_BASE, US_PER_CANDIDATE,
             )  # fmt: skip
+            status[rows] = np.where(res.status == SKIPPED, status[rows], res.status)
             n_skipped = int((res.status == SKIPPED).sum())
             spent += res.spent_us
             if n_pass == 0:
@@ -388,11 +423,87 @@ class SyndromeDecoder:
             rows = retry[(now > tried[retry]) | moved]
             if not len(rows):
                 break
+        if self._joint_bones and JOINT_TOP > 0 and not ok.all():
+            amb = ~ok & ((status == AMBIGUOUS) | (status == IMPLAUSIBLE)) & ~self.rot[keys]
+            inputs = (have, red, est, sig, ok_est, known, frame)
+            joint = self._decode_joint(keys, amb, inputs, ok, values, guess, joint_us)
         if BONE_TOL > 0 and ok.any():
             self._reject_broken_bones(keys, ok, values, known, frame)
         # (every decode that gave nothing: a key retried and recovered failed once before)
         failed = attempted - int(ok.sum())
-        return Recovered(ok, values, attempted, failed, guess, spent, skipped)
+        return Recovered(ok, values, attempted, failed, guess, spent, skipped, joint)
+
+    def _decode_joint(
+        self,
+        keys: NDArray[np.int64],
+        ambiguous: NDArray[np.bool_],
+        inputs: tuple[Any, ...],
+        ok: NDArray[np.bool_],
+        values: FloatArray,
+        guess: NDArray[np.bool_],
+        budget_us: float,
+    ) -> float:
+        """Decode (in place) the ``ambiguous`` keys of this call together over the rigid
+        bones between them (codec.stream._joint_kernels). ``inputs``: the call's slices,
+        estimates and known keys as the passes saw them last. A key's states are its
+        coset's members near its estimate (codec.ldpc.ml.coset_box, scored with its known
+        anchors) and the rest; it takes its most probable member where that posterior
+        reaches p_accept and a bone ties it to another of these keys. Returns what it cost
+        in the time model (nothing, and no key decoded, when the budget cannot pay)."""
+        # the keys the budget pays for, in key order (root and trunk first): a key's
+        # search of its box, and the tree over its bone to its parent
+        t = JOINT_TOP
+        per_key = key_us_rc(JOINT_MAX_CELLS) + JOINT_US_PER_PAIR * 2 * (t + 1) ** 2
+        most = int(budget_us // per_key) if budget_us < math.inf else None
+        node = np.flatnonzero(ambiguous)[:most]
+        if len(node) < 2:
+            return 0.0
+        nk = keys[node]
+        index = np.full(self.config.n_keys, -1, dtype=np.int64)
+        index[nk] = np.arange(len(node))
+        has_par = self.parent[nk] >= 0
+        par = np.where(has_par, index[np.where(has_par, self.parent[nk], 0)], -1)
+        tied = par >= 0
+        tied[par[par >= 0]] = True
+        if not tied.any():
+            return 0.0
+        cost = len(node) * key_us_rc(JOINT_MAX_CELLS)
+        cost += JOINT_US_PER_PAIR * 2 * int((par >= 0).sum()) * (t + 1) ** 2
+        have, red, est, sig, ok_est, known, frame = inputs
+        anc, alen, cnt = self._anchors(nk, known, frame)
+        box = coset_box(
+            self.config.mother, have, red, node, keys, est, sig, self._lo, self._step,
+            ok_est, self.config.key_bits // 3, self.ml_params, anc, alen, cnt,
+            JOINT_HALF_WIDTH, JOINT_MAX_CELLS, t, JOINT_REACH,
+        )  # fmt: skip
+        # parents before children: by depth in the forest
+        depth = np.zeros(len(node), dtype=np.int64)
+        for i in range(len(node)):
+            j = par[i]
+            while j >= 0 and depth[i] <= len(node):
+                depth[i] += 1
+                j = par[j]
+        order = np.argsort(depth, kind="stable")
+        unary = np.full((len(node), t + 1), -np.inf)
+        unary[:, :t] = box.s
+        kept = np.logaddexp.reduce(box.s, axis=1)
+        rest = box.lse > kept + 1e-12
+        unary[rest, t] = box.lse[rest] + np.log1p(-np.exp(kept[rest] - box.lse[rest]))
+        best = np.empty(len(node), dtype=np.int64)
+        post = np.empty(len(node))
+        _joint_tree(
+            box.v, unary, box.n, par, self.bone[nk], order, float(self.ml_params.bone_sd),
+            float(self.ml_params.nu), JOINT_OTHER_LOGDENS, best, post,
+        )  # fmt: skip
+        take = np.flatnonzero(tied & (best < t) & (post >= self.ml_params.p_accept))
+        if len(take):
+            vals = self._values(keys[node[take]], box.bits(self.config.mother, take, best[take]))
+            fine = take[np.isfinite(vals).all(axis=1)]
+            rows = node[fine]
+            ok[rows] = True
+            values[rows] = vals[np.isfinite(vals).all(axis=1)]
+            guess[rows] = True
+        return cost
 
     def _shift_estimates(
         self,

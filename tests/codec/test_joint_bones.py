@@ -1,0 +1,94 @@
+"""The rc decoder's joint step: a frame's keys that lone syndrome slices left ambiguous,
+decoded together over the skeleton's rigid bones (codec.stream._joint_kernels,
+SyndromeDecoder._decode_joint)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from codec.stream import preset, syndromes
+from codec.stream._joint_kernels import _joint_tree
+from sim.synth import builtin_motion
+from tests import naive
+
+
+def _forest(rng: np.random.Generator, n: int) -> np.ndarray:
+    parent = np.full(n, -1, dtype=np.int64)
+    for i in range(1, n):
+        if rng.random() < 0.8:
+            parent[i] = rng.integers(0, i)
+    return parent
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_joint_tree_equals_enumerating_every_assignment(seed: int) -> None:
+    """Marginals on random forests of up to 5 keys with up to 3 candidates each (some near
+    a bone's length from a neighbour's, some not), the other state present or not."""
+    rng = np.random.default_rng(seed)
+    n, t = int(rng.integers(1, 6)), 3
+    parent = _forest(rng, n)
+    length = rng.uniform(0.1, 0.4, n)
+    cand = np.zeros((n, t, 3))
+    for i in range(n):
+        base = rng.normal(0, 0.3, 3) if parent[i] < 0 else cand[parent[i], 0]
+        for a in range(t):
+            d = rng.normal(0, 1, 3)
+            r = length[i] + (rng.normal(0, 0.003) if a == 0 else rng.uniform(-0.2, 0.2))
+            cand[i, a] = base + r * d / np.linalg.norm(d)
+    cnt = rng.integers(1, t + 1, n).astype(np.int64)
+    unary = np.full((n, t + 1), -np.inf)
+    for i in range(n):
+        unary[i, : cnt[i]] = rng.normal(0, 2, cnt[i])
+        if rng.random() < 0.7:
+            unary[i, t] = rng.normal(-2, 1)
+    depth = np.array([0 if parent[i] < 0 else 1 + i for i in range(n)])  # (parents first)
+    order = np.argsort(depth, kind="stable").astype(np.int64)
+    best = np.empty(n, dtype=np.int64)
+    post = np.empty(n)
+    _joint_tree(cand, unary, cnt, parent, length, order, 0.002, 4.0, -8.0, best, post)
+    want_best, want_post = naive.joint_bones(cand, unary, cnt, parent, length, 0.002, 4.0, -8.0)
+    np.testing.assert_allclose(post, want_post, rtol=1e-9, atol=1e-12)
+    clear = want_post > 0.5 + 1e-9  # (ties may break either way)
+    assert (best[clear] == want_best[clear]).all()
+
+
+def _lone_slice_frames(joint_top: int, monkeypatch: pytest.MonkeyPatch) -> tuple[int, int, int]:
+    """Every key of a frame lost with one 32-bit slice and an estimate 0.4 m off (an outage
+    of many frames: the body moved on), sigma 0.3 m, no key of the frame known: (keys,
+    recovered, wrong) over the frames of a walk."""
+    monkeypatch.setattr(syndromes, "JOINT_TOP", joint_top)
+    motion = builtin_motion("walk")
+    cfg = preset("interactive", motion.skeleton)
+    dec = syndromes.SyndromeDecoder(cfg)
+    q = cfg.quantizer
+    frames = cfg.layout.keys_from_motion(motion)
+    rng = np.random.default_rng(7)
+    n = got = wrong = 0
+    lost = np.arange(cfg.n_keys, dtype=np.int64)
+    for f in range(0, frames.shape[0], 5):
+        keys = q.round_trip(frames[f])
+        red = cfg.mother.packed_syndromes(q.to_bits(keys)).transpose(1, 0, 2)
+        have = np.zeros((len(cfg.offsets), cfg.n_keys), dtype=bool)
+        have[f % len(cfg.offsets)] = True
+        shift = rng.normal(0, 1, 3)
+        est = keys + 0.4 * shift / np.linalg.norm(shift) + rng.normal(0, 0.05, keys.shape)
+        sigma = np.full(keys.shape, 0.3)
+        res = dec.decode(lost, red, have, est, sigma)
+        n += cfg.n_keys
+        got += int(res.ok.sum())
+        wrong += int((res.ok & ~(res.values == keys).all(axis=1)).sum())
+    return n, got, wrong
+
+
+def test_a_frame_of_lone_slices_with_a_poor_estimate_comes_back_over_its_bones(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Alone, each key's search finds its coset crowded within the estimate's spread and
+    gives up; decoded together, the candidates a bone's length apart are the true keys."""
+    top = syndromes.JOINT_TOP
+    n, alone, wrong_alone = _lone_slice_frames(0, monkeypatch)
+    _, joint, wrong = _lone_slice_frames(top, monkeypatch)
+    assert alone < 0.5 * n
+    assert joint > alone + 0.3 * n, (n, alone, joint)
+    assert wrong <= 0.005 * joint + 1 and wrong_alone <= 0.005 * alone + 1
