@@ -21,6 +21,7 @@ def _forest(rng: np.random.Generator, n: int) -> np.ndarray:
     return parent
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("seed", range(12))
 def test_joint_tree_equals_enumerating_every_assignment(seed: int) -> None:
     """Marginals on random forests of up to 5 keys with up to 3 candidates each (some near

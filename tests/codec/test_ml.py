@@ -18,6 +18,7 @@ from codec.ldpc.ml import (
     NO_ESTIMATE,
     SKIPPED,
     MlParams,
+    coset_box,
     decode_exact_ring,
     decode_ml,
 )
@@ -415,3 +416,46 @@ def test_packed_syndromes_are_every_slice_packed(k: int, m: int, n: int) -> None
         code.packed_syndromes(x * 2)
     with pytest.raises(InputError):
         code.packed_syndromes(x[:, :-1])
+
+
+@pytest.mark.kernels
+def test_coset_box_scores_every_coset_member_in_its_box() -> None:
+    """coset_box on a small code (three 5-bit values, one or two 5-bit slices): every key
+    with the slices' syndromes whose three values lie within the box about the estimate is
+    among the candidates it scored, with the score the exhaustive search gives it (the
+    Student-t log-likelihood), best first; none it keeps lies outside the coset."""
+    q = Quantizer("fixed", 5, 0.0, 31.0)
+    code = RateCompatibleCode(15, 5, 3, seed=4)
+    rng = np.random.default_rng(8)
+    every_x = ((np.arange(1 << 15)[:, None] >> np.arange(14, -1, -1)) & 1).astype(np.uint8)
+    every_v = q.from_bits(every_x)
+    params = MlParams(nu=4.0)
+    checked = 0
+    for _trial in range(40):
+        _bits, z, est, sigma = _case(q, code, rng, sigma_steps=float(rng.choice([1.0, 2.0])))
+        have = np.zeros(code.n, bool)
+        have[rng.choice(code.n, int(rng.integers(1, 3)), replace=False)] = True
+        h = np.concatenate([code.slices[i].h for i in range(code.n) if have[i]])
+        zs = np.concatenate([z[i] for i in range(code.n) if have[i]]).astype(np.uint8)
+        coset = np.all(naive.syndrome(h, every_x) == zs, axis=1)
+        half = 2.0
+        inside = coset & np.all(np.abs(every_v - est) <= half * sigma, axis=1)
+        top = 1 << 10
+        box = coset_box(
+            code, np.ascontiguousarray(have[:, None]),
+            np.ascontiguousarray(np.packbits(z[:, None, :], axis=2)),
+            np.zeros(1, np.int64), np.zeros(1, np.int64), est[None], sigma[None],
+            np.array([q.lo]), np.array([q.step]), np.ones(1, bool), 5, params,
+            np.zeros((1, 2, 3)), np.zeros((1, 2)), np.zeros(1, np.int64), half, top, top,
+        )  # fmt: skip
+        n = int(box.n[0])
+        assert box.cells[0] >= n > 0 and np.all(np.diff(box.s[0, :n]) <= 0)
+        got = box.bits(code, np.zeros(n, np.int64), np.arange(n))
+        idx = got.astype(np.int64) @ (1 << np.arange(14, -1, -1))
+        assert coset[idx].all()
+        d = (every_v[idx] - est) / sigma
+        want = (-0.5 * 5.0 * np.log1p(d**2 / 4.0)).sum(axis=1)
+        np.testing.assert_allclose(box.s[0, :n], want, rtol=1e-12, atol=1e-12)
+        assert set(np.flatnonzero(inside)) <= set(idx.tolist())
+        checked += int(inside.sum())
+    assert checked > 40
