@@ -224,6 +224,7 @@ class _Session:
         cfg = take.config
         self.load = cfg.n_keys * cfg.fps  # keys to decode per second
         self.own_budget = decoder.recover_budget
+        self.own_joint_us = decoder.joint_budget_us
         self.last_data = now  # when its decoder last accepted a data packet (or it opened)
         self.had_data = False
         self.pending: list[OutputFrame] = []  # decoded while its held data was replayed
@@ -556,6 +557,7 @@ class StreamReceiver:
         n = len(self._live)
         for s in self._live.values():
             s.decoder.recover_budget = max(1, s.own_budget // n)
+            s.decoder.joint_budget_us = s.own_joint_us / n
 
     def _end(self, s: _Session, now: float) -> None:
         """Session ``s`` is done: it plays out up to its sender's last frame, then its take

@@ -73,6 +73,7 @@ JOINT_HALF_WIDTH = 4.0
 JOINT_REACH = 1.0
 JOINT_MAX_CELLS = 64
 JOINT_OTHER_LOGDENS = -8.0
+JOINT_MIN_SHARE = 0.6
 # Modelled time of the joint step (decoder.recover_budget's units): per bone between two
 # keys it decodes, per pair of their states (both passes of the tree; 0.021 measured).
 JOINT_US_PER_PAIR = 0.025
@@ -496,6 +497,8 @@ class SyndromeDecoder:
             float(self.ml_params.nu), JOINT_OTHER_LOGDENS, best, post,
         )  # fmt: skip
         take = np.flatnonzero(tied & (best < t) & (post >= self.ml_params.p_accept))
+        if len(take) < JOINT_MIN_SHARE * len(node):
+            take = take[:0]
         if len(take):
             vals = self._values(keys[node[take]], box.bits(self.config.mother, take, best[take]))
             fine = take[np.isfinite(vals).all(axis=1)]

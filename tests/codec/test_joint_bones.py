@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from codec.stream import preset, syndromes
+from codec.stream import JointStatus, preset, syndromes
 from codec.stream._joint_kernels import _joint_tree
 from sim.synth import builtin_motion
 from tests import naive
@@ -93,3 +93,37 @@ def test_a_frame_of_lone_slices_with_a_poor_estimate_comes_back_over_its_bones(
     assert alone < 0.5 * n
     assert joint > alone + 0.3 * n, (n, alone, joint)
     assert wrong <= 0.005 * joint + 1 and wrong_alone <= 0.005 * alone + 1
+
+
+def _wrong_at_loop_seams(min_share: float, monkeypatch: pytest.MonkeyPatch) -> tuple[int, int]:
+    """A 4-s walk sent looped (``send --loop``: its root jumps 3.7 m back at every seam) on
+    `interactive` at 30 %/5: (keys recovered, keys recovered wrong) over a few seeds."""
+    from codec.skeleton import Motion
+    from sim.channel import parse_loss
+    from sim.experiment import simulate_stream
+
+    monkeypatch.setattr(syndromes, "JOINT_MIN_SHARE", min_share)
+    walk = builtin_motion("walk", 30.0, 4.0)
+    idx = np.arange(600) % walk.n_frames
+    m = Motion(walk.skeleton, 30.0, walk.rotations[idx], walk.translations[idx], None, "loop")
+    cfg = preset("interactive", m.skeleton)
+    truth = cfg.quantizer.round_trip(cfg.layout.keys_from_motion(m))
+    rec = wrong = 0
+    for seed in (1, 2, 3):
+        run = simulate_stream(m, cfg, parse_loss("ge:0.3,5", seed))
+        got = run.key_status == JointStatus.RECOVERED
+        exact = (run.keys == truth[run.frame_index]).all(axis=-1)
+        rec += int(got.sum())
+        wrong += int((got & ~exact).sum())
+    return rec, wrong
+
+
+def test_a_loop_seam_does_not_make_chains_of_wrong_keys(monkeypatch: pytest.MonkeyPatch) -> None:
+    """At a loop's seam every estimate bridges a jump of metres with a sigma of decimetres,
+    so no candidate near it is the truth, yet some of them sit a bone's length apart by
+    chance: a joint decode that takes only such a chain (under JOINT_MIN_SHARE of its keys)
+    is refused. Accepting any chain made keys metres off at the seams."""
+    rec, wrong = _wrong_at_loop_seams(syndromes.JOINT_MIN_SHARE, monkeypatch)
+    _, wrong_any = _wrong_at_loop_seams(0.0, monkeypatch)
+    assert wrong_any > wrong
+    assert wrong <= 0.005 * rec

@@ -94,15 +94,18 @@ def test_two_performers_decode_as_each_would_alone_and_one_stopping_ends_only_it
     # each plays what it plays alone: every frame, and nearly always the same values. Not
     # always: the two share one decode budget per frame period, and the early pass
     # (codec.stream.decoder) completes frames in bursts, so a burst the half budget cannot
-    # take is decoded a frame or two later, or at its deadline (measured: 6 of 322 frames of
-    # "a", at most 43 mm off; none with the budget unshared)
+    # take is decoded a frame or two later, or at its deadline (measured in the seventh
+    # session: 6 of 322 frames of "a", at most 43 mm off; none with the budget unshared).
+    # Since a frame's retries are paid from its budget (thirteenth session), the half budget
+    # leaves one key of "a"'s frame 252 to interpolation, 143 mm off: frame 240 is where its
+    # 4-s walk starts again (a 3.7 m jump), so every estimate there bridges the jump
     for name in ("a", "b"):
         alone, _ = _two_performers(a, b, stop_a, only=name)
         assert [f.index for f in out[name]] == [f.index for f in alone[name]]
         same = [np.array_equal(x.positions, y.positions) for x, y in zip(out[name], alone[name])]
         assert np.mean(same) >= 0.97, name
         worst = max(np.abs(x.positions - y.positions).max() for x, y in zip(out[name], alone[name]))
-        assert worst < 0.1, name
+        assert worst < 0.2, name
     st = rx.stats()
     by = {t.performer: t for t in st.takes}
     assert sorted(by) == ["a", "b"] and st.sessions == 2
