@@ -331,6 +331,27 @@ class SyndromeDecoder:
         if self.config.has_mother:
             k = self.config.n_keys
             self._anchors(np.zeros(1, dtype=np.int64), np.zeros(k, dtype=bool), np.zeros((k, 3)))
+            q = self.config.quantizer
+            if q.kind == "fixed" and q.bits <= MAX_BOX_BITS:
+                # ...and the joint step's two (its first frame took 35 ms loading them)
+                self._warm_joint()
+
+    def _warm_joint(self) -> None:
+        c = self.config
+        two = np.arange(2, dtype=np.int64)
+        have = np.ones((len(c.offsets), 2), dtype=bool)
+        red = np.zeros((len(c.offsets), 2, -(-c.syndrome_bits // 8)), dtype=np.uint8)
+        keys = np.zeros(2, dtype=np.int64)
+        est, sig = np.zeros((2, 3)), np.ones((2, 3))
+        box = coset_box(
+            c.mother, have, red, two, keys, est, sig, self._lo, self._step, np.ones(2, bool),
+            c.key_bits // 3, self.ml_params, np.zeros((2, 2, 3)), np.zeros((2, 2)),
+            np.zeros(2, dtype=np.int64), JOINT_HALF_WIDTH, 1, 1, JOINT_REACH,
+        )  # fmt: skip
+        _joint_tree(
+            box.v, np.zeros((2, 2)), box.n, np.array([-1, 0]), np.ones(2), two, 0.002, 4.0,
+            JOINT_OTHER_LOGDENS, np.empty(2, dtype=np.int64), np.empty(2),
+        )  # fmt: skip
 
     def _anchors(
         self, keys: NDArray[np.int64], known: NDArray[np.bool_], frame: FloatArray
