@@ -169,6 +169,20 @@ def _particular(rows, m, g_table, red, b, mask, x):
 
 
 @jit
+def _load_basis(null_table, mask, f, basis):
+    """The first ``f`` rows of ``basis``: the null space of stacked set ``mask`` (none
+    stacked: the unit vectors)."""
+    for t in range(f):
+        if mask:
+            basis[t, 0] = null_table[mask, t, 0]
+            basis[t, 1] = null_table[mask, t, 1]
+        else:
+            basis[t, 0] = 0
+            basis[t, 1] = 0
+            basis[t, t >> 6] = _ONE << np.uint64(t & 63)
+
+
+@jit
 def _keep_top(o, s, x, vals, top_x, top_v, top_s, top_n):
     """Keep candidate ``x`` (values ``vals``, score ``s``) among key ``o``'s best
     ``top_s.shape[1]`` so far, sorted best first."""
@@ -390,14 +404,7 @@ def _ml_decode_batch(
             status_out[o] = NO_ESTIMATE
             continue
         # the null space reduced on the most reliable bits: those become its coordinates
-        for t in range(f):
-            if mask:
-                basis[t, 0] = null_table[mask, t, 0]
-                basis[t, 1] = null_table[mask, t, 1]
-            else:
-                basis[t, 0] = 0
-                basis[t, 1] = 0
-                basis[t, t >> 6] = _ONE << np.uint64(t & 63)
+        _load_basis(null_table, mask, f, basis)
         order = np.argsort(-np.abs(llr[b]))
         rank = _reduce(basis, f, order, no_track, 0, piv)
         for t in range(rank):
@@ -667,14 +674,7 @@ def _coset_box_batch(
             continue
         if not _particular(rows, m, g_table, red, b, mask, x0):
             continue
-        for t in range(f):
-            if mask:
-                basis[t, 0] = null_table[mask, t, 0]
-                basis[t, 1] = null_table[mask, t, 1]
-            else:
-                basis[t, 0] = 0
-                basis[t, 1] = 0
-                basis[t, t >> 6] = _ONE << np.uint64(t & 63)
+        _load_basis(null_table, mask, f, basis)
         rank = _reduce(basis, f, order, no_track, 0, piv)
         for v in range(3):
             cnt_v[v] = 0
