@@ -201,7 +201,7 @@ def worst_pattern(offsets: tuple[int, ...]) -> WorstPattern:
     offsets' carriers leaves each target exactly one."""
     n = worst_every(offsets)
     span = max((abs(d) for d in offsets), default=0)
-    if len(offsets) < 2 or sum(d % n == 0 for d in offsets) == len(offsets) - 1:
+    if not offsets or sum(d % n == 0 for d in offsets) == len(offsets) - 1:
         return WorstPattern(n, (), span)
     for n in range(2, MOST_EVERY + 1):
         for keep in sorted(offsets, key=abs):

@@ -925,7 +925,7 @@ class StreamDecoder:
             _llr_us(c) * int(np.isfinite(est_lost[rest[:n]]).all(axis=1).sum()) if timed else 0.0
         )
         # (the early pass charges its keys at their worst: their retries fit in what is left)
-        early_us = budget * self._key_us if CHARGE_EARLY else math.inf
+        early_us = n * self._key_us if CHARGE_EARLY else math.inf
         res = self._syndromes.decode(
             cand,
             self._red[slot][:, cand],

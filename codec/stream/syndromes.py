@@ -472,12 +472,14 @@ class SyndromeDecoder:
         anchors) and the rest; it takes its most probable member where that posterior
         reaches p_accept and a bone ties it to another of these keys. Returns what it cost
         in the time model (nothing, and no key decoded, when the budget cannot pay)."""
-        # the keys the budget pays for, in key order (root and trunk first): a key's
-        # search of its box, and the tree over its bone to its parent
+        # the keys a bone ties to another of them, then those the budget pays for, in key
+        # order (root and trunk first): a key's search of its box, and the tree over its
+        # bone to its parent
+        node = np.flatnonzero(ambiguous)
+        node = node[self._tied(keys[node])]
         t = JOINT_TOP
         per_key = key_us_rc(JOINT_MAX_CELLS) + JOINT_US_PER_PAIR * 2 * (t + 1) ** 2
-        most = int(budget_us // per_key) if budget_us < math.inf else None
-        node = np.flatnonzero(ambiguous)[:most]
+        node = node[: int(budget_us // per_key) if budget_us < math.inf else None]
         if len(node) < 2:
             return 0.0
         nk = keys[node]
@@ -485,8 +487,7 @@ class SyndromeDecoder:
         index[nk] = np.arange(len(node))
         has_par = self.parent[nk] >= 0
         par = np.where(has_par, index[np.where(has_par, self.parent[nk], 0)], -1)
-        tied = par >= 0
-        tied[par[par >= 0]] = True
+        tied = self._tied(nk)
         if not tied.any():
             return 0.0
         cost = len(node) * key_us_rc(JOINT_MAX_CELLS)
@@ -511,13 +512,17 @@ class SyndromeDecoder:
         kept = np.logaddexp.reduce(box.s, axis=1)
         rest = box.lse > kept + 1e-12
         unary[rest, t] = box.lse[rest] + np.log1p(-np.exp(kept[rest] - box.lse[rest]))
+        unary[box.n == 0, t] = 0.0  # (no candidate: the key constrains nothing)
         best = np.empty(len(node), dtype=np.int64)
         post = np.empty(len(node))
         _joint_tree(
             box.v, unary, box.n, par, self.bone[nk], order, float(self.ml_params.bone_sd),
             float(self.ml_params.nu), JOINT_OTHER_LOGDENS, best, post,
         )  # fmt: skip
-        take = np.flatnonzero(tied & (best < t) & (post >= self.ml_params.p_accept))
+        took = tied & (best < t) & (post >= self.ml_params.p_accept)
+        took &= self._supported(took, box.v[np.arange(len(node)), np.minimum(best, t - 1)], par,
+                                self.bone[nk], anc, alen, cnt)  # fmt: skip
+        take = np.flatnonzero(took)
         if len(take) < JOINT_MIN_SHARE * len(node):
             take = take[:0]
         if len(take):
@@ -528,6 +533,48 @@ class SyndromeDecoder:
             values[rows] = vals[np.isfinite(vals).all(axis=1)]
             guess[rows] = True
         return cost
+
+    def _tied(self, keys: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """Which of ``keys`` a rigid bone ties to another of them."""
+        among = np.zeros(self.config.n_keys, dtype=bool)
+        among[keys] = True
+        par = self.parent[keys]
+        tied = (par >= 0) & among[np.maximum(par, 0)]
+        child_of = np.zeros(self.config.n_keys, dtype=bool)
+        child_of[par[tied]] = True
+        return np.asarray(tied | child_of[keys])
+
+    def _supported(
+        self,
+        took: NDArray[np.bool_],
+        vals: FloatArray,
+        par: NDArray[np.int64],
+        bone: FloatArray,
+        anc: FloatArray,
+        alen: FloatArray,
+        cnt: NDArray[np.int64],
+    ) -> NDArray[np.bool_]:
+        """Of the joint step's keys ``took`` (values ``vals``, tree ``par``), those a bone
+        holds within the bone check's tolerance to another taken key or to a known anchor,
+        again until none drops out: a key whose neighbours all went to the other state
+        (their truth outside their boxes) has nothing but its own estimate for it, which its
+        search had found too poor."""
+        ok = took.copy()
+        tol = self._bone_tol
+        d_anc = np.abs(np.linalg.norm(vals[:, None, :] - anc, axis=2) - alen)  # (n, 2)
+        by_anchor = ((d_anc <= tol) & (np.arange(2)[None, :] < cnt[:, None])).any(axis=1)
+        has_par = par >= 0
+        p = np.maximum(par, 0)
+        d_par = np.abs(np.linalg.norm(vals - vals[p], axis=1) - bone)
+        holds = has_par & (d_par <= tol)  # child i's bone to its parent holds
+        while True:
+            up = holds & ok & ok[p]  # i held by its parent, and the parent by i
+            held = by_anchor | up
+            np.logical_or.at(held, p[up], True)
+            new = ok & held
+            if (new == ok).all():
+                return new
+            ok = new
 
     def _shift_estimates(
         self,

@@ -159,7 +159,7 @@ def test_a_frame_of_worst_case_searches_spends_its_budget_and_no_more(
 
 
 @pytest.mark.parametrize("fps", [30.0, 120.0])
-@pytest.mark.parametrize("name", ["default", "interactive", "live"])
+@pytest.mark.parametrize("name", ["default", "interactive", "live", "paper", "radio"])
 def test_bench_decodes_worst_frame_leaves_each_lost_key_one_slice(
     name: str, fps: float, monkeypatch: pytest.MonkeyPatch
 ) -> None:

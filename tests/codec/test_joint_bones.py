@@ -37,11 +37,11 @@ def test_joint_tree_equals_enumerating_every_assignment(seed: int) -> None:
             d = rng.normal(0, 1, 3)
             r = length[i] + (rng.normal(0, 0.003) if a == 0 else rng.uniform(-0.2, 0.2))
             cand[i, a] = base + r * d / np.linalg.norm(d)
-    cnt = rng.integers(1, t + 1, n).astype(np.int64)
+    cnt = rng.integers(0, t + 1, n).astype(np.int64)
     unary = np.full((n, t + 1), -np.inf)
     for i in range(n):
         unary[i, : cnt[i]] = rng.normal(0, 2, cnt[i])
-        if rng.random() < 0.7:
+        if rng.random() < 0.7 or cnt[i] == 0:  # (a key without candidates: other only)
             unary[i, t] = rng.normal(-2, 1)
     depth = np.array([0 if parent[i] < 0 else 1 + i for i in range(n)])  # (parents first)
     order = np.argsort(depth, kind="stable").astype(np.int64)
@@ -54,10 +54,12 @@ def test_joint_tree_equals_enumerating_every_assignment(seed: int) -> None:
     assert (best[clear] == want_best[clear]).all()
 
 
-def _lone_slice_frames(joint_top: int, monkeypatch: pytest.MonkeyPatch) -> tuple[int, int, int]:
-    """Every key of a frame lost with one 32-bit slice and an estimate 0.4 m off (an outage
-    of many frames: the body moved on), sigma 0.3 m, no key of the frame known: (keys,
-    recovered, wrong) over the frames of a walk."""
+def _lone_slice_frames(
+    joint_top: int, monkeypatch: pytest.MonkeyPatch, off: float = 0.4, sd: float = 0.3
+) -> tuple[int, int, int]:
+    """Every key of a frame lost with one 32-bit slice and an estimate ``off`` metres off
+    (an outage of many frames: the body moved on), sigma ``sd``, no key of the frame known:
+    (keys, recovered, wrong) over the frames of a walk."""
     monkeypatch.setattr(syndromes, "JOINT_TOP", joint_top)
     motion = builtin_motion("walk")
     cfg = preset("interactive", motion.skeleton)
@@ -73,8 +75,8 @@ def _lone_slice_frames(joint_top: int, monkeypatch: pytest.MonkeyPatch) -> tuple
         have = np.zeros((len(cfg.offsets), cfg.n_keys), dtype=bool)
         have[f % len(cfg.offsets)] = True
         shift = rng.normal(0, 1, 3)
-        est = keys + 0.4 * shift / np.linalg.norm(shift) + rng.normal(0, 0.05, keys.shape)
-        sigma = np.full(keys.shape, 0.3)
+        est = keys + off * shift / np.linalg.norm(shift) + rng.normal(0, 0.05, keys.shape)
+        sigma = np.full(keys.shape, sd)
         res = dec.decode(lost, red, have, est, sigma)
         n += cfg.n_keys
         got += int(res.ok.sum())
@@ -127,3 +129,24 @@ def test_a_loop_seam_does_not_make_chains_of_wrong_keys(monkeypatch: pytest.Monk
     _, wrong_any = _wrong_at_loop_seams(0.0, monkeypatch)
     assert wrong_any > wrong
     assert wrong <= 0.005 * rec
+
+
+def test_a_key_is_taken_only_where_a_bone_holds_it_to_a_taken_or_known_neighbour() -> None:
+    """A child whose parent went to the other state (its truth outside its box) has only
+    its own estimate for it, which its search had found too poor: it is not taken (the
+    review found such keys decoded 1.7 m off their bones). Two keys a bone apart hold each
+    other; a key a known anchor holds stays taken alone."""
+    motion = builtin_motion("walk")
+    dec = syndromes.SyndromeDecoder(preset("interactive", motion.skeleton))
+    vals = np.array([[0.0, 0.0, 0.0], [0.0, 0.3, 0.0], [1.0, 1.0, 1.0]])
+    par = np.array([-1, 0, 1])
+    bone = np.array([0.0, 0.3, 0.5])
+    anc, alen, cnt = np.zeros((3, 2, 3)), np.zeros((3, 2)), np.zeros(3, dtype=np.int64)
+    took = np.array([False, True, True])  # the parent not taken; key 2 1.5 m off its bone
+    assert not dec._supported(took, vals, par, bone, anc, alen, cnt).any()
+    took = np.array([True, True, True])  # 0 and 1 hold each other; 2 is off its bone
+    got = dec._supported(took, vals, par, bone, anc, alen, cnt)
+    assert got.tolist() == [True, True, False]
+    anc[2, 0], alen[2, 0], cnt[2] = [1.0, 1.2, 1.0], 0.2, 1  # a known joint 0.2 m from it
+    got = dec._supported(took, vals, par, bone, anc, alen, cnt)
+    assert got.tolist() == [True, True, True]
