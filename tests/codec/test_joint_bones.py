@@ -150,3 +150,37 @@ def test_a_key_is_taken_only_where_a_bone_holds_it_to_a_taken_or_known_neighbour
     anc[2, 0], alen[2, 0], cnt[2] = [1.0, 1.2, 1.0], 0.2, 1  # a known joint 0.2 m from it
     got = dec._supported(took, vals, par, bone, anc, alen, cnt)
     assert got.tolist() == [True, True, True]
+
+
+def test_the_joint_step_spends_within_its_own_budget_and_shares_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Over a stream at heavy loss, the joint step's cost in the time model stays within
+    JOINT_SHARE of each frame period (early and playout passes together), and a receiver
+    with two live performers gives each half of it."""
+    from codec.stream import StreamEncoder, StreamReceiver, decoder
+    from sim.channel import parse_loss
+    from sim.experiment import simulate_stream
+
+    spent: list[tuple[float, float]] = []  # (frame's joint spend, its budget)
+    real = decoder.StreamDecoder._decode_frame
+
+    def frame(self: decoder.StreamDecoder, t: int, tick: int | None) -> object:
+        out = real(self, t, tick)
+        spent.append((self.joint_budget_us - self._joint_left, self.joint_budget_us))
+        return out
+
+    monkeypatch.setattr(decoder.StreamDecoder, "_decode_frame", frame)
+    m = builtin_motion("walk", 30.0, 12.0)
+    cfg = preset("interactive", m.skeleton)
+    for seed in (1, 2):
+        simulate_stream(m, cfg, parse_loss("ge:0.74,35", seed))
+    assert any(s > 0 for s, _ in spent)  # (the heavy frames ran the joint step)
+    assert all(0 <= s <= b + 1e-9 for s, b in spent)
+    assert {b for _, b in spent} == {decoder.JOINT_SHARE * 1e6 / 30.0}
+    rx = StreamReceiver(margin_s=0.0)
+    for i, name in enumerate(("a", "b")):
+        for p in StreamEncoder(cfg.replace(performer=name), i + 1).config_packets():
+            rx.handle(p, 0.0)
+    budgets = [d.joint_budget_us for d in rx.decoders]
+    assert len(budgets) == 2 and budgets == [decoder.JOINT_SHARE * 1e6 / 30.0 / 2] * 2
