@@ -149,13 +149,14 @@ BLOCK_US = {1: 9.0, 2: 9.0, 3: 9.0, 4: 32.0}
 DECODE_SHARE = 0.15
 # ...and the joint step over the bones (codec.stream.syndromes.JOINT_TOP) has a budget of
 # its own, this share of the period, for the frame's passes together: at 30 fps 2 ms (a
-# frame of 26 keys decoded jointly is 0.9 ms in the time model, of 100 keys 3.4 ms, and
+# frame of 26 keys decoded jointly is 0.9 ms in the time model, of 100 keys 3.5 ms, and
 # the rest are left to interpolation), at 120 fps 0.5 ms (thirteenth session, README
 # "Joint decoding over the bones").
 JOINT_SHARE = 0.06
 # A cap on that share in milliseconds, for measuring (scripts/tune_coding.py --ml cap_ms=):
 # 1.25 ms at 30 fps (the 120-fps budget) cost `interactive` 8-14 % and `default` 12 % at
-# 74 %/35 on the tuning clips (thirteenth session, README "Decode time"), so none is set.
+# 74 %/35 on the tuning clips (thirteenth session, README "Joint decoding over the bones"),
+# so none is set.
 DECODE_CAP_MS: float | None = None
 # The early pass's retries (keys that gained an anchor or a shifted estimate) are paid from
 # what its keys were charged at their worst (a switch for measuring, as CHARGE_RETRIES).

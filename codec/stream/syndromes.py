@@ -95,8 +95,9 @@ LEARN_TOL = 0.003
 ANCHOR_PASSES = 3
 # ...and the later passes are paid from the first one's budget, so a frame spends at most
 # its budget in all (thirteenth session: before, the retries came on top, and a frame under
-# heavy loss decoded for up to 1.4x its budget; on the tuning clips the switch moved only
-# `interactive` at 74 %/35, 111.78 -> 112.56 mm, 12 seeds)
+# heavy loss spent up to 1.12x its budget in the model, `interactive` on the evaluation
+# clips at 74 %/35; on the tuning clips the switch moved only `interactive` at 74 %/35,
+# 111.78 -> 112.56 mm, 12 seeds)
 CHARGE_RETRIES = True
 # The expected error of the interpolation is scaled by this for the ML likelihood.
 ML_SIGMA_SCALE = 1.0
@@ -487,7 +488,8 @@ class SyndromeDecoder:
         index[nk] = np.arange(len(node))
         has_par = self.parent[nk] >= 0
         par = np.where(has_par, index[np.where(has_par, self.parent[nk], 0)], -1)
-        tied = self._tied(nk)
+        tied = par >= 0
+        tied[par[tied]] = True
         if not tied.any():
             return 0.0
         cost = len(node) * key_us_rc(JOINT_MAX_CELLS)
@@ -499,14 +501,9 @@ class SyndromeDecoder:
             ok_est, self.config.key_bits // 3, self.ml_params, anc, alen, cnt,
             JOINT_HALF_WIDTH, JOINT_MAX_CELLS, t, JOINT_REACH,
         )  # fmt: skip
-        # parents before children: by depth in the forest
-        depth = np.zeros(len(node), dtype=np.int64)
-        for i in range(len(node)):
-            j = par[i]
-            while j >= 0 and depth[i] <= len(node):
-                depth[i] += 1
-                j = par[j]
-        order = np.argsort(depth, kind="stable")
+        # parents before children: key order is (a translation key's parent key is an
+        # earlier joint's, KeyLayout.build), and the nodes are in key order
+        order = np.arange(len(node), dtype=np.int64)
         unary = np.full((len(node), t + 1), -np.inf)
         unary[:, :t] = box.s
         kept = np.logaddexp.reduce(box.s, axis=1)
@@ -527,10 +524,10 @@ class SyndromeDecoder:
             take = take[:0]
         if len(take):
             vals = self._values(keys[node[take]], box.bits(self.config.mother, take, best[take]))
-            fine = take[np.isfinite(vals).all(axis=1)]
-            rows = node[fine]
+            fine = np.isfinite(vals).all(axis=1)
+            rows = node[take[fine]]
             ok[rows] = True
-            values[rows] = vals[np.isfinite(vals).all(axis=1)]
+            values[rows] = vals[fine]
             guess[rows] = True
         return cost
 
