@@ -74,6 +74,11 @@ JOINT_REACH = 1.0
 JOINT_MAX_CELLS = 64
 JOINT_OTHER_LOGDENS = -8.0
 JOINT_MIN_SHARE = 0.6
+# The bone check runs on the passes' decodes before the joint step, and the keys it takes
+# back join the step (a wrong member the search took off a poor estimate; fourteenth
+# session: `default`'s trailing -80, -120, -161 4.58 -> 4.00 mm at 74 %/35 on the tuning
+# clips). False: they stay lost, as before.
+JOINT_AFTER_BONES = True
 # Modelled time of the joint step (decoder.recover_budget's units): per bone between two
 # keys it decodes, per pair of their states (both passes of the tree; 0.021 measured).
 JOINT_US_PER_PAIR = 0.025
@@ -447,6 +452,13 @@ class SyndromeDecoder:
             if not len(rows):
                 break
         if self._joint_bones and JOINT_TOP > 0 and not ok.all():
+            if JOINT_AFTER_BONES and BONE_TOL > 0 and ok.any():
+                was = ok.copy()
+                self._reject_broken_bones(keys, ok, values, known, frame)
+                dropped = was & ~ok
+                known[keys[dropped]] = False
+                guess[dropped] = False
+                status[dropped] = IMPLAUSIBLE
             amb = ~ok & ((status == AMBIGUOUS) | (status == IMPLAUSIBLE)) & ~self.rot[keys]
             inputs = (have, red, est, sig, ok_est, known, frame)
             joint = self._decode_joint(keys, amb, inputs, ok, values, guess, joint_us)

@@ -97,6 +97,23 @@ def test_a_frame_of_lone_slices_with_a_poor_estimate_comes_back_over_its_bones(
     assert wrong <= 0.005 * joint + 1 and wrong_alone <= 0.005 * alone + 1
 
 
+def test_keys_the_bone_check_took_back_go_to_the_joint_step(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With a confident estimate 0.4 m off (sigma 0.1 m) the search takes a wrong coset
+    member for some keys, and the bone check un-recovers them; they go on to the joint
+    step with the rest (JOINT_AFTER_BONES) instead of staying lost: measured 4165 -> 5204
+    of 6240 keys, 78 -> 65 wrong. On the tuning clips (6 seeds) it took `default`'s
+    trailing -80, -120, -161 from 4.58 to 4.00 mm at 74 %/35."""
+    top = syndromes.JOINT_TOP
+    monkeypatch.setattr(syndromes, "JOINT_AFTER_BONES", False)
+    n, before, wrong_before = _lone_slice_frames(top, monkeypatch, 0.4, 0.1)
+    monkeypatch.setattr(syndromes, "JOINT_AFTER_BONES", True)
+    _, after, wrong = _lone_slice_frames(top, monkeypatch, 0.4, 0.1)
+    assert after > before + 0.1 * n, (n, before, after)
+    assert wrong <= wrong_before
+
+
 def _wrong_at_loop_seams(min_share: float, monkeypatch: pytest.MonkeyPatch) -> tuple[int, int]:
     """A 4-s walk sent looped (``send --loop``: its root jumps 3.7 m back at every seam) on
     `interactive` at 30 %/5: (keys recovered, keys recovered wrong) over a few seeds."""
