@@ -16,11 +16,14 @@ from codec.formats import read_amc, read_asf, read_bvh
 from codec.stream import StreamConfig, StreamDecoder, StreamEncoder, StreamReceiver, preset
 from codec.wire import Fragments, LeadIn, Packet, PacketHeader, PacketType
 from sim.synth import builtin_motion, builtin_skeleton
+from tests.codec import LEADING_RC
 from transports import cobs
 from transports.errors import MalformedFrame
 from transports.serial import frame, unframe
 
 CFG = preset("default", builtin_skeleton())
+# the lead-in is for leading syndromes: `default`'s schedule until the fourteenth session
+LEAD_CFG = preset("default", builtin_skeleton(), **LEADING_RC)
 # scripts/fuzz.py raises this for its long hypothesis phase
 N = int(os.environ.get("MOCAP_FUZZ_EXAMPLES", "300"))
 SETTINGS = settings(
@@ -106,21 +109,21 @@ def test_crafted_lead_in_packets_touch_only_the_first_frames(
     """LEAD_IN packets with a valid CRC and any lead-in index, absent mask and fragment
     count: refused unless the index is one the config allows, and never a key value, nor
     a syndrome of a frame past the config's largest offset."""
-    lay = CFG.fragment_layout
-    dec = StreamDecoder(CFG, session_id=1, margin_s=0.0, start_frame=0)
+    lay = LEAD_CFG.fragment_layout
+    dec = StreamDecoder(LEAD_CFG, session_id=1, margin_s=0.0, start_frame=0)
     for i, (j, absent, count) in enumerate(packets):
         n = max(count, 1)
-        red = np.full((len(CFG.offsets), n, CFG.redundancy_bytes), 0xA5, dtype=np.uint8)
-        first = i % CFG.n_keys
+        red = np.full((len(LEAD_CFG.offsets), n, LEAD_CFG.redundancy_bytes), 0xA5, dtype=np.uint8)
+        first = i % LEAD_CFG.n_keys
         payload = LeadIn(j, first, red, absent).pack() if count else b""
         pkt = Packet(PacketHeader(PacketType.LEAD_IN, 1, i, 0, count, absent), payload)
         ok = dec.push(pkt.pack(), 0.0)
-        present = [CFG.offsets[o] for o in lay.present(absent)] if absent < 1 << 3 else []
-        fits = first + count <= CFG.n_keys
+        present = [LEAD_CFG.offsets[o] for o in lay.present(absent)] if absent < 1 << 3 else []
+        fits = first + count <= LEAD_CFG.n_keys
         assert ok == (count > 0 and fits and bool(present) and 1 <= j <= min(present, default=0))
     assert not dec._have.any()  # values come in DATA packets only
     sl = np.flatnonzero(dec._red_have.any(axis=(1, 2)))
-    assert (dec._frame_of[sl] >= 0).all() and (dec._frame_of[sl] < CFG.lead).all()
+    assert (dec._frame_of[sl] >= 0).all() and (dec._frame_of[sl] < LEAD_CFG.lead).all()
 
 
 @settings(max_examples=max(100, N // 3), deadline=None)

@@ -434,22 +434,26 @@ def _presets() -> dict[str, dict[str, Any]]:
         # ours, broadcast (<= 10 s added delay; README "Coding gain": measured on clips other
         # than the evaluation clips): 16-bit Gray positions (half the paper's value bytes),
         # three rate-compatible syndromes of m = 32 of k = 48 bits (the bytes of two copies)
-        # at offsets 12, 16 and 21, decoded jointly by ML (any two are exact), a spread
-        # interleaver over 140 frames (10.0 s; chosen with the lead-in on the tuning clips,
-        # where it beat 5, 33, 60 over 120 at 74 %/35, 50 %/10 and 30 %/5).
+        # trailing the data by 90, 140 and 191 frames, decoded jointly by ML (any two are
+        # exact), a spread interleaver over 55 frames (2 x 55 + 191 - 1 = 300 frames, 10.0
+        # s). Chosen on the tuning clips in the fourteenth session (README "A trailing
+        # default"), by the geometric mean of its ratio to the better baseline at 74 %/35,
+        # 50 %/10 and 30 %/5 (0.90 against 1.01 for the leading 12, 16, 21 over 140 it
+        # replaced, and 0.93-1.11 for 14 other trailing schedules).
         "default": {
             "strategy": "ildpc",
             "representation": "positions",
             "interleaver": "spread",
-            "window": 140,
-            "offsets": (12, 16, 21),
+            "window": 55,
+            "offsets": (-90, -140, -191),
             "syndrome_bits": 32,
             "check_bits": 0,
             "syndrome_code": "rc",
             "quantizer": FIXED16,
             "angle_quantizer": ANGLE16,
         },
-        # `default` at the paper's exact delay (2 x 70 + 55 - 1 = 194 frames = 6.47 s), to
+        # `default`'s values and leading syndromes (its schedule until the fourteenth
+        # session) at the paper's exact delay (2 x 70 + 55 - 1 = 194 frames = 6.47 s), to
         # separate what the coding buys from what the longer window buys
         "equal-delay": {
             "strategy": "ildpc",

@@ -12,6 +12,7 @@ import pytest
 from codec.stream import JointStatus, StreamConfig, StreamDecoder, StreamEncoder, decoder, preset
 from codec.wire import Fragments, Packet, PacketHeader, PacketType
 from sim.synth import builtin_motion
+from tests.codec import LEADING_RC
 
 WALK = builtin_motion("walk", fps=30, seconds=20)
 A = 300  # the last frame whose keys arrive; frame A plays (tick A + latency) mid-stream
@@ -39,11 +40,12 @@ def _scenario(cfg: StreamConfig, raw: bytes, u_data: bool) -> tuple[Packet, int]
 
 
 def _play(early: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np.ndarray, np.ndarray]:
-    """WALK on ``default``: frames <= A arrive whole; of the later frames only one slice of
-    frame U (offset D_1, in frame U - D_1's packet) arrives. Returns the key status and
-    the keys of every frame played, each packet pushed at its send tick."""
+    """WALK on ``default``'s leading schedule (LEADING_RC): frames <= A arrive whole; of
+    the later frames only one slice of frame U (offset D_1, in frame U - D_1's packet)
+    arrives. Returns the key status and the keys of every frame played, each packet pushed
+    at its send tick."""
     monkeypatch.setattr(decoder, "EARLY_ML", early)
-    cfg = preset("default", WALK.skeleton, fps=WALK.fps)
+    cfg = preset("default", WALK.skeleton, fps=WALK.fps, **LEADING_RC)
     d0 = cfg.offsets[0]
     assert U - d0 <= A
     enc = StreamEncoder(cfg, session_id=5)
@@ -65,7 +67,8 @@ def _play(early: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np.ndarray, np.
 
 
 def test_a_lone_slice_key_anchors_the_frames_before_it(monkeypatch: pytest.MonkeyPatch) -> None:
-    truth = preset("default", WALK.skeleton, fps=WALK.fps).layout.keys_from_motion(WALK)
+    cfg = preset("default", WALK.skeleton, fps=WALK.fps, **LEADING_RC)
+    truth = cfg.layout.keys_from_motion(WALK)
     status, keys = {}, {}
     for early in (True, False):
         status[early], keys[early] = _play(early, monkeypatch)
@@ -90,7 +93,7 @@ def test_the_early_queue_is_bounded_and_starts_over_when_the_clock_is_set_again(
     """The queue holds at most EARLY_SCAN_TICKS ticks' worth of frames whatever the budget
     leaves it, and a tick before the last one scanned (the clock set again after a spoof or
     a restart) empties it and scans from there, instead of waiting for the old tick."""
-    cfg = preset("default", WALK.skeleton, fps=WALK.fps)
+    cfg = preset("default", WALK.skeleton, fps=WALK.fps, **LEADING_RC)
     dec = StreamDecoder(cfg, session_id=5, margin_s=0.0, start_frame=0)
     cap = (len(cfg.offsets) + 1) * decoder.EARLY_SCAN_TICKS
     assert dec._early_queue.maxlen == cap
@@ -108,7 +111,7 @@ def test_a_genuine_key_that_comes_after_an_early_decode_replaces_a_wrong_one() -
     from one slice and before U plays. Keys decoded right stay (duplicates); keys decoded
     wrong (here: made wrong in the ring, since a wrong ML decode cannot be had on demand)
     are replaced by the packet's, and counted in ``keys_corrected``."""
-    cfg = preset("default", WALK.skeleton, fps=WALK.fps)
+    cfg = preset("default", WALK.skeleton, fps=WALK.fps, **LEADING_RC)
     enc = StreamEncoder(cfg, session_id=5)
     keys = cfg.layout.keys_from_motion(WALK)
     ticks = [enc.push(keys[t]) for t in range(WALK.n_frames)] + enc.flush_ticks()

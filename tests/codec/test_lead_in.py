@@ -33,8 +33,15 @@ from codec.wire import (
     PacketType,
 )
 from sim.synth import builtin_motion
+from tests.codec import LEADING_RC
 
 WALK = builtin_motion("walk", fps=30, seconds=8)
+
+
+def _preset(name: str) -> StreamConfig:
+    """Preset ``name`` on WALK; ``default`` with its leading schedule (LEADING_RC: the
+    lead-in is for syndromes that lead the data)."""
+    return preset(name, WALK.skeleton, fps=WALK.fps, **(LEADING_RC if name == "default" else {}))
 
 
 @pytest.mark.parametrize(
@@ -107,7 +114,7 @@ def _stream(cfg: StreamConfig, lead_in: bool) -> list[tuple[int, bytes]]:
 
 @pytest.mark.parametrize("name", ["default", "duplicate", "paper", "live"])
 def test_lead_in_carries_what_the_stream_end_leaves_out(name: str) -> None:
-    cfg = preset(name, WALK.skeleton, fps=WALK.fps)
+    cfg = _preset(name)
     with_lead = _stream(cfg, True)
     without = _stream(cfg, False)
     kinds = [Packet.parse(p).kind for _, p in with_lead]
@@ -161,7 +168,7 @@ def _play(
 def test_first_frames_come_back_from_the_lead_in(name: str) -> None:
     """Every DATA packet of frames below the lead is lost; the rest arrive. With the
     lead-in, frames 0 .. D_2 - 1 (two or more slices or a copy from it) are exact."""
-    cfg = preset(name, WALK.skeleton, fps=WALK.fps)
+    cfg = _preset(name)
     truth = cfg.layout.keys_from_motion(WALK)
     exact_upto = sorted(cfg.offsets)[-2] if name == "default" else cfg.lead
     results = {}
@@ -195,7 +202,7 @@ def test_a_receiver_that_starts_on_a_lead_in_packet_plays_from_frame_0() -> None
 
 
 def test_bad_lead_in_packets_are_refused_by_name() -> None:
-    cfg = preset("default", WALK.skeleton, fps=WALK.fps)
+    cfg = _preset("default")
     lay = cfg.fragment_layout
     k = 4
     red = np.zeros((len(cfg.offsets), k, cfg.redundancy_bytes), np.uint8)

@@ -108,7 +108,7 @@ def test_rotation_key_near_the_wrap_decodes_from_one_slice() -> None:
 def test_two_slices_give_exact_keys_with_a_useless_estimate() -> None:
     motion = builtin_motion("walk")
     cfg = preset("default", motion.skeleton, syndrome_code="rc", syndrome_bits=32)
-    cfg = cfg.replace(offsets=(20, 40, 60))
+    cfg = cfg.replace(window=140, offsets=(20, 40, 60))
     dec = SyndromeDecoder(cfg)
     keys = cfg.layout.keys_from_motion(motion)[10]
     bits = cfg.quantizer.to_bits(keys)
@@ -132,7 +132,7 @@ def test_known_bone_lengths_pick_the_right_key_where_the_estimate_cannot() -> No
     one for many more keys."""
     motion = builtin_motion("walk")
     cfg = preset("default", motion.skeleton, syndrome_code="rc", syndrome_bits=32)
-    cfg = cfg.replace(offsets=(20, 40, 60))
+    cfg = cfg.replace(window=140, offsets=(20, 40, 60))
     dec = SyndromeDecoder(cfg)
     q = cfg.quantizer
     frames = cfg.layout.keys_from_motion(motion)
