@@ -439,7 +439,7 @@ def _presets() -> dict[str, dict[str, Any]]:
         # s). Chosen on the tuning clips in the fourteenth session (README "A trailing
         # default"), by the geometric mean of its ratio to the better baseline at 74 %/35,
         # 50 %/10 and 30 %/5 (0.90 against 1.01 for the leading 12, 16, 21 over 140 it
-        # replaced, and 0.93-1.11 for 14 other trailing schedules).
+        # replaced, and 0.93-1.13 for 17 other trailing schedules).
         "default": {
             "strategy": "ildpc",
             "representation": "positions",
