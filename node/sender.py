@@ -396,6 +396,7 @@ def run(args: argparse.Namespace) -> int:
                 if not args.loop and tx.frames >= motion.n_frames:
                     break
                 tx.push_keys(keys[tx.frames % motion.n_frames])
+                warn_clipped(tx, status)
                 show_status(status, tx, start)
                 if not args.fast:
                     delay = start + tx.frames * period - time.monotonic()
@@ -407,6 +408,24 @@ def run(args: argparse.Namespace) -> int:
         status.done()
         print_summary(tx, start)
     return 0
+
+
+def _clipped_note(tx: Sender) -> str:
+    q = tx.config.quantizer
+    return (
+        f"{tx.encoder.frames_clipped} frames (the first: frame {tx.encoder.first_clipped}) had "
+        f"positions outside the quantiser's {q.lo:g} .. {q.hi:g} m and were sent clipped to it "
+        "(a config with a wider quantizer range carries them: `mocap-node config show`)"
+    )
+
+
+def warn_clipped(tx: Sender, status: StatusLine) -> None:
+    """Say so once, when the first frame is sent clipped."""
+    if tx.encoder.frames_clipped == 1 and tx.encoder.first_clipped == tx.frames - 1:
+        status.done()
+        print(f"warning: frame {tx.frames - 1} has positions outside the quantiser's range "
+              f"({tx.config.quantizer.lo:g} .. {tx.config.quantizer.hi:g} m): sent clipped",
+              file=sys.stderr)  # fmt: skip
 
 
 def show_status(status: StatusLine, tx: Sender, start: float, extra: str = "") -> None:
@@ -425,6 +444,7 @@ def print_summary(tx: Sender, start: float, extra: str = "") -> None:
         f"sent {tx.frames} frames, {tx.packets_sent} packets, {tx.bytes_sent} bytes "
         f"in {el:.1f} s ({tx.bytes_sent / max(el, 1e-6) / 1000:.1f} kB/s)"
         + (f"; {tx.send_timeouts} packets lost to send timeouts" if tx.send_timeouts else "")
+        + (f"; {_clipped_note(tx)}" if tx.encoder.frames_clipped else "")
         + extra,
         file=sys.stderr,
     )

@@ -434,18 +434,21 @@ def _presets() -> dict[str, dict[str, Any]]:
         # ours, broadcast (<= 10 s added delay; README "Coding gain": measured on clips other
         # than the evaluation clips): 16-bit Gray positions (half the paper's value bytes),
         # three rate-compatible syndromes of m = 32 of k = 48 bits (the bytes of two copies)
-        # trailing the data by 90, 140 and 191 frames, decoded jointly by ML (any two are
-        # exact), a spread interleaver over 55 frames (2 x 55 + 191 - 1 = 300 frames, 10.0
+        # trailing the data by 80, 130 and 181 frames, decoded jointly by ML (any two are
+        # exact), a spread interleaver over 60 frames (2 x 60 + 181 - 1 = 300 frames, 10.0
         # s). Chosen on the tuning clips in the fourteenth session (README "A trailing
         # default"), by the geometric mean of its ratio to the better baseline at 74 %/35,
-        # 50 %/10 and 30 %/5 (0.90 against 1.01 for the leading 12, 16, 21 over 140 it
-        # replaced, and 0.93-1.13 for 17 other trailing schedules).
+        # 50 %/10 and 30 %/5 (0.95 against 1.01 for the leading 12, 16, 21 over 140 it
+        # replaced), among the schedules that leave no frame with its data and every slice
+        # on ticks of one residue mod 2..8 (a periodic loss would take all of them: the two
+        # that scored better, -90, -140, -191 over 55 and -90, -150, -201 over 50, fail mod
+        # 2 and mod 3; tests/codec/test_presets.py).
         "default": {
             "strategy": "ildpc",
             "representation": "positions",
             "interleaver": "spread",
-            "window": 55,
-            "offsets": (-90, -140, -191),
+            "window": 60,
+            "offsets": (-80, -130, -181),
             "syndrome_bits": 32,
             "check_bits": 0,
             "syndrome_code": "rc",

@@ -86,6 +86,14 @@ class StreamEncoder:
         self.generation = generation & 0xFF
         self.seq = 0
         self.n_pushed = 0
+        # frames with a position outside the fixed-point quantiser's range: sent clipped to
+        # its edge, so their bones look broken to the receiver (a walk leaves the default
+        # +-16.384 m after 12 s at 1.3 m/s); the send node warns
+        self.frames_clipped = 0
+        self.first_clipped: int | None = None
+        q = config.quantizer
+        self._range = (q.lo, q.hi) if q.kind == "fixed" else None
+        self._translation = ~config.layout.is_rotation()
         self._tick = 0
         k = config.n_keys
         # a frame waits up to 2 D_I + D_L ticks between capture and send; with trailing
@@ -126,6 +134,11 @@ class StreamEncoder:
         if not np.all(np.isfinite(keys)):
             raise ConfigError(f"frame {self.n_pushed} holds NaN or infinite values")
         t = self.n_pushed
+        if self._range is not None:
+            pos = keys[self._translation]
+            if (pos < self._range[0]).any() or (pos > self._range[1]).any():
+                self.frames_clipped += 1
+                self.first_clipped = t if self.first_clipped is None else self.first_clipped
         slot = t % self._ring
         raw, bits = pack_values(c, keys)
         self._values[slot] = raw

@@ -66,12 +66,12 @@ def test_the_window_stops_at_the_most_a_receiver_takes() -> None:
 
 
 def test_a_trailing_schedule_stops_at_the_most_a_receiver_takes() -> None:
-    """`default` at 240 fps: its offsets, -720, -1120, -1528 by time alone, stop at
+    """`default` at 240 fps: its offsets, -640, -1040, -1448 by time alone, stop at
     MAX_TRAIL, and its delay at MAX_LATENCY_FRAMES (7.5 s of its 10)."""
     from codec.stream.schema import MAX_LATENCY_FRAMES, MAX_TRAIL
 
     cfg = preset("default", SK, fps=240.0)
-    assert cfg.offsets == (-720, -1120, -MAX_TRAIL)
+    assert cfg.offsets == (-640, -1040, -MAX_TRAIL)
     assert cfg.latency_frames <= MAX_LATENCY_FRAMES
     assert cfg.latency_s <= BUDGET_S["default"]
 

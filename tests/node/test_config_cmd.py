@@ -85,8 +85,8 @@ def test_a_preset_at_another_rate_keeps_its_times(
     doc = tomllib.loads(text)
     want = preset("default", FLIP.skeleton, fps=120.0)
     assert (doc["fps"], doc["window"], doc["offsets"]) == (120.0, want.window, list(want.offsets))
-    # 55 and -90, -140, -191 at 30 fps, scaled; a frame comes off the window for the delay
-    assert want.window == 218 and want.offsets == (-360, -560, -764)
+    # 60 and -80, -130, -181 at 30 fps, scaled; a frame comes off the window for the delay
+    assert want.window == 238 and want.offsets == (-320, -520, -724)
     f = tmp_path / "d120.toml"
     f.write_text(text)
     assert config_file.load(f).build(FLIP.skeleton).to_bytes() == want.to_bytes()
