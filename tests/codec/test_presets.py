@@ -55,7 +55,7 @@ def _lost_whole(cfg: StreamConfig, m: Motion) -> NDArray[np.bool_]:
     assert cfg.keys_per_packet >= cfg.n_keys  # one packet a frame
     run = simulate_stream(m, cfg, ch)
     got = np.isin(run.key_status, [JointStatus.RECEIVED, JointStatus.RECOVERED])
-    whole: NDArray[np.bool_] = (~got).all(axis=1)
+    whole = np.asarray((~got).all(axis=1), dtype=bool)
     return whole[run.frame_index < m.n_frames - cfg.latency_frames]
 
 
