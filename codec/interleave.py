@@ -96,6 +96,26 @@ class Schedule:
         f = block * self.window + int(self.perm[slot])
         return -f if -self.lead <= f < 0 else None
 
+    def one_residue_share(self, offsets: tuple[int, ...], period: int) -> float:
+        """Share of frames whose own packet and every packet carrying their redundancy at
+        ``offsets`` (frame ``t``'s rides with frame ``t - d``: leading ``d > 0``, an earlier
+        frame; trailing, a later one) go out on ticks of one residue mod ``period``. At one
+        packet a tick, a loss that repeats every ``period`` packets (a Gilbert-Elliott chain
+        of mean burst 1 at 50 % alternates strictly; a TDMA slot; a periodic sender beside
+        it on a CAN bus) takes such a frame whole. Exact: the pattern repeats within
+        ``period`` blocks."""
+        if period < 2:
+            raise ConfigError(f"a period of loss is at least 2 packets, got {period}")
+        if not offsets:
+            return 1.0  # (a frame's one packet)
+        n = period * self.window
+        f = np.arange(n, dtype=np.int64) + 4 * (self.window + max(abs(d) for d in offsets))
+        r = self.send_tick(f) % period
+        same = np.ones(n, dtype=bool)
+        for d in offsets:
+            same &= self.send_tick(f - d) % period == r
+        return float(same.mean())
+
     @property
     def latency_frames(self) -> int:
         """Capture-to-playout delay of every frame, in frame periods: the wait for its block

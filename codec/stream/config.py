@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
+import itertools
 import json
 import math
 import numbers
@@ -655,8 +657,64 @@ def preset_at(name: str, fps: float) -> dict[str, Any]:
                 window += 1
             else:  # (a fec window a frame short, as at 30 fps; default-fec past 120 fps)
                 break
-    fields["window"], fields["offsets"] = window, tuple(sign * d for d in offsets)
+    window, signed = _off_every_residue(fields, window, [sign * d for d in offsets])
+    fields["window"], fields["offsets"] = window, tuple(signed)
     return fields
+
+
+# A preset's schedule leaves no frame with its data and every slice on ticks of one residue
+# mod 2..RESIDUE_PERIOD_MAX (Schedule.one_residue_share): scaled offsets that share a factor
+# (all even at 60 and 120 fps) would give a periodic loss whole frames (fourteenth session,
+# README "A trailing `default`"). NUDGE_MAX: how far preset_at moves an offset for it.
+RESIDUE_PERIOD_MAX = 8
+NUDGE_MAX = 5
+
+
+def _on_one_residue(fields: dict[str, Any], window: int, offsets: list[int]) -> bool:
+    return _residue_hit(fields["interleaver"], fields.get("code_seed", 1), window, tuple(offsets))
+
+
+@functools.lru_cache(maxsize=1024)
+def _residue_hit(kind: str, seed: int, window: int, offsets: tuple[int, ...]) -> bool:
+    """Whether some frame of this schedule has its data and every slice on one residue mod
+    2..RESIDUE_PERIOD_MAX (cached: preset_at runs for every config a preset builds)."""
+    lead = max([d for d in offsets if d > 0], default=0)
+    trail = max([-d for d in offsets if d < 0], default=0)
+    sched = Schedule(kind, window, lead, seed, trail)
+    return any(sched.one_residue_share(offsets, p) > 0 for p in range(2, RESIDUE_PERIOD_MAX + 1))
+
+
+def _off_every_residue(
+    fields: dict[str, Any], window: int, offsets: list[int]
+) -> tuple[int, list[int]]:
+    """``window`` and ``offsets`` scaled to another rate, or the nearest schedule of the same
+    delay that leaves no frame on one residue: every offset moved by at most NUDGE_MAX
+    frames (rising; leading ones within the window), the window by at most NUDGE_MAX // 2
+    and the largest offset the other way by twice that, which keeps 2 D_I + |D_L| - 1. As
+    they are where none does."""
+    if not offsets or not _on_one_residue(fields, window, offsets):
+        return window, offsets
+    sign = -1 if offsets[0] < 0 else 1
+    size = [abs(d) for d in offsets]
+    w_moves = [0] if window == 1 else range(-(NUDGE_MAX // 2), NUDGE_MAX // 2 + 1)
+    cands = []
+    for dw in w_moves:
+        for move in itertools.product(range(-NUDGE_MAX, NUDGE_MAX + 1), repeat=len(size) - 1):
+            cost = sum(map(abs, move)) + 3 * abs(dw)
+            cands.append((cost, dw, move))
+    cands.sort()
+    for _, dw, move in cands[1:]:
+        w = window + dw
+        cand = [d + m for d, m in zip(size[:-1], move, strict=True)] + [size[-1] - 2 * dw]
+        rising = all(a < b for a, b in itertools.pairwise(cand))
+        if w < 1 or w > MAX_WINDOW or cand[0] < 1 or not rising:
+            continue
+        if (sign > 0 and w > 1 and cand[-1] > w) or (sign < 0 and cand[-1] > MAX_TRAIL):
+            continue
+        signed = [sign * d for d in cand]
+        if not _on_one_residue(fields, w, signed):
+            return w, signed
+    return window, offsets
 
 
 def _fec_window_that_fits(skeleton: Skeleton, kw: dict[str, Any]) -> int:

@@ -44,7 +44,7 @@ def test_keys_their_syndromes_pin_down_are_not_cut_short_by_the_budget(
     table lookup. The whole 100-key frame comes back, though the budget is 53 worst-case ML
     keys."""
     cfg = preset("live", rig_120.skeleton, fps=120.0)  # type: ignore[attr-defined]
-    assert cfg.offsets == (4, 8, 12) and cfg.n_keys == 100
+    assert cfg.offsets == (3, 8, 12) and cfg.n_keys == 100  # (4, 8, 12 off one residue)
     budget = decoder.recover_budget(cfg)
     assert budget < cfg.n_keys
     assert 0 < decoder.pinned_key_cost(cfg) < 0.2

@@ -22,7 +22,8 @@ def _one_residue_share(cfg: StreamConfig, period: int) -> float:
     such a frame's keys whole (with 50 % loss in mean bursts of 1 the Gilbert-Elliott chain
     alternates strictly: period 2). A frame's slice at offset d rides with frame t - d
     (leading d > 0: an earlier frame; trailing d < 0: a later one)."""
-    f = np.arange(4 * cfg.latency_frames, 4 * cfg.latency_frames + 3000)
+    n = max(3000, 8 * cfg.window)  # (the pattern repeats within `period` windows)
+    f = np.arange(4 * cfg.latency_frames, 4 * cfg.latency_frames + n)
     ticks = np.stack(
         [cfg.schedule.send_tick(f)] + [cfg.schedule.send_tick(f - d) for d in cfg.offsets]
     )
@@ -44,6 +45,33 @@ def test_a_periodic_loss_never_takes_every_description_of_a_class_preset_s_frame
         assert _one_residue_share(cfg, period) == 0.0, period
     bad = preset("default", SK, window=55, offsets=(-90, -140, -191))
     assert _one_residue_share(bad, 2) > 0.2
+
+
+@pytest.mark.parametrize("fps", [24.0, 25.0, 29.97, 50.0, 60.0, 100.0, 120.0, 144.0, 240.0])
+def test_scaled_presets_keep_every_frame_off_one_residue(
+    fps: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Scaled by fps / 30 the offsets share factors (all even at 60 and 120 fps: at one
+    packet a frame, a loss of every other packet took every description of half the
+    frames); preset_at moves them a few frames, at the same delay, until no frame is on one
+    residue mod 2..8 (tests/codec/test_presets_fps.py holds the delays)."""
+    from codec.stream import config
+
+    moved = 0
+    for name in sorted(config.TIMED_PRESETS):
+        cfg = preset(name, SK, fps=fps)
+        if not cfg.offsets:
+            continue
+        for period in range(2, 9):
+            assert _one_residue_share(cfg, period) == 0.0, (name, cfg.offsets, period)
+            assert cfg.schedule.one_residue_share(cfg.offsets, period) == 0.0
+        with monkeypatch.context() as mp:
+            mp.setattr(config, "NUDGE_MAX", 0)  # (the offsets as scaled)
+            plain = preset(name, SK, fps=fps)
+        assert cfg.latency_frames == plain.latency_frames  # the same delay
+        assert max(np.abs(np.subtract(cfg.offsets, plain.offsets))) <= config.NUDGE_MAX
+        moved += cfg.offsets != plain.offsets
+    assert moved > 0 or fps in (24.0, 25.0)  # (24, 25 fps: no scaled schedule hit one)
 
 
 def _lost_whole(cfg: StreamConfig, m: Motion) -> NDArray[np.bool_]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from codec.stream import PRESETS, preset
-from codec.stream.config import REFERENCE_FPS, TIMED_PRESETS, preset_at
+from codec.stream.config import NUDGE_MAX, REFERENCE_FPS, TIMED_PRESETS, preset_at
 from codec.stream.schema import MAX_WINDOW
 from node.sources import load_motion
 
@@ -33,10 +33,15 @@ def test_a_timed_preset_keeps_its_times(name: str, fps: float) -> None:
         most = max(ref.latency_s, preset(_class(name), SK).latency_s) if baseline else ref.latency_s
         assert cfg.latency_s <= most + 1e-9
     assert cfg.latency_s >= ref.latency_s - 2.0 / REFERENCE_FPS - 3.0 / fps
-    if ref.window > 1:  # rounded, and shortened by up to half a reference frame for the delay
-        assert abs(cfg.window / fps - ref.window / REFERENCE_FPS) <= 1.5 / fps + 0.5 / REFERENCE_FPS
+    # rounded, shortened by up to half a reference frame for the delay, and moved by up to
+    # NUDGE_MAX frames (the window by half that) off schedules with frames on one residue
+    # (tests/codec/test_presets.py)
+    nudge = NUDGE_MAX if fps != REFERENCE_FPS else 0
+    if ref.window > 1:
+        most_w = (1.5 + nudge // 2) / fps + 0.5 / REFERENCE_FPS
+        assert abs(cfg.window / fps - ref.window / REFERENCE_FPS) <= most_w
     for d, d_ref in zip(cfg.offsets, ref.offsets, strict=True):
-        assert abs(d / fps - d_ref / REFERENCE_FPS) <= 1.0 / fps + 1.0 / REFERENCE_FPS
+        assert abs(d / fps - d_ref / REFERENCE_FPS) <= (1.0 + nudge) / fps + 1.0 / REFERENCE_FPS
     assert list(cfg.offsets) == sorted(set(cfg.offsets), key=abs)  # distinct, rising in size
     if fps > REFERENCE_FPS:  # (at 24 fps one frame is already 42 ms of live's 150)
         assert cfg.latency_s <= BUDGET_S[_class(name)] + 1e-9
@@ -67,11 +72,12 @@ def test_the_window_stops_at_the_most_a_receiver_takes() -> None:
 
 def test_a_trailing_schedule_stops_at_the_most_a_receiver_takes() -> None:
     """`default` at 240 fps: its offsets, -640, -1040, -1448 by time alone, stop at
-    MAX_TRAIL, and its delay at MAX_LATENCY_FRAMES (7.5 s of its 10)."""
+    MAX_TRAIL, and its delay at MAX_LATENCY_FRAMES (7.5 s of its 10); the first moves a
+    frame off a residue (tests/codec/test_presets.py)."""
     from codec.stream.schema import MAX_LATENCY_FRAMES, MAX_TRAIL
 
     cfg = preset("default", SK, fps=240.0)
-    assert cfg.offsets == (-640, -1040, -MAX_TRAIL)
+    assert cfg.offsets == (-639, -1040, -MAX_TRAIL)
     assert cfg.latency_frames <= MAX_LATENCY_FRAMES
     assert cfg.latency_s <= BUDGET_S["default"]
 
@@ -79,7 +85,7 @@ def test_a_trailing_schedule_stops_at_the_most_a_receiver_takes() -> None:
 def test_explicit_fields_win_over_the_scaling() -> None:
     cfg = preset("default", SK, fps=120.0, window=140, offsets=(12, 16, 21))
     assert (cfg.window, cfg.offsets) == (140, (12, 16, 21))
-    assert preset("live", SK, fps=120.0).offsets == (4, 8, 12)
+    assert preset("live", SK, fps=120.0).offsets == (3, 8, 12)  # (4, 8, 12: all even)
 
 
 def test_few_frames_a_second_drop_the_interleaver_before_the_offsets_collide() -> None:

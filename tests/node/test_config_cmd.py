@@ -85,8 +85,9 @@ def test_a_preset_at_another_rate_keeps_its_times(
     doc = tomllib.loads(text)
     want = preset("default", FLIP.skeleton, fps=120.0)
     assert (doc["fps"], doc["window"], doc["offsets"]) == (120.0, want.window, list(want.offsets))
-    # 60 and -80, -130, -181 at 30 fps, scaled; a frame comes off the window for the delay
-    assert want.window == 238 and want.offsets == (-320, -520, -724)
+    # 60 and -80, -130, -181 at 30 fps, scaled (a frame comes off the window for the delay,
+    # and -320 moves to -319 off a residue: tests/codec/test_presets.py)
+    assert want.window == 238 and want.offsets == (-319, -520, -724)
     f = tmp_path / "d120.toml"
     f.write_text(text)
     assert config_file.load(f).build(FLIP.skeleton).to_bytes() == want.to_bytes()
