@@ -305,6 +305,11 @@ class StreamDecoder:
         # waits, then plays the overdue frames from that key on, as a late first packet
         # always did)
         self._keys_seen = False
+        # the first frame after the sender's stream, as its packets tell it (_note_end): no
+        # frame from there plays, where the clock would otherwise coast on invented frames
+        # until the session falls silent; the newest frame whose keys came
+        self.stream_end: int | None = None
+        self._newest_keys = -1
         # mother codes: a frame's lost keys with syndromes are decoded once early, as soon as
         # the last packet that could carry them was due (see _decode_early)
         self._early = c.has_mother and EARLY_ML
@@ -488,6 +493,7 @@ class StreamDecoder:
         self.stats.fragments += len(key_ids)
         if fit < self.next_out:
             self.stats.late += 1
+        self._note_end(pkt, t, isinstance(frags, LeadIn))
         if not isinstance(frags, LeadIn):  # a LEAD_IN frame has no keys of its own
             slot = self._slot(t)
             # a packet a fec group rebuilt holds recovered keys, not received ones
@@ -674,6 +680,25 @@ class StreamDecoder:
             return None
         return self._anchor + (t + self.config.latency_frames) / self.config.fps + self.margin_s
 
+    def _note_end(self, pkt: Packet, t: int, lead_in: bool) -> None:
+        """What accepted packet ``pkt`` of frame ``t`` tells of the stream's end. A slot
+        flagged absent for an offset whose frame ``t + d`` is not before the stream is after
+        its end (the encoder leaves out only those: ``StreamEncoder._absent``), and a LEAD_IN
+        packet with trailing offsets is a frame after the end (a lead-out). A frame's keys at
+        or past the bound prove it wrong (a stale or spoofed packet): it is dropped then,
+        and none below the newest keys is taken."""
+        if not lead_in:
+            if self.stream_end is not None and t >= self.stream_end:
+                self.stream_end = None
+            self._newest_keys = max(self._newest_keys, t)
+        offsets = self.config.offsets
+        ends = [t + d for i, d in enumerate(offsets) if pkt.header.absent >> i & 1 and t + d >= 0]
+        if lead_in and offsets and offsets[0] < 0:
+            ends.append(t)
+        end = min(ends, default=None)
+        if end is not None and end > self._newest_keys:
+            self.stream_end = end if self.stream_end is None else min(self.stream_end, end)
+
     def pop(self, now: float, skip_stale: bool = True) -> list[OutputFrame]:
         """Every frame whose deadline has passed, in order; after a stall (or a clock set
         again) only the last MAX_CATCH_UP_S of them, the rest counted as skipped. (Before the
@@ -691,6 +716,8 @@ class StreamDecoder:
             self.stats.frames_skipped += oldest - self.next_out
             self.next_out = oldest
         while self.next_out is not None:
+            if self.stream_end is not None and self.next_out >= self.stream_end:
+                break  # (the sender's stream has ended: its last frame has played)
             dl = self.deadline(self.next_out)
             if dl is None or dl > now:
                 break

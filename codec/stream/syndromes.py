@@ -451,19 +451,20 @@ class SyndromeDecoder:
             rows = retry[(now > tried[retry]) | moved]
             if not len(rows):
                 break
-        if self._joint_bones and JOINT_TOP > 0 and not ok.all():
-            if JOINT_AFTER_BONES and BONE_TOL > 0 and ok.any():
-                was = ok.copy()
-                self._reject_broken_bones(keys, ok, values, known, frame)
-                dropped = was & ~ok
-                known[keys[dropped]] = False
-                guess[dropped] = False
-                status[dropped] = IMPLAUSIBLE
+        joint_on = self._joint_bones and JOINT_TOP > 0
+        if joint_on and JOINT_AFTER_BONES and BONE_TOL > 0 and ok.any():
+            was = ok.copy()
+            self._reject_broken_bones(keys, ok, values, known, frame, guess)
+            dropped = was & ~ok
+            known[keys[dropped]] = False
+            guess[dropped] = False
+            status[dropped] = IMPLAUSIBLE
+        if joint_on and not ok.all():
             amb = ~ok & ((status == AMBIGUOUS) | (status == IMPLAUSIBLE)) & ~self.rot[keys]
             inputs = (have, red, est, sig, ok_est, known, frame)
             joint = self._decode_joint(keys, amb, inputs, ok, values, guess, joint_us)
         if BONE_TOL > 0 and ok.any():
-            self._reject_broken_bones(keys, ok, values, known, frame)
+            self._reject_broken_bones(keys, ok, values, known, frame, guess)
         # (every decode that gave nothing: a key retried and recovered failed once before)
         failed = attempted - int(ok.sum())
         return Recovered(ok, values, attempted, failed, guess, spent, skipped, joint)
@@ -627,18 +628,26 @@ class SyndromeDecoder:
         values: FloatArray,
         known: NDArray[np.bool_],
         frame: FloatArray,
+        guess: NDArray[np.bool_],
     ) -> None:
         """Un-recover (in place) every decoded key that lies more than BONE_TOL (wider for a
         coarse quantiser) off a rigid bone's length from a known joint of its frame, and
         that joint too if it was decoded here: one of the two is wrong (a joint known before
-        the call, received or recovered, is trusted). A key decoded before its neighbour was
+        the call, received or recovered, is trusted, and so is a key its slices pinned here,
+        not ``guess``: exact whatever its neighbour; ``known`` and ``frame`` hold the keys
+        the passes decoded). A key decoded before its neighbour was
         known had no anchor; measured on 85_14-neo at 74 %/35, half of the wrong decodes
         broke a bone by more than 3 cm, against 8 of 8711 right ones; on the tuning clips it
         took the wrong share of `default` from 0.10 % to 0.02 % and MPJPE down at every
         point."""
         bad = np.empty(len(keys), dtype=bool)
+        exact = ok & ~guess
+        known = known.copy()
+        known[keys[exact]] = True
+        frame = frame.copy()
+        frame[keys[exact]] = values[exact]
         _broken_bones(
-            keys, ok, values, known, frame, self._bone_child, self.parent, self.bone,
+            keys, ok & guess, values, known, frame, self._bone_child, self.parent, self.bone,
             self._bone_tol, bad,
         )  # fmt: skip
         ok &= ~bad

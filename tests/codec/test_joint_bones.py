@@ -201,3 +201,79 @@ def test_the_joint_step_spends_within_its_own_budget_and_shares_it(
             rx.handle(p, 0.0)
     budgets = [d.joint_budget_us for d in rx.decoders]
     assert len(budgets) == 2 and budgets == [decoder.JOINT_SHARE * 1e6 / 30.0 / 2] * 2
+
+
+# the fourteenth session's review: a walk's frames, every key lost with one slice (and a
+# share ``p_two`` with a second one), estimates 0.4 m off with sigma 0.1 m
+def _review_frames(p_two: float):  # type: ignore[no-untyped-def]
+    motion = builtin_motion("walk")
+    cfg = preset("interactive", motion.skeleton)
+    q = cfg.quantizer
+    frames = cfg.layout.keys_from_motion(motion)
+    rng = np.random.default_rng(7)
+    for f in range(0, frames.shape[0], 5):
+        keys = q.round_trip(frames[f])
+        red = cfg.mother.packed_syndromes(q.to_bits(keys)).transpose(1, 0, 2)
+        have = np.zeros((len(cfg.offsets), cfg.n_keys), dtype=bool)
+        have[f % 3] = True
+        two = rng.random(cfg.n_keys) < p_two
+        have[(f + 1) % 3, two] = True
+        shift = rng.normal(0, 1, 3)
+        est = keys + 0.4 * shift / np.linalg.norm(shift) + rng.normal(0, 0.05, keys.shape)
+        yield cfg, keys, red, have, two, est, np.full(keys.shape, 0.1)
+
+
+def test_keys_taken_back_from_a_frame_the_passes_decoded_whole_reach_the_joint_step(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Every key the first bone check un-recovers is offered to the joint step, also when
+    the anchor passes had decoded every key of the call (the review found ``not ok.all()``
+    tested before the check: there the check ran only after the step, and 756 of 1692 such
+    keys stayed lost)."""
+    S = syndromes.SyndromeDecoder
+    rej, jnt = S._reject_broken_bones, S._decode_joint
+    calls: list[tuple[str, np.ndarray]] = []
+
+    def spy_rej(self, keys, ok, *rest):
+        was = ok.copy()
+        rej(self, keys, ok, *rest)
+        calls.append(("rej", was & ~ok))
+
+    def spy_joint(self, keys, amb, *a):
+        calls.append(("joint", amb.copy()))
+        return jnt(self, keys, amb, *a)
+
+    monkeypatch.setattr(S, "_reject_broken_bones", spy_rej)
+    monkeypatch.setattr(S, "_decode_joint", spy_joint)
+    missed = total = 0
+    dec = None
+    for cfg, _, red, have, _, est, sd in _review_frames(0.0):
+        dec = dec or S(cfg)
+        calls.clear()
+        dec.decode(np.arange(cfg.n_keys, dtype=np.int64), red, have, est, sd)
+        kinds = [c[0] for c in calls]
+        if "joint" in kinds:  # the check before the step, if it ran: offered to the step
+            j = kinds.index("joint")
+            for _kind, dropped in calls[:j]:
+                total += int(dropped.sum())
+                missed += int((dropped & ~calls[j][1]).sum())
+        else:  # no step: what the (only) check took back stayed lost
+            for _kind, dropped in calls:
+                total += int(dropped.sum())
+                missed += int(dropped.sum())
+    assert missed == 0, (missed, total)
+
+
+def test_two_slice_keys_are_not_lost_to_a_wrong_neighbour() -> None:
+    """A key with two 32-bit slices (EXACT: any two pin a 48-bit key) is right whatever its
+    neighbour, so the bone check trusts it (the review found 238 of 1847 taken back with a
+    wrong neighbour, and the joint step, whose box is empty for a pinned key, never gave
+    them back)."""
+    dec = None
+    lost_exact = n_exact = 0
+    for cfg, _keys, red, have, two, est, sd in _review_frames(0.3):
+        dec = dec or syndromes.SyndromeDecoder(cfg)
+        res = dec.decode(np.arange(cfg.n_keys, dtype=np.int64), red, have, est, sd)
+        n_exact += int(two.sum())
+        lost_exact += int((two & ~res.ok).sum())
+    assert lost_exact == 0, (lost_exact, n_exact)

@@ -179,7 +179,8 @@ def test_a_decoded_key_off_a_rigid_bone_is_rejected_with_its_decoded_neighbour()
     along /= np.linalg.norm(along)  # a shift along the bone changes its length as much
     for shift, kept in ((0.0, True), (0.003, True), (0.05, False)):
         ok = np.array([True])
-        dec._reject_broken_bones(np.array([child]), ok, keys[[child]] + shift * along, known, keys)
+        vals = keys[[child]] + shift * along
+        dec._reject_broken_bones(np.array([child]), ok, vals, known, keys, ok.copy())
         assert ok[0] == kept, shift
     # both decoded here: the broken bone takes both out; an unbroken one neither
     both = np.array([child, parent])
@@ -188,8 +189,15 @@ def test_a_decoded_key_off_a_rigid_bone_is_rejected_with_its_decoded_neighbour()
         vals = keys[both] + [shift * along, np.zeros(3)]
         frame = keys.copy()
         frame[both] = vals
-        dec._reject_broken_bones(both, ok, vals, known, frame)
+        dec._reject_broken_bones(both, ok, vals, known, frame, ok.copy())
         assert ok.tolist() == [kept, kept]
+    # a key its slices pinned (not a guess) is trusted: only its guessed neighbour goes
+    ok = np.array([True, True])
+    vals = keys[both] + [0.05 * along, np.zeros(3)]
+    frame = keys.copy()
+    frame[both] = vals
+    dec._reject_broken_bones(both, ok, vals, known, frame, np.array([True, False]))
+    assert ok.tolist() == [False, True]
 
 
 def test_keys_decoded_in_a_pass_move_the_others_estimates_by_their_common_error() -> None:

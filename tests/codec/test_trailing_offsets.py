@@ -22,7 +22,7 @@ from codec.stream import (
     StreamEncoder,
     preset,
 )
-from codec.stream.config import preset_at
+from codec.stream.config import NUDGE_MAX, preset_at
 from codec.wire import Fragments, LeadIn, Packet, PacketType
 from sim.synth import builtin_motion
 
@@ -135,8 +135,10 @@ def test_a_trailing_preset_at_another_rate_keeps_its_times(name: str) -> None:
         # no more delay than at 30 fps, and within a frame or two of it
         assert cfg.latency_s <= preset(name, WALK.skeleton).latency_s + 1e-9
         assert cfg.latency_s >= preset(name, WALK.skeleton).latency_s - 2.0 / fps
-        # the offsets keep their times (the last one may give a frame to the window)
-        assert abs(f["offsets"][0] / fps - ref["offsets"][0] / 30.0) < 1.0 / fps
+        # the offsets keep their times (the last one may give a frame to the window), moved
+        # by up to NUDGE_MAX frames off one residue (tests/codec/test_presets.py)
+        most = (1.0 + NUDGE_MAX) / fps
+        assert abs(f["offsets"][0] / fps - ref["offsets"][0] / 30.0) < most
 
 
 def test_a_receiver_whose_first_packets_were_lost_still_plays_from_frame_0() -> None:
