@@ -127,6 +127,8 @@ def genie_mpjpe(motion: Motion, config: StreamConfig, recorder: Recorder, run: S
     rx = StreamReceiver(margin_s=0.0, start_frame=0)
     for p in enc.config_packets():
         rx.handle(p, 0.0)
+    for dec in rx.decoders:  # (its slots flagged absent say nothing of the stream's end)
+        dec.infer_end = False
     none = (1 << len(g.offsets)) - 1
     per = g.keys_per_packet
     out = []

@@ -310,6 +310,8 @@ class StreamDecoder:
         # until the session falls silent; the newest frame whose keys came
         self.stream_end: int | None = None
         self._newest_keys = -1
+        # (off for sim.genie, whose bare copies flag every slot absent without an end)
+        self.infer_end = True
         # mother codes: a frame's lost keys with syndromes are decoded once early, as soon as
         # the last packet that could carry them was due (see _decode_early)
         self._early = c.has_mother and EARLY_ML
@@ -493,7 +495,8 @@ class StreamDecoder:
         self.stats.fragments += len(key_ids)
         if fit < self.next_out:
             self.stats.late += 1
-        self._note_end(pkt, t, isinstance(frags, LeadIn))
+        if self.infer_end:
+            self._note_end(pkt, t, isinstance(frags, LeadIn))
         if not isinstance(frags, LeadIn):  # a LEAD_IN frame has no keys of its own
             slot = self._slot(t)
             # a packet a fec group rebuilt holds recovered keys, not received ones

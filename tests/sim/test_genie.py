@@ -143,3 +143,30 @@ def test_sim_results_carry_wrong_share_genie_and_burst_ms() -> None:
     assert np.isnan(run_case(Case("flip", "interactive", 0.3, 5.0, 1, genie=False)).genie_mpjpe_mm)
     fec = run_case(Case("flip", "interactive-fec", 0.3, 5.0, 1))
     assert fec.genie_mpjpe_mm == fec.metrics.mpjpe_mm  # an MDS code is its own genie
+
+
+@pytest.mark.parametrize("name", ["live", "paper", "default"])
+def test_the_genie_plays_its_frames_at_their_deadlines(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The genie's copies flag every slot absent, which from a sender says the stream ends
+    there (StreamDecoder.stream_end): its decoders do not read it so (infer_end), or a
+    leading schedule's genie would hold the frames of an outage until the keys after it
+    came, and play them late, knowing those (the fourteenth session's first run gave
+    `live` 1.4 mm against 2.1)."""
+    from codec.stream import StreamReceiver
+
+    late: list[float] = []
+    real = StreamReceiver.poll
+
+    def poll(self: StreamReceiver, now: float) -> list:
+        out = real(self, now)
+        late.extend(now * cfg.fps - f.index - cfg.latency_frames for f in out)
+        return out
+
+    cfg = preset(name, FLIP.skeleton)
+    rec = Recorder(parse_loss("ge-ms:0.3,100", seed=3))
+    run = simulate_stream(FLIP, cfg, rec)
+    monkeypatch.setattr(StreamReceiver, "poll", poll)
+    genie_mpjpe(FLIP, cfg, rec, run)
+    assert late and max(late) <= 2.0, max(late)
