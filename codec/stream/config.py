@@ -700,7 +700,7 @@ def _off_every_residue(
     cands = []
     for dw in w_moves:
         for move in itertools.product(range(-NUDGE_MAX, NUDGE_MAX + 1), repeat=len(size) - 1):
-            cost = sum(map(abs, move)) + 3 * abs(dw)
+            cost = sum(map(abs, move)) + (NUDGE_MAX + 1) * abs(dw)  # (offsets first)
             cands.append((cost, dw, move))
     cands.sort()
     for _, dw, move in cands[1:]:
