@@ -310,6 +310,7 @@ class StreamDecoder:
         # until the session falls silent; the newest frame whose keys came
         self.stream_end: int | None = None
         self._newest_keys = -1
+        self._newest_tick = -(1 << 62)  # the send tick of the newest frame whose keys came
         # (off for sim.genie, whose bare copies flag every slot absent without an end)
         self.infer_end = True
         # mother codes: a frame's lost keys with syndromes are decoded once early, as soon as
@@ -621,6 +622,8 @@ class StreamDecoder:
         self.next_out = None
         if not all_late:
             self._ref_frame = None
+            self.stream_end, self._newest_keys = None, -1  # (a spoof may have set them)
+            self._newest_tick = -(1 << 62)
         self.stats.reanchored += 1
         ok = False
         self._replaying = True  # a packet that does not fit now is dropped, not buffered
@@ -689,15 +692,24 @@ class StreamDecoder:
         its end (the encoder leaves out only those: ``StreamEncoder._absent``), and a LEAD_IN
         packet with trailing offsets is a frame after the end (a lead-out). A frame's keys at
         or past the bound prove it wrong (a stale or spoofed packet): it is dropped then,
-        and none below the newest keys is taken."""
+        and none below the newest keys is taken, nor one from a packet the sender's
+        schedule sent before those keys (a genuine end comes in the stream's last packets;
+        the review's spoof of an old frame during an outage had held the playout)."""
+        tick = self.config.schedule.tick_of(t) if t >= 0 else t
         if not lead_in:
             if self.stream_end is not None and t >= self.stream_end:
                 self.stream_end = None
-            self._newest_keys = max(self._newest_keys, t)
+            if t > self._newest_keys:
+                self._newest_keys = t
+            self._newest_tick = max(self._newest_tick, tick)
+            if tick < self._newest_tick:
+                return
         offsets = self.config.offsets
         ends = [t + d for i, d in enumerate(offsets) if pkt.header.absent >> i & 1 and t + d >= 0]
         if lead_in and offsets and offsets[0] < 0:
             ends.append(t)
+        if lead_in and tick < self._newest_tick:
+            return
         end = min(ends, default=None)
         if end is not None and end > self._newest_keys:
             self.stream_end = end if self.stream_end is None else min(self.stream_end, end)
@@ -715,6 +727,8 @@ class StreamDecoder:
         latest = int(np.floor((now - self._anchor - self.margin_s) * c.fps)) - c.latency_frames
         oldest = latest - int(MAX_CATCH_UP_S * c.fps)
         stall = self.stats.frames or self.start_frame is None  # not a known start
+        if self.stream_end is not None:  # (no frame after the end is skipped: none exists)
+            oldest = min(oldest, self.stream_end)
         if skip_stale and stall and self.next_out < oldest:
             self.stats.frames_skipped += oldest - self.next_out
             self.next_out = oldest

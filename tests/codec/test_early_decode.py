@@ -52,6 +52,7 @@ def _play(early: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[np.ndarray, np.
     keys = cfg.layout.keys_from_motion(WALK)
     ticks = [enc.push(keys[t]) for t in range(WALK.n_frames)] + enc.flush_ticks()
     dec = StreamDecoder(cfg, session_id=5, margin_s=0.0, start_frame=0)
+    dec.infer_end = False  # (_scenario flags lost slots absent: no end of the stream)
     out = []
     for tick, packets in enumerate(ticks):
         out += dec.pop(tick / cfg.fps)

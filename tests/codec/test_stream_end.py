@@ -1,7 +1,9 @@
 """A take ends at its sender's last frame: the packets of a stream's last frames say where
 it ends (slots flagged absent for frames after it, and trailing lead-outs), so the
 receiver does not coast on with invented frames until the session falls silent (it played
-86-146 frames past a 300-frame walk before, for every preset with redundancy)."""
+86-146 frames past a 300-frame walk before, for every preset with redundancy). The fec
+baselines have no offsets, so their packets say nothing of the end, and their takes still
+play on until the session falls silent (README Not done yet)."""
 
 from __future__ import annotations
 
@@ -38,7 +40,7 @@ def _play(cfg: StreamConfig, ticks: list[list[bytes]]) -> list[int]:
 
 
 @pytest.mark.parametrize(
-    "name", ["default", "leading", "interactive", "live", "paper", "default-copy", "default-fec"]
+    "name", ["default", "leading", "interactive", "live", "paper", "default-copy"]
 )
 def test_a_take_plays_to_its_sender_s_last_frame_and_no_further(name: str) -> None:
     cfg = (
@@ -84,3 +86,99 @@ def test_without_the_lead_outs_the_take_ends_where_its_packets_did() -> None:
         for i, t in enumerate(_ticks(cfg))
     ]
     assert _play(cfg, ticks) == list(range(WALK.n_frames))
+
+
+# the fourteenth session's second review: three ways the end was misread, each mended
+def test_after_a_clock_spoof_before_the_stream_the_take_still_ends_at_its_last_frame() -> None:
+    """A spoofed DATA packet of frame 3000 before the genuine stream sets the clock; the
+    genuine stream re-anchors it (test_hostile_packets), and the end the spoof's keys had
+    put out of reach (no end below the newest keys is taken) is taken again: _reanchor
+    forgets them (the review found the take coasting on to frame 440)."""
+    from tests.codec.test_hostile_packets import ZERO, _spoof
+
+    cfg = preset("interactive", WALK.skeleton)
+    ticks = _ticks(cfg)
+    rx = StreamReceiver(margin_s=0.2, session_timeout_s=5.0)
+    for p in ticks[0]:
+        rx.handle(p, 0.0)
+    rx.handle(_spoof(cfg, 7, 3000, ZERO), 0.0)
+    out = []
+    for t in range(len(ticks) + 12 * round(cfg.fps)):
+        now = t / cfg.fps
+        for p in ticks[t] if 0 < t < len(ticks) else []:
+            rx.handle(p, now)
+        out += [f.index for f in rx.poll(now)]
+    assert rx.decoder_stats is not None and rx.decoder_stats.reanchored == 1
+    assert out == list(range(WALK.n_frames)), (len(out), out[-1])
+
+
+def test_one_spoof_during_an_outage_does_not_freeze_the_playout() -> None:
+    """`live` (leading 1, 2, 3): during a 1 s outage of the genuine link, one CRC-valid
+    unsigned DATA packet of an already-sent frame t = N - 2 (N the newest frame received)
+    flags offset 3 absent, which would make stream_end N + 1 and hold the playout there
+    until genuine data returned, then play the held frames in one late burst (the review's
+    finding). No end is taken from a packet the sender's schedule sent before the newest
+    keys, so the playout coasts through the outage one frame a period, as without the
+    spoof."""
+    cfg = preset("live", WALK.skeleton)
+    ticks = _ticks(cfg)
+    outage = range(100, 130)
+
+    def run(spoof: bool) -> tuple[list[int], int, int]:
+        rx = StreamReceiver(margin_s=0.1)
+        out, most = [], 0
+        for t in range(WALK.n_frames):
+            now = t / cfg.fps
+            for p in ticks[t] if t not in outage else []:
+                rx.handle(p, now)
+            if spoof and t == outage[0] + 1:
+                n = rx.decoders[0].last_frame
+                assert n is not None
+                rx.handle(_absent_spoof(cfg, n - 2, absent=0b100), now)
+            got = [f.index for f in rx.poll(now)]
+            most = max(most, len(got))
+            out += got
+        return out, most, rx.stats().deadline_misses
+
+    clean, most_clean, miss_clean = run(False)
+    out, most, miss = run(True)
+    assert out == clean
+    assert most <= most_clean, (most, most_clean)
+    assert miss == miss_clean, (miss, miss_clean)
+
+
+def _absent_spoof(cfg, frame: int, absent: int) -> bytes:  # type: ignore[no-untyped-def]
+    """A DATA packet any host on an unkeyed link could forge (right CRC, live session id 7),
+    with the slots of ``absent`` left out."""
+    from codec.stream.encoder import pack_values
+    from codec.wire import Fragments
+
+    n = min(cfg.keys_per_packet, cfg.n_keys)
+    frags = Fragments(
+        np.arange(n, dtype=np.int64),
+        frame,
+        pack_values(cfg, np.zeros((cfg.n_keys, 3)))[0][:n],
+        np.zeros((len(cfg.offsets), n, cfg.redundancy_bytes), dtype=np.uint8),
+        absent,
+    )
+    return Packet(PacketHeader(PacketType.DATA, 7, 0, 0, n, absent), frags.pack()).pack()
+
+
+def test_a_clean_end_counts_no_frames_skipped() -> None:
+    """pop's catch-up (skip_stale) ran before its stream_end check: once a take's clock was
+    MAX_CATCH_UP_S past stream_end it moved next_out on at every poll, counting frames the
+    sender never had in DecoderStats.frames_skipped (57-116 for a 300-frame walk)."""
+    cfg = preset("default", WALK.skeleton)
+    seen = []
+    real = StreamReceiver.pop_ended
+
+    def spy(self):
+        seen.append(self.decoder_stats)
+        return real(self)
+
+    StreamReceiver.pop_ended = spy  # type: ignore[method-assign]
+    try:
+        assert _play(cfg, _ticks(cfg)) == list(range(WALK.n_frames))
+    finally:
+        StreamReceiver.pop_ended = real  # type: ignore[method-assign]
+    assert seen[-1] is not None and seen[-1].frames_skipped == 0, seen[-1].frames_skipped
