@@ -403,7 +403,10 @@ class StreamReceiver:
             st.packets_waiting_config += 1
             self._hold(pkt, now)
         elif s.decoder.push_packet(pkt, now):
+            first = not s.had_data
             s.last_data, s.had_data = now, True
+            if first:  # (it shares the decode budget from its first data on)
+                self._share_budget()
         else:
             st.packets_rejected += 1
 
@@ -550,11 +553,16 @@ class StreamReceiver:
                 s.had_data = True
             else:
                 self._stats.packets_rejected += 1
+        if s.had_data:
+            self._share_budget()
 
     def _share_budget(self) -> None:
         """The syndrome-decoding budget of a frame period (see ``recover_budget``) is shared
-        by the live sessions, so several of them cost no more time than one."""
-        n = len(self._live)
+        by the live sessions that have sent data, so several of them cost no more time than
+        one (a session of a config alone, which anyone on an unkeyed link can open, takes no
+        share: spoofed configs for new sessions had halved the genuine one's, fourteenth
+        session, `scripts/hostile.py --quick`)."""
+        n = max(1, sum(s.had_data for s in self._live.values()))
         for s in self._live.values():
             s.decoder.recover_budget = max(1, s.own_budget // n)
             s.decoder.joint_budget_us = s.own_joint_us / n
@@ -600,7 +608,8 @@ class StreamReceiver:
             silent = now - s.last_data - (0.0 if s.had_data else s.take.config.latency_s)
             timed_out = self.session_timeout_s is not None and silent >= self.session_timeout_s
             restarted = silent >= SESSION_IDLE_S and any(
-                n.take.config.performer == s.take.config.performer for n in live[i + 1 :]
+                n.take.config.performer == s.take.config.performer and n.had_data
+                for n in live[i + 1 :]
             )
             if timed_out or restarted:
                 self._end(s, now)

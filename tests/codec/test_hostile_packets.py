@@ -133,8 +133,11 @@ def _live_with_intruders(
 def test_a_valid_config_of_another_session_does_not_disturb_the_live_one() -> None:
     """On an unkeyed link anybody can send a well-formed config for a new session: it gets a
     take of its own (it could be another performer), which plays nothing without data; the
-    live take plays exactly what it plays alone. The live session, once silent, ends after
-    SESSION_IDLE_S (a newer session of the same performer is live: a sender restart)."""
+    live take plays exactly what it plays alone. A newer session of the same performer ends
+    a silent one after SESSION_IDLE_S (a sender restart) only once it has sent data: before
+    the fourteenth session a config alone did, and a spoofed config for a new session id
+    ended the genuine session at its first second-long loss burst (`scripts/hostile.py
+    --quick --modes unkeyed --only mutation`: 36 of 240 frames changed)."""
     stop = 200  # the live sender stops here
     alone, _ = _live_with_intruders([], stop)
     intruder = StreamEncoder(preset("default", MOTION.skeleton), session_id=2)
@@ -149,11 +152,9 @@ def test_a_valid_config_of_another_session_does_not_disturb_the_live_one() -> No
         for a, b in zip([f for f in played if f.index < stop], first)
     )
     assert len(played) >= stop - 29  # interactive's latency: 29 frames
-    ended = rx.takes[0]
-    assert st.takes[0].ended_at is not None
-    last = (stop - 1) / 30  # its last packet
-    assert last + SESSION_IDLE_S <= st.takes[0].ended_at < last + SESSION_IDLE_S + 0.1
-    assert rx.live == (rx.takes[1],) and ended.session == 1
+    assert st.takes[0].ended_at is None  # silent for seconds, not ended by a config
+    assert rx.live == (rx.takes[0], rx.takes[1])
+    assert SESSION_IDLE_S < (MOTION.n_frames - stop) / 30  # (silent long enough to be)
 
 
 def test_configs_of_more_sessions_than_the_receiver_decodes_wait_without_disturbing_it() -> None:

@@ -195,12 +195,20 @@ def test_the_joint_step_spends_within_its_own_budget_and_shares_it(
     assert any(s > 0 for s, _ in spent)  # (the heavy frames ran the joint step)
     assert all(0 <= s <= b + 1e-9 for s, b in spent)
     assert {b for _, b in spent} == {decoder.JOINT_SHARE * 1e6 / 30.0}
-    rx = StreamReceiver(margin_s=0.0)
-    for i, name in enumerate(("a", "b")):
-        for p in StreamEncoder(cfg.replace(performer=name), i + 1).config_packets():
+    rx = StreamReceiver(margin_s=0.0, start_frame=0)
+    keys = cfg.layout.keys_from_motion(m)
+    encs = [StreamEncoder(cfg.replace(performer=name), i + 1) for i, name in enumerate("ab")]
+    for enc in encs:
+        for p in enc.config_packets():
             rx.handle(p, 0.0)
+    full = decoder.JOINT_SHARE * 1e6 / 30.0
+    assert [d.joint_budget_us for d in rx.decoders] == [full] * 2  # (no data yet: no share)
+    for t in range(2 * cfg.window + cfg.trail + 2):  # (until both have sent data)
+        for enc in encs:
+            for p in enc.push(keys[t]):
+                rx.handle(p, t / 30.0)
     budgets = [d.joint_budget_us for d in rx.decoders]
-    assert len(budgets) == 2 and budgets == [decoder.JOINT_SHARE * 1e6 / 30.0 / 2] * 2
+    assert len(budgets) == 2 and budgets == [full / 2] * 2
 
 
 # the fourteenth session's review: a walk's frames, every key lost with one slice (and a
