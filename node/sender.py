@@ -410,11 +410,15 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _clipped_note(tx: Sender) -> str:
+def _quantiser_range(tx: Sender) -> str:
     q = tx.config.quantizer
+    return f"the quantiser's range ({q.lo:g} .. {q.hi:g} m)"
+
+
+def _clipped_note(tx: Sender) -> str:
     return (
         f"{tx.encoder.frames_clipped} frames (the first: frame {tx.encoder.first_clipped}) had "
-        f"positions outside the quantiser's {q.lo:g} .. {q.hi:g} m and were sent clipped to it "
+        f"positions outside {_quantiser_range(tx)} and were sent clipped to it "
         "(a config with a wider quantizer range carries them: `mocap-node config show`)"
     )
 
@@ -423,9 +427,8 @@ def warn_clipped(tx: Sender, status: StatusLine) -> None:
     """Say so once, when the first frame is sent clipped."""
     if tx.encoder.frames_clipped == 1 and tx.encoder.first_clipped == tx.frames - 1:
         status.done()
-        print(f"warning: frame {tx.frames - 1} has positions outside the quantiser's range "
-              f"({tx.config.quantizer.lo:g} .. {tx.config.quantizer.hi:g} m): sent clipped",
-              file=sys.stderr)  # fmt: skip
+        print(f"warning: frame {tx.frames - 1} has positions outside {_quantiser_range(tx)}: "
+              "sent clipped", file=sys.stderr)  # fmt: skip
 
 
 def show_status(status: StatusLine, tx: Sender, start: float, extra: str = "") -> None:

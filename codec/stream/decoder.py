@@ -699,17 +699,14 @@ class StreamDecoder:
         if not lead_in:
             if self.stream_end is not None and t >= self.stream_end:
                 self.stream_end = None
-            if t > self._newest_keys:
-                self._newest_keys = t
+            self._newest_keys = max(self._newest_keys, t)
             self._newest_tick = max(self._newest_tick, tick)
-            if tick < self._newest_tick:
-                return
+        if tick < self._newest_tick:
+            return
         offsets = self.config.offsets
         ends = [t + d for i, d in enumerate(offsets) if pkt.header.absent >> i & 1 and t + d >= 0]
         if lead_in and offsets and offsets[0] < 0:
             ends.append(t)
-        if lead_in and tick < self._newest_tick:
-            return
         end = min(ends, default=None)
         if end is not None and end > self._newest_keys:
             self.stream_end = end if self.stream_end is None else min(self.stream_end, end)

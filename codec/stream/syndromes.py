@@ -635,11 +635,10 @@ class SyndromeDecoder:
         that joint too if it was decoded here: one of the two is wrong (a joint known before
         the call, received or recovered, is trusted, and so is a key its slices pinned here,
         not ``guess``: exact whatever its neighbour; ``known`` and ``frame`` hold the keys
-        the passes decoded). A key decoded before its neighbour was
-        known had no anchor; measured on 85_14-neo at 74 %/35, half of the wrong decodes
-        broke a bone by more than 3 cm, against 8 of 8711 right ones; on the tuning clips it
-        took the wrong share of `default` from 0.10 % to 0.02 % and MPJPE down at every
-        point."""
+        the passes decoded). A key decoded before its neighbour was known had no anchor;
+        measured on 85_14-neo at 74 %/35, half of the wrong decodes broke a bone by more
+        than 3 cm, against 8 of 8711 right ones; on the tuning clips it took the wrong share
+        of `default` from 0.10 % to 0.02 % and MPJPE down at every point."""
         bad = np.empty(len(keys), dtype=bool)
         exact = ok & ~guess
         known = known.copy()
