@@ -69,6 +69,13 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         help="skip the genie bound (genie_mpjpe_mm_mean: a key restored whenever any packet "
         "carrying it or its redundancy arrived), which costs a second stream per run",
     )
+    p.add_argument(
+        "--span",
+        action="store_true",
+        help="also compute the bound of each preset's delay (span_mpjpe_mm_mean: a whole "
+        "frame restored whenever any packet came between its capture and its playout, what "
+        "no scheme with that delay and those packets can beat), a third stream per run",
+    )
     p.add_argument("--seeds", type=int, default=10, help="seeds per setting (default 10)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate clips are resampled to")
     p.add_argument(
@@ -165,6 +172,7 @@ def run(args: argparse.Namespace) -> int:
         settings=settings,
         burst_ms=in_ms,
         genie=not args.no_genie,
+        span=args.span,
     )
     if args.scheduler:
         from sim.cluster import run_on_cluster
@@ -178,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
     hdr = (
         f"{'clip':22} {'strategy':12} {'loss':>5} {'burst':>5} {'MPJPE mm':>14} {'p95':>7} "
         f"{'max':>7} {'vel mm':>7} {'exact':>6} {'wrong':>6} {'genie':>6} {'B/frame':>7} "
-        f"{'delay s':>7}"
+        f"{'delay s':>7}" + (f" {'span':>6}" if args.span else "")
     )
     print(hdr)
     for r in rows:
@@ -189,6 +197,7 @@ def run(args: argparse.Namespace) -> int:
             f"{r['mpjpe_mm_max']:>7.0f} {r['velocity_err_mm_mean']:>7.2f} "
             f"{r['exact_share']:>6.3f} {r['wrong_share']:>6.3f} "
             f"{r['genie_mpjpe_mm_mean']:>6.1f} {r['bytes_per_frame']:>7} {r['delay_s']:>7.2f}"
+            + (f" {r['span_mpjpe_mm_mean']:>6.1f}" if args.span else "")
         )
     print(f"elapsed {elapsed:.1f} s for {len(results)} runs", file=sys.stderr)
     if args.json:

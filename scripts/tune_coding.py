@@ -81,9 +81,9 @@ def _motion(clip: str, fps: float = 30.0) -> Any:
 
 
 def run_one(
-    args: tuple[str, str, dict[str, Any], str, float, float, int, float, bool, bool],
+    args: tuple[str, str, dict[str, Any], str, float, float, int, float, bool, bool, bool],
 ) -> dict[str, Any]:
-    name, base, over, clip, loss, burst, seed, fps, in_ms, with_genie = args
+    name, base, over, clip, loss, burst, seed, fps, in_ms, with_genie, with_span = args
     m = _motion(clip, fps)
     cfg = preset(base, m.skeleton, fps=m.fps, **over)
     rec_loss = Recorder(parse_loss(f"{'ge-ms' if in_ms else 'ge'}:{loss},{burst}", seed))
@@ -105,6 +105,7 @@ def run_one(
         "seed": seed,
         "mpjpe": met.mpjpe_mm,
         "genie": genie_mpjpe(m, cfg, rec_loss, run) if with_genie else float("nan"),
+        "span": genie_mpjpe(m, cfg, rec_loss, run, span=True) if with_span else float("nan"),
         "recovered": int(rec.sum()),
         "wrong": int((rec & ~exact).sum()),
         "bytes": cfg.bytes_per_frame,
@@ -126,6 +127,12 @@ def main() -> int:
         "--genie",
         action="store_true",
         help="also print each candidate's genie bound (sim.genie) per point",
+    )
+    ap.add_argument(
+        "--span",
+        action="store_true",
+        help="also print the bound of each candidate's delay (sim.genie span: a whole frame "
+        "restored whenever any packet came between its capture and its playout)",
     )
     ap.add_argument("--clips", default=",".join(TUNING_CLIPS))
     ap.add_argument("--workers", type=int, default=2)
@@ -180,7 +187,7 @@ def main() -> int:
     points = [tuple(float(x) for x in p.removesuffix("ms").split("/")) for p in a.points.split(",")]
     clips = a.clips.split(",")
     jobs = [
-        (n, b, o, clip, lo, bu, s, a.fps, in_ms, a.genie)
+        (n, b, o, clip, lo, bu, s, a.fps, in_ms, a.genie, a.span)
         for n, b, o in cands
         for clip in clips
         for lo, bu in points
@@ -207,6 +214,8 @@ def main() -> int:
             cells.append(f"{lo:g}/{bu:g}: {mm:6.2f} mm ({mm / mean(ref, lo, bu):.3f}x)")
             if a.genie:
                 cells[-1] += f" genie {mean(n, lo, bu, 'genie'):6.2f}"
+            if a.span:
+                cells[-1] += f" span {mean(n, lo, bu, 'span'):6.2f}"
         print(
             f"{n:>14}  {'  '.join(cells)}  wrong {wrong}/{rec} = {wrong / max(rec, 1):.4f}  "
             f"{mine[0]['bytes']} B/frame (first clip)  {mine[0]['delay']:.2f} s"
@@ -243,9 +252,10 @@ def _versus(
             best = [min(mm(b, c, lo, bu) for b in base) for c in clips]
             r = [mm(n, c, lo, bu) / bb for c, bb in zip(clips, best)]
             cells.append(f"{lo:g}/{bu:g}: {np.mean(r):.3f}x (worst {max(r):.2f})")
-            g = [mm(n, c, lo, bu, "genie") / bb for c, bb in zip(clips, best)]
-            if np.all(np.isfinite(g)):
-                cells[-1] += f" genie {np.mean(g):.3f}x"
+            for bound in ("genie", "span"):
+                g = [mm(n, c, lo, bu, bound) / bb for c, bb in zip(clips, best)]
+                if np.all(np.isfinite(g)):
+                    cells[-1] += f" {bound} {np.mean(g):.3f}x"
         print(f"{n:>14}  {'  '.join(cells)}")
 
 

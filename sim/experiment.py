@@ -166,6 +166,7 @@ class Case:
     seed: int
     burst_ms: bool = False  # burst in milliseconds (ge-ms) rather than packets
     genie: bool = True  # also run the genie bound of the schedule (sim.genie)
+    span: bool = False  # ...and the bound of the delay (sim.genie, span)
 
 
 @dataclass
@@ -179,6 +180,7 @@ class CaseResult:
     wrong_share: float = 0.0
     genie_mpjpe_mm: float = float("nan")
     sent_bytes_per_frame: float = 0.0  # what the stream really sent, over the clip's frames
+    span_mpjpe_mm: float = float("nan")
 
 
 _motions: dict[str, Motion] = {}
@@ -209,6 +211,7 @@ def run_case(case: Case, overrides: dict[str, object] | None = None) -> CaseResu
         wrong_share(run, motion),
         genie_mpjpe(motion, cfg, loss, run) if case.genie else float("nan"),
         run.bytes_sent / motion.n_frames,
+        genie_mpjpe(motion, cfg, loss, run, span=True) if case.span else float("nan"),
     )
 
 
@@ -231,11 +234,12 @@ class Experiment:
     settings: list[tuple[float, float]] | None = None  # (loss, burst) pairs; default: all
     burst_ms: bool = False  # bursts in milliseconds (ge-ms), not packets
     genie: bool = True
+    span: bool = False
 
     def cases(self) -> list[Case]:
         pairs = self.settings or [(lo, b) for lo in self.losses for b in self.bursts]
         return [
-            Case(c, s, lo, b, seed, self.burst_ms, self.genie)
+            Case(c, s, lo, b, seed, self.burst_ms, self.genie, self.span)
             for c in self.motions
             for s in self.strategies
             for lo, b in pairs
@@ -297,6 +301,7 @@ def summarise(results: list[CaseResult]) -> list[dict[str, object]]:
                 "frame_ms_p99": float(np.max([r.frame_ms_p99 for r in rs])),
                 "wrong_share": float(np.mean([r.wrong_share for r in rs])),
                 "genie_mpjpe_mm_mean": float(np.mean([r.genie_mpjpe_mm for r in rs])),
+                "span_mpjpe_mm_mean": float(np.mean([r.span_mpjpe_mm for r in rs])),
             }
         )
     return rows

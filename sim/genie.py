@@ -102,13 +102,47 @@ def _restored(
     return out
 
 
-def genie_mpjpe(motion: Motion, config: StreamConfig, recorder: Recorder, run: StreamRun) -> float:
+def _restored_in_span(
+    g: StreamConfig, packets: list[list[bytes]], decisions: list[bool], n_frames: int
+) -> set[tuple[int, int]]:
+    """Every key group of frame ``t`` whenever any packet at all was sent and arrived in
+    ticks ``t .. t + L - 1`` (L = ``g.latency_frames``: a packet sent before frame ``t``
+    was captured cannot carry it, and one sent later arrives after its playout), whatever
+    it carried: the bound of every scheme with that delay and these packets' loss."""
+    flat = [i for i, tick in enumerate(packets) for _ in tick]
+    if len(flat) != len(decisions):
+        raise AssertionError(
+            f"the genie's copy of the stream has {len(flat)} packets, the run sent "
+            f"{len(decisions)}: the loss pattern would hit other ticks"
+        )
+    came = np.zeros(len(packets) + g.latency_frames, dtype=bool)
+    for i, lost in zip(flat, decisions):
+        came[i] |= not lost
+    span = np.convolve(came.astype(np.int64), np.ones(g.latency_frames, np.int64))
+    # (span[t + L - 1]: packets that came in ticks t .. t + L - 1)
+    groups = -(-g.n_keys // g.keys_per_packet)
+    hit = np.flatnonzero(span[g.latency_frames - 1 : g.latency_frames - 1 + n_frames] > 0)
+    return {(int(t), grp) for t in hit for grp in range(groups)}
+
+
+def genie_mpjpe(
+    motion: Motion,
+    config: StreamConfig,
+    recorder: Recorder,
+    run: StreamRun,
+    span: bool = False,
+) -> float:
     """MPJPE (mm) of the genie of ``config``'s schedule on the loss pattern ``recorder``
     saw while ``run`` streamed ``motion``: a key group of a frame is restored whenever a
     packet carrying it or its redundancy arrived; the copy stream on the same schedule
     delivers exactly those groups (each packet of a restored group arrives with its
     redundancy flagged absent, every other packet is lost) to the nodes' own decoder, which
-    interpolates the rest knowing every restored key from its packet's send time on."""
+    interpolates the rest knowing every restored key from its packet's send time on.
+
+    ``span``: the bound of the preset's delay instead of its schedule: a whole frame is
+    restored whenever any packet came in the ticks between its capture and its playout
+    (``_restored_in_span``). With a trailing schedule (the data sent at capture) it is
+    what any scheme with this delay, these packets and this loss could give."""
     from codec.stream import StreamEncoder, StreamReceiver
 
     from .experiment import evaluate
@@ -123,7 +157,11 @@ def genie_mpjpe(motion: Motion, config: StreamConfig, recorder: Recorder, run: S
     keys = g.layout.keys_from_motion(motion)
     enc = StreamEncoder(g, session_id=1)
     ticks = [enc.push(keys[t]) for t in range(motion.n_frames)] + enc.flush_ticks()
-    restored = _restored(g, ticks, decisions)
+    restored = (
+        _restored_in_span(g, ticks, decisions, motion.n_frames)
+        if span
+        else _restored(g, ticks, decisions)
+    )
     rx = StreamReceiver(margin_s=0.0, start_frame=0)
     for p in enc.config_packets():
         rx.handle(p, 0.0)

@@ -5,12 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from codec.stream import JointStatus, preset
+from codec.stream import JointStatus, StreamEncoder, preset
 from codec.wire import LeadIn, Packet, PacketType
 from node.sources import load_motion
 from sim.channel import TraceReplay, parse_loss
 from sim.experiment import Case, _init_worker, evaluate, run_case, simulate_stream
-from sim.genie import Recorder, genie_config, genie_mpjpe, wrong_share
+from sim.genie import (
+    Recorder,
+    _restored,
+    _restored_in_span,
+    genie_config,
+    genie_mpjpe,
+    wrong_share,
+)
 
 FLIP = load_motion("builtin:flip", fps=30)
 
@@ -170,3 +177,49 @@ def test_the_genie_plays_its_frames_at_their_deadlines(
     monkeypatch.setattr(StreamReceiver, "poll", poll)
     genie_mpjpe(FLIP, cfg, rec, run)
     assert late and max(late) <= 2.0, max(late)
+
+
+@pytest.mark.parametrize("name", ["live", "interactive", "live-copy"])
+def test_the_span_bound_restores_every_frame_a_packet_of_its_span_could_carry(name: str) -> None:
+    """The delay's bound (span): a whole frame wherever any packet came between its
+    capture and its playout, a superset of what the schedule's own packets carry."""
+    cfg = preset(name, FLIP.skeleton)
+    g = genie_config(cfg)
+    assert g is not None
+    enc = StreamEncoder(g, session_id=1)
+    keys = g.layout.keys_from_motion(FLIP)
+    ticks = [enc.push(keys[t]) for t in range(FLIP.n_frames)] + enc.flush_ticks()
+    n_packets = sum(len(tick) for tick in ticks)
+    groups = -(-g.n_keys // g.keys_per_packet)
+    L = cfg.latency_frames
+    # one tick's packets come, every other is lost: the frames captured in its span only
+    keep = 150
+    lost = [i != keep for i, tick in enumerate(ticks) for _ in tick]
+    got = _restored_in_span(g, ticks, lost, FLIP.n_frames)
+    assert {t for t, _ in got} == set(range(keep - L + 1, keep + 1))
+    assert len(got) == L * groups
+    assert _restored(g, ticks, lost) <= got  # (what that tick's packets carried)
+    # a bursty pattern: the schedule's genie set within the span's
+    pattern = parse_loss("ge:0.5,6", seed=5).pattern(n_packets).tolist()
+    sched = {(t, grp) for t, grp in _restored(g, ticks, pattern) if 0 <= t < FLIP.n_frames}
+    span = _restored_in_span(g, ticks, pattern, FLIP.n_frames)
+    assert sched <= span and len(span) > len(sched)
+
+
+def test_the_span_bound_is_no_worse_than_the_genie() -> None:
+    cfg = preset("live", FLIP.skeleton)
+    clean = _genie_with(cfg, [False] * len(_carried(cfg)))
+    for seed in (1, 2):
+        rec = Recorder(parse_loss("ge:0.3,5", seed))
+        run = simulate_stream(FLIP, cfg, rec)
+        genie = genie_mpjpe(FLIP, cfg, rec, run)
+        span = genie_mpjpe(FLIP, cfg, rec, run, span=True)
+        assert clean <= span <= genie * 1.02, (clean, span, genie)
+        assert span < genie  # (live's key groups ride in different packets of a tick)
+
+
+def test_sim_results_carry_the_span_bound_when_asked() -> None:
+    _init_worker({"flip": FLIP})
+    r = run_case(Case("flip", "live", 0.3, 100.0, 2, burst_ms=True, span=True))
+    assert 0 < r.span_mpjpe_mm <= r.genie_mpjpe_mm * 1.02
+    assert np.isnan(run_case(Case("flip", "live", 0.3, 5.0, 2)).span_mpjpe_mm)  # off: none
