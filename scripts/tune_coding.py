@@ -132,7 +132,8 @@ def main() -> int:
         "--span",
         action="store_true",
         help="also print the bound of each candidate's delay (sim.genie span: a whole frame "
-        "restored whenever any packet came between its capture and its playout)",
+        "restored whenever any packet came between its capture and its playout; a bound on "
+        "every scheme of that delay for a candidate that sends its data at capture)",
     )
     ap.add_argument("--clips", default=",".join(TUNING_CLIPS))
     ap.add_argument("--workers", type=int, default=2)
