@@ -6,8 +6,14 @@
   involved: the recorded pattern says which packets arrived, the schedule says which
   (frame, key group) each carried or protected, and the copy stream on the same schedule
   (same delay, so the same look-ahead) delivers exactly the restored groups, without
-  redundancy, to the nodes' own decoder, whose interpolation is the real one (and which
-  knows a restored key from its packet's send time, not only from its frame's deadline).
+  redundancy, to the nodes' own decoder, whose interpolation is the real one. Each
+  restored group reaches it when the first packet that restores it came (never before its
+  own data packet's send tick), so the genie is causal: a trailing copy is its own genie.
+  Until the fifteenth session it came at its data packet's send tick, which for trailing
+  redundancy knew a frame up to |D_L| ticks before any packet carrying it was in (the
+  `live-copy` stream decoded to 2.46 mm on 07_05 at 30 %/5, seed 1, its genie then 1.65).
+* The bound of a preset's delay (``span``): a whole frame is restored whenever any packet
+  came between its capture and its playout, whatever the schedule put in it.
   For ``fec`` (an MDS erasure code: a group is rebuilt exactly when enough of it arrives)
   and the strategies without redundancy, the run is its own genie.
 * ``wrong_share``: keys the decoder accepted as recovered that are not the truth the
@@ -72,19 +78,26 @@ def genie_config(config: StreamConfig) -> StreamConfig | None:
     return g.replace(max_packet_size=PACKET_OVERHEAD + per * g.fragment_size)
 
 
-def _restored(
-    g: StreamConfig, packets: list[list[bytes]], decisions: list[bool]
-) -> set[tuple[int, int]]:
-    """The (frame, key group) pairs some arriving packet carried or protected."""
-    per = g.keys_per_packet
-    out: set[tuple[int, int]] = set()
-    flat = [p for tick in packets for p in tick]
-    if len(flat) != len(decisions):
+def _check_count(packets: list[list[bytes]], decisions: list[bool]) -> list[int]:
+    """Each packet's tick, once the genie's copy of the stream sends as many as the run."""
+    ticks = [i for i, tick in enumerate(packets) for _ in tick]
+    if len(ticks) != len(decisions):
         raise AssertionError(
-            f"the genie's copy of the stream has {len(flat)} packets, the run sent "
+            f"the genie's copy of the stream has {len(ticks)} packets, the run sent "
             f"{len(decisions)}: the loss pattern would hit other keys"
         )
-    for p, lost in zip(flat, decisions):
+    return ticks
+
+
+def _restored(
+    g: StreamConfig, packets: list[list[bytes]], decisions: list[bool]
+) -> dict[tuple[int, int], int]:
+    """The (frame, key group) pairs some arriving packet carried or protected, each with
+    the tick of the first such packet."""
+    per = g.keys_per_packet
+    out: dict[tuple[int, int], int] = {}
+    flat = [p for tick in packets for p in tick]
+    for tick, p, lost in zip(_check_count(packets, decisions), flat, decisions):
         if lost:
             continue
         pkt = Packet.parse(p)
@@ -97,32 +110,32 @@ def _restored(
         else:
             t = int.from_bytes(pkt.payload[1:3], "little")  # key time: frame < 2^16 here
             grp = pkt.payload[0] // per
-            out.add((t, grp))
-        out.update((t + d, grp) for i, d in enumerate(g.offsets) if not pkt.header.absent >> i & 1)
+            out.setdefault((t, grp), tick)
+        for i, d in enumerate(g.offsets):
+            if not pkt.header.absent >> i & 1:
+                out.setdefault((t + d, grp), tick)
     return out
 
 
 def _restored_in_span(
     g: StreamConfig, packets: list[list[bytes]], decisions: list[bool], n_frames: int
-) -> set[tuple[int, int]]:
+) -> dict[tuple[int, int], int]:
     """Every key group of frame ``t`` whenever any packet at all was sent and arrived in
     ticks ``t .. t + L - 1`` (L = ``g.latency_frames``: a packet sent before frame ``t``
     was captured cannot carry it, and one sent later arrives after its playout), whatever
-    it carried: the bound of every scheme with that delay and these packets' loss."""
-    flat = [i for i, tick in enumerate(packets) for _ in tick]
-    if len(flat) != len(decisions):
-        raise AssertionError(
-            f"the genie's copy of the stream has {len(flat)} packets, the run sent "
-            f"{len(decisions)}: the loss pattern would hit other ticks"
-        )
+    it carried, with the first such tick: the bound of every scheme with that delay and
+    these packets' loss."""
     came = np.zeros(len(packets) + g.latency_frames, dtype=bool)
-    for i, lost in zip(flat, decisions):
+    for i, lost in zip(_check_count(packets, decisions), decisions):
         came[i] |= not lost
-    span = np.convolve(came.astype(np.int64), np.ones(g.latency_frames, np.int64))
-    # (span[t + L - 1]: packets that came in ticks t .. t + L - 1)
+    ticks = np.flatnonzero(came)
     groups = -(-g.n_keys // g.keys_per_packet)
-    hit = np.flatnonzero(span[g.latency_frames - 1 : g.latency_frames - 1 + n_frames] > 0)
-    return {(int(t), grp) for t in hit for grp in range(groups)}
+    out: dict[tuple[int, int], int] = {}
+    for t in range(n_frames):
+        j = int(np.searchsorted(ticks, t))  # the first tick from t on with a packet in
+        if j < len(ticks) and ticks[j] < t + g.latency_frames:
+            out.update(((t, grp), int(ticks[j])) for grp in range(groups))
+    return out
 
 
 def genie_mpjpe(
@@ -131,18 +144,24 @@ def genie_mpjpe(
     recorder: Recorder,
     run: StreamRun,
     span: bool = False,
+    causal: bool = True,
 ) -> float:
     """MPJPE (mm) of the genie of ``config``'s schedule on the loss pattern ``recorder``
     saw while ``run`` streamed ``motion``: a key group of a frame is restored whenever a
     packet carrying it or its redundancy arrived; the copy stream on the same schedule
     delivers exactly those groups (each packet of a restored group arrives with its
     redundancy flagged absent, every other packet is lost) to the nodes' own decoder, which
-    interpolates the rest knowing every restored key from its packet's send time on.
+    interpolates the rest, each restored key from when the first packet that restored it
+    came (never before its own data packet's send tick) on.
 
     ``span``: the bound of the preset's delay instead of its schedule: a whole frame is
     restored whenever any packet came in the ticks between its capture and its playout
     (``_restored_in_span``). With a trailing schedule (the data sent at capture) it is
-    what any scheme with this delay, these packets and this loss could give."""
+    what any scheme with this delay, these packets and this loss could give.
+
+    ``causal`` off: each restored group comes at its data packet's send tick, as before
+    the fifteenth session (it knows a frame a trailing copy restores up to |D_L| ticks
+    before the copy came, too early to be a bound on a real decoder)."""
     from codec.stream import StreamEncoder, StreamReceiver
 
     from .experiment import evaluate
@@ -167,21 +186,31 @@ def genie_mpjpe(
         rx.handle(p, 0.0)
     for dec in rx.decoders:  # (its slots flagged absent say nothing of the stream's end)
         dec.infer_end = False
+        if causal:  # its first packet may come up to L - 1 ticks after it was sent
+            dec.max_early_s = max(dec.max_early_s, (g.latency_frames + 1) / g.fps)
     none = (1 << len(g.offsets)) - 1
     per = g.keys_per_packet
     out = []
+    due: dict[int, list[bytes]] = {}  # tick -> the bare packets that come then
     for i, tick in enumerate(ticks):
         now = i / g.fps
         for p in tick:
             pkt = Packet.parse(p)
             if pkt.kind != PacketType.DATA:  # lead-in: what it protects comes as DATA
                 continue
-            if (int.from_bytes(pkt.payload[1:3], "little"), pkt.payload[0] // per) in restored:
+            first = restored.get(
+                (int.from_bytes(pkt.payload[1:3], "little"), pkt.payload[0] // per)
+            )
+            if first is not None:
                 h = pkt.header
                 f = Fragments.parse(pkt.payload, h.count, g.fragment_layout, h.absent)
                 bare = PacketHeader(h.kind, h.session, h.seq, h.generation, h.count, none)
                 payload = Fragments(f.key_ids, f.key_time, f.values, f.redundancy, none).pack()
-                rx.handle(Packet(bare, payload).pack(), now)
+                due.setdefault(max(first, i) if causal else i, []).append(
+                    Packet(bare, payload).pack()
+                )
+        for p in due.pop(i, []):
+            rx.handle(p, now)
         out += rx.poll(now)
     out += rx.finish(motion.n_frames)
     idx = np.array([o.index for o in out], dtype=np.int64)

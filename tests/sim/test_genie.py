@@ -198,12 +198,13 @@ def test_the_span_bound_restores_every_frame_a_packet_of_its_span_could_carry(na
     got = _restored_in_span(g, ticks, lost, FLIP.n_frames)
     assert {t for t, _ in got} == set(range(keep - L + 1, keep + 1))
     assert len(got) == L * groups
-    assert _restored(g, ticks, lost) <= got  # (what that tick's packets carried)
+    assert _restored(g, ticks, lost).keys() <= got.keys()  # (what that tick's packets carried)
+    assert set(got.values()) == {keep}
     # a bursty pattern: the schedule's genie set within the span's
     pattern = parse_loss("ge:0.5,6", seed=5).pattern(n_packets).tolist()
     sched = {(t, grp) for t, grp in _restored(g, ticks, pattern) if 0 <= t < FLIP.n_frames}
     span = _restored_in_span(g, ticks, pattern, FLIP.n_frames)
-    assert sched <= span and len(span) > len(sched)
+    assert sched <= span.keys() and len(span) > len(sched)
 
 
 def test_the_span_bound_is_no_worse_than_the_genie() -> None:
@@ -223,3 +224,19 @@ def test_sim_results_carry_the_span_bound_when_asked() -> None:
     r = run_case(Case("flip", "live", 0.3, 100.0, 2, burst_ms=True, span=True))
     assert 0 < r.span_mpjpe_mm <= r.genie_mpjpe_mm * 1.02
     assert np.isnan(run_case(Case("flip", "live", 0.3, 5.0, 2)).span_mpjpe_mm)  # off: none
+
+
+@pytest.mark.parametrize("name", ["live-copy", "interactive-copy", "default-copy"])
+@pytest.mark.parametrize("spec", ["ge:0.3,5", "ge-ms:0.3,100"])
+def test_a_trailing_copy_is_its_own_genie(name: str, spec: str) -> None:
+    """The genie is causal: a restored key reaches its decoder when the first packet that
+    restored it came, as a copy reaches the copy scheme's. Before (at its data packet's
+    send tick) `live-copy`'s genie knew frames up to three ticks before any packet
+    carrying them was in."""
+    cfg = preset(name, FLIP.skeleton)
+    rec = Recorder(parse_loss(spec, seed=2))
+    run = simulate_stream(FLIP, cfg, rec)
+    real = evaluate(run, FLIP).mpjpe_mm
+    assert genie_mpjpe(FLIP, cfg, rec, run) == pytest.approx(real, rel=1e-9)
+    if name == "live-copy":  # (the longer delays' look-ahead hides the difference)
+        assert genie_mpjpe(FLIP, cfg, rec, run, causal=False) < 0.9 * real
