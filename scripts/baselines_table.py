@@ -5,12 +5,16 @@
 One table per latency class: per clip and channel point, each strategy's MPJPE (mean over
 seeds), its genie bound and wrong share, bytes per frame and delay; then the ratio of the
 syndrome preset to the better of its two baselines (mean over clips, and the worst clip).
+With results of `sim --span`, also the class's delay bound: the lower span bound of its
+syndrome and copy streams (sim.genie: a whole frame wherever any packet came between its
+capture and its playout), and its ratio to the better baseline.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections import defaultdict
 from typing import Any
@@ -30,6 +34,11 @@ def _point(r: dict[str, Any]) -> str:
     return f"{loss}/{float(r['burst']):g}"
 
 
+def _span(r: dict[str, Any]) -> float:
+    """A result's span bound (``sim --span``), NaN where it was not asked for."""
+    return float(r.get("span_mpjpe_mm_mean", math.nan))
+
+
 def main(paths: list[str]) -> int:
     rows: list[dict[str, Any]] = []
     for p in paths:
@@ -44,11 +53,17 @@ def main(paths: list[str]) -> int:
         names = tuple(n for n in names if any(k[2] == n for k in by))
         if not names:
             continue
+        spans = [
+            float(r.get("span_mpjpe_mm_mean", math.nan)) for k, r in by.items() if k[2] in names
+        ]
+        with_span = any(math.isfinite(v) for v in spans)
         print(f"\n**{cls}** (MPJPE mm, mean ± std over seeds; genie bound; wrong share)\n")
         head = "| clip | loss/burst | " + " | ".join(names) + " | genie | ratio |"
+        head += " delay bound | its ratio |" if with_span else ""
         print(head)
         print("|" + "---|" * (head.count("|") - 1))
         ratios: dict[str, list[float]] = defaultdict(list)
+        bounds: dict[str, list[float]] = defaultdict(list)
         for point in points:
             for clip in clips:
                 cells = []
@@ -68,12 +83,25 @@ def main(paths: list[str]) -> int:
                 base = [float(r["mpjpe_mm_mean"]) for r in got[1:] if r is not None]
                 ratio = float(got[0]["mpjpe_mm_mean"]) / min(base) if base else float("nan")
                 ratios[point].append(ratio)
-                print(f"| {clip} | {point} | " + " | ".join(cells) + f" | {g:.1f} | {ratio:.2f} |")
+                line = f"| {clip} | {point} | " + " | ".join(cells) + f" | {g:.1f} | {ratio:.2f} |"
+                if with_span:
+                    sp = [
+                        float(r.get("span_mpjpe_mm_mean", math.nan)) for r in got if r is not None
+                    ]
+                    b = min((v for v in sp if math.isfinite(v)), default=math.nan)
+                    bounds[point].append(b / min(base) if base else math.nan)
+                    line += f" {b:.1f} | {bounds[point][-1]:.2f} |"
+                print(line)
         print()
         for point, rs in ratios.items():
             print(
                 f"- {point}: {names[0]} / best baseline = {sum(rs) / len(rs):.2f} "
                 f"(mean over clips), worst clip {max(rs):.2f}"
+                + (
+                    f"; delay bound / best baseline = {sum(bounds[point]) / len(rs):.2f}"
+                    if point in bounds
+                    else ""
+                )
             )
         sizes = []
         for n in names:
