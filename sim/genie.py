@@ -157,7 +157,9 @@ def genie_mpjpe(
     ``span``: the bound of the preset's delay instead of its schedule: a whole frame is
     restored whenever any packet came in the ticks between its capture and its playout
     (``_restored_in_span``). With a trailing schedule (the data sent at capture) it is
-    what any scheme with this delay, these packets and this loss could give.
+    what any scheme with this delay, these packets and this loss could give. NaN for the
+    strategies without redundancy (``fec`` among them), whose packets carry no copy
+    stream to play it.
 
     ``causal`` off: each restored group comes at its data packet's send tick, as before
     the fifteenth session (it knows a frame a trailing copy restores up to |D_L| ticks
@@ -169,6 +171,8 @@ def genie_mpjpe(
 
     g = genie_config(config)
     decisions = recorder.decisions
+    if g is None and span:  # (no copy stream to play it: the class's copy preset gives it)
+        return float("nan")
     if g is None or not decisions:
         return evaluate(run, motion).mpjpe_mm
     if motion.n_frames + 2 * g.window + g.lead + g.trail >= 1 << 16:

@@ -224,6 +224,8 @@ def test_sim_results_carry_the_span_bound_when_asked() -> None:
     r = run_case(Case("flip", "live", 0.3, 100.0, 2, burst_ms=True, span=True))
     assert 0 < r.span_mpjpe_mm <= r.genie_mpjpe_mm * 1.02
     assert np.isnan(run_case(Case("flip", "live", 0.3, 5.0, 2)).span_mpjpe_mm)  # off: none
+    fec = run_case(Case("flip", "live-fec", 0.3, 5.0, 2, span=True))
+    assert np.isnan(fec.span_mpjpe_mm)  # (no copy stream to play it in: the copy's gives it)
 
 
 @pytest.mark.parametrize("name", ["live-copy", "interactive-copy", "default-copy"])
