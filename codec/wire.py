@@ -57,8 +57,10 @@ its data) no frame before the stream is needed, but the last frames' redundancy 
 frames after its end: the same payload then stands for frame t >= the stream's length (bytes
 0-1: its key time, as a DATA packet's) and carries the redundancy of frames t + D_L (a lead-out).
 
-FEC payload (:class:`FecShare`, the ``fec`` strategy; header count and mask 0): one parity
-share of an interleaving block's data packets (zfec, :mod:`codec.stream.fec`)::
+FEC payload (:class:`FecShare`, the ``fec`` strategy; header mask 0, count 0 but in the
+stream's last block, where it is the number of its frames the sender captured, 1..D_I: the
+stream ends after them): one parity share of an interleaving block's data packets (zfec,
+:mod:`codec.stream.fec`)::
 
     0  2  key time of the block's first frame (a multiple of D_I)
     2  2  parity index within the block
@@ -157,8 +159,8 @@ class PacketHeader:
             raise FragmentError(f"unknown packet type {vt & 0x0F}") from err
         if kind == PacketType.CONFIG and absent:
             raise FragmentError("config packet with redundancy flags")
-        if kind == PacketType.FEC and (absent or count):
-            raise FragmentError("fec packet with redundancy flags or a count")
+        if kind == PacketType.FEC and absent:  # (its count: codec.stream.fec, the stream's end)
+            raise FragmentError("fec packet with redundancy flags")
         return cls(kind, session, seq, gen, count, absent)
 
     def pack(self) -> bytes:

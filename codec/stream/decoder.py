@@ -295,7 +295,7 @@ class StreamDecoder:
         self._key_us = _key_us(c)
         self._cheapest_search = (_llr_us(c) + KEY_US_BASE + US_PER_CANDIDATE) / self._key_us
         self.max_early_s = min(MAX_EARLY_S, max(MIN_EARLY_S, EARLY_SHARE_OF_MARGIN * margin_s))
-        self._fec = FecReceiver(c) if c.strategy == "fec" else None
+        self._fec = FecReceiver(c, math.ceil(margin_s * c.fps)) if c.strategy == "fec" else None
         most = 2 * self._fec.layout.n_parity if self._fec is not None else 0
         self._parity_waiting: deque[Packet] = deque(maxlen=most)
         self._copies = c.strategy == "duplicate"
@@ -561,6 +561,11 @@ class StreamDecoder:
         except FragmentError as e:
             self.stats.rejected[_reason(e)] += 1
             return False
+        if pkt.header.count and self.infer_end:
+            # the stream's last block: its first `count` frames are the stream's last
+            share = self._fec.check_parity(pkt)
+            b0 = extend_frame(self._ref_frame, share.block_time, self.config.key_time_modulus)
+            self._end_at(b0 + pkt.header.count, self._fec.send_tick(b0, share))
         self._push_rebuilt(rebuilt)
         return True
 
@@ -701,14 +706,18 @@ class StreamDecoder:
                 self.stream_end = None
             self._newest_keys = max(self._newest_keys, t)
             self._newest_tick = max(self._newest_tick, tick)
-        if tick < self._newest_tick:
-            return
         offsets = self.config.offsets
         ends = [t + d for i, d in enumerate(offsets) if pkt.header.absent >> i & 1 and t + d >= 0]
         if lead_in and offsets and offsets[0] < 0:
             ends.append(t)
-        end = min(ends, default=None)
-        if end is not None and end > self._newest_keys:
+        if ends:
+            self._end_at(min(ends), tick)
+
+    def _end_at(self, end: int, tick: int) -> None:
+        """A packet the sender's schedule sent at ``tick`` says the stream ends before frame
+        ``end``: taken unless keys of a frame from ``end`` on came already, or the packet
+        was sent before the newest keys' (_note_end)."""
+        if tick >= self._newest_tick and end > self._newest_keys:
             self.stream_end = end if self.stream_end is None else min(self.stream_end, end)
 
     def pop(self, now: float, skip_stale: bool = True) -> list[OutputFrame]:

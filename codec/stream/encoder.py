@@ -86,6 +86,7 @@ class StreamEncoder:
         self.generation = generation & 0xFF
         self.seq = 0
         self.n_pushed = 0
+        self._ended = False  # flush_ticks was called: no frame comes after n_pushed
         # frames with a position outside the fixed-point quantiser's range: sent clipped to
         # its edge, so their bones look broken to the receiver (a walk leaves the default
         # +-16.384 m after 12 s at 1.3 m/s); the send node warns
@@ -171,6 +172,7 @@ class StreamEncoder:
         paces them like the rest (a receiver refuses packets far ahead of its clock)."""
         out: list[list[bytes]] = []
         c = self.config
+        self._ended = True  # (fec: the last block's parity says where the stream ends)
         tail = np.arange(max(0, self.n_pushed - 2 * c.window - c.lead), self.n_pushed)
         end = int(c.schedule.send_tick(tail).max()) if len(tail) else self._tick
         if c.trail and self.n_pushed:
@@ -276,8 +278,11 @@ class StreamEncoder:
             self._parity = (start, lay.parity(data))
         pos = int(c.schedule.inv[f % w])
         bt = start % c.key_time_modulus
+        # the stream's last block, once it has ended: its frames, whose end the receiver
+        # then knows (no other packet of a fec stream could say it: it has no offsets)
+        last = self.n_pushed - start if self._ended and self.n_pushed <= start + w else 0
         return [
-            self._packet(PacketType.FEC, 0, FecShare(bt, q, self._parity[1][q]).pack())
+            self._packet(PacketType.FEC, last, FecShare(bt, q, self._parity[1][q]).pack())
             for q in lay.parity_at(pos)
         ]
 

@@ -44,7 +44,8 @@ MAX_SHARES = 256  # zfec's m: shares of one group
 MAX_BLOCK_SHARES = 2048
 MAX_PARITY_PERCENT = 400
 #: blocks whose shares the receiver keeps at once: the one playing, the one arriving, and
-#: one each side for stragglers; a spoofed block time evicts only the oldest
+#: one each side for stragglers (more where the playout margin holds more blocks in flight:
+#: FecReceiver); a spoofed block time evicts only the oldest
 MAX_BLOCKS_KEPT = 4
 
 
@@ -177,8 +178,9 @@ class FecLayout:
 class FecBlocks:
     """The receiver's shares of the last few blocks; rebuilds lost DATA payloads."""
 
-    def __init__(self, layout: FecLayout) -> None:
+    def __init__(self, layout: FecLayout, keep: int = MAX_BLOCKS_KEPT) -> None:
         self.layout = layout
+        self.keep = keep
         self._blocks: dict[int, _Block] = {}
         self.groups_decoded = 0
         self.packets_rebuilt = 0
@@ -192,7 +194,7 @@ class FecBlocks:
         blk = self._blocks.get(block_start)
         if blk is None:
             blk = self._blocks[block_start] = _Block(lay)
-            while len(self._blocks) > MAX_BLOCKS_KEPT:
+            while len(self._blocks) > self.keep:
                 del self._blocks[min(self._blocks)]
         return blk.add(index, share, self)
 
@@ -269,10 +271,16 @@ class FecReceiver:
     """The decoder's side of ``fec``: files DATA and FEC packets as shares of their block
     and returns the DATA packets a group rebuilds, for the decoder to push."""
 
-    def __init__(self, config: StreamConfig) -> None:
+    def __init__(self, config: StreamConfig, margin_frames: int = 0) -> None:
         self.config = config
         self.layout = FecLayout.of(config)
-        self.blocks = FecBlocks(self.layout)
+        # blocks in flight: from the one playing to those whose frames play within the
+        # latency and the receiver's playout margin (its own setting, not the link's)
+        self.ahead = config.latency_frames + max(0, margin_frames)
+        w = self.layout.window
+        # (at most twice MAX_BLOCKS_KEPT: a block holds up to MAX_BLOCK_SHARES shares)
+        keep = min(max(MAX_BLOCKS_KEPT, -(-self.ahead // w) + 3), 2 * MAX_BLOCKS_KEPT)
+        self.blocks = FecBlocks(self.layout, keep)
         self.rejected = 0  # rebuilt packets that did not fit their place (a forged share)
 
     def check_parity(self, pkt: Packet) -> FecShare:
@@ -282,7 +290,16 @@ class FecReceiver:
         share = FecShare.parse(pkt.payload, lay.share_size, lay.n_parity)
         if share.block_time >= c.key_time_modulus or share.block_time % lay.window:
             raise FragmentError("fec block time is not the start of a block")
+        if pkt.header.count > lay.window:  # (the stream's last block: its frames, codec.wire)
+            raise FragmentError(
+                f"fec last block of {pkt.header.count} frames, over its {lay.window}"
+            )
         return share
+
+    def send_tick(self, b0: int, share: FecShare) -> int:
+        """The tick the sender's schedule sent parity share ``share`` of block ``b0``."""
+        pos = int(self.layout.positions[self.layout.n_data + share.index])
+        return self.config.schedule.tick_of(b0 + int(self.config.schedule.perm[pos]))
 
     def parity(
         self, pkt: Packet, ref_frame: int | None, next_out: int | None
@@ -295,9 +312,11 @@ class FecReceiver:
             raise FragmentError("fec packet before any data packet")
         w, modulus = lay.window, c.key_time_modulus
         b0 = extend_frame(ref_frame, share.block_time, modulus)
-        # blocks in flight lie between the one playing and the latency ahead: at most
-        # MAX_BLOCKS_KEPT of them, so a share outside cannot evict a block still needed
-        if not next_out - w < b0 <= next_out + c.latency_frames:
+        # blocks in flight lie between the one playing and the latency (and the playout
+        # margin) ahead: as many as are kept, so a share outside cannot evict a block
+        # still needed (the margin left out, the default 100 ms refused nearly every share
+        # of `live-fec`'s 2-frame blocks in `recv`: the sim has no margin)
+        if not next_out - w < b0 <= next_out + self.ahead:
             raise FragmentError("fec block outside the playout window")
         self.blocks.forget_before(next_out)
         return self._rebuilt(b0, self.blocks.add(b0, lay.n_data + share.index, share.data), pkt)

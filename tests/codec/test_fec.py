@@ -227,12 +227,11 @@ def test_share_parse_every_length_and_field() -> None:
         FecShare.parse(raw, 20, 4)
     head = PacketHeader(PacketType.FEC, 1, 2, 0, 0).pack()
     assert PacketHeader.parse(head).kind == PacketType.FEC
-    for bad in (
-        PacketHeader(PacketType.FEC, 1, 2, 0, 3),
-        PacketHeader(PacketType.FEC, 1, 2, 0, 0, 1),
-    ):
-        with pytest.raises(FragmentError, match="fec packet with redundancy flags or a count"):
-            PacketHeader.parse(bad.pack())
+    # a count says the stream's last block has that many frames (checked against the
+    # config's window by the decoder: test_stream_end); redundancy flags it cannot have
+    assert PacketHeader.parse(PacketHeader(PacketType.FEC, 1, 2, 0, 3).pack()).count == 3
+    with pytest.raises(FragmentError, match="fec packet with redundancy flags"):
+        PacketHeader.parse(PacketHeader(PacketType.FEC, 1, 2, 0, 0, 1).pack())
 
 
 def test_hostile_fec_packets_never_crash_or_corrupt() -> None:
@@ -317,3 +316,26 @@ def test_fec_presets_match_their_class(data_dir: Path) -> None:
                 longest = limit[cls] - 1 + limit[cls] % 2 if kind == "fec" else limit[cls]
                 assert b.latency_frames >= min(ref.latency_frames, longest)
                 assert (b.quantizer, b.angle_quantizer) == (ref.quantizer, ref.angle_quantizer)
+
+
+@pytest.mark.parametrize("margin_s", [0.0, 0.1, 0.5])
+def test_short_blocks_rebuild_behind_a_playout_margin(margin_s: float) -> None:
+    """`live-fec`'s 2-frame blocks arrive up to the latency and the playout margin ahead of
+    the frame playing: a receiver with `recv`'s default margin (100 ms) refused nearly
+    every share as outside the playout window (the sim has no margin), and rebuilt nothing.
+    Every other data packet lost, every key comes back exact."""
+    cfg = preset("live-fec", FLIP.skeleton)
+    pk, times = _stream(cfg)
+    data = [i for i, p in enumerate(pk) if Packet.parse(p).kind == PacketType.DATA]
+    gone = set(data[1::2])
+    dec = StreamDecoder(cfg, session_id=7, margin_s=margin_s, start_frame=0)
+    out = []
+    for i, (p, t) in enumerate(zip(pk, times)):
+        if i not in gone:
+            dec.push(p, t)
+        out += dec.pop(t)
+    out += dec.flush(FLIP.n_frames)
+    assert not dec.stats.rejected, dict(dec.stats.rejected)
+    status = np.array([o.key_status for o in out])
+    assert len(out) == FLIP.n_frames and (status == JointStatus.RECOVERED).any()
+    assert not (status >= JointStatus.INTERPOLATED).any()

@@ -2,14 +2,16 @@
 it ends (slots flagged absent for frames after it, and trailing lead-outs), so the
 receiver does not coast on with invented frames until the session falls silent (it played
 86-146 frames past a 300-frame walk before, for every preset with redundancy). The fec
-baselines have no offsets, so their packets say nothing of the end, and their takes still
-play on until the session falls silent (README Not done yet)."""
+baselines have no offsets: the parity of their last block carries its frame count instead
+(codec.wire; they played 12-145 frames past the end before)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from codec.errors import FragmentError
+from codec.skeleton import Motion
 from codec.stream import StreamConfig, StreamEncoder, StreamReceiver, preset
 from codec.wire import LeadIn, Packet, PacketHeader, PacketType
 from sim.synth import builtin_motion
@@ -18,10 +20,10 @@ from tests.codec import LEADING_RC
 WALK = builtin_motion("walk", 30.0, 10.0)
 
 
-def _ticks(cfg: StreamConfig) -> list[list[bytes]]:
+def _ticks(cfg: StreamConfig, motion: Motion = WALK) -> list[list[bytes]]:
     enc = StreamEncoder(cfg, session_id=7)
-    keys = cfg.layout.keys_from_motion(WALK)
-    ticks = [enc.config_packets() + enc.push(keys[t]) for t in range(WALK.n_frames)]
+    keys = cfg.layout.keys_from_motion(motion)
+    ticks = [enc.config_packets() + enc.push(keys[t]) for t in range(motion.n_frames)]
     return ticks + enc.flush_ticks() + [enc.config_packets()]
 
 
@@ -40,7 +42,18 @@ def _play(cfg: StreamConfig, ticks: list[list[bytes]]) -> list[int]:
 
 
 @pytest.mark.parametrize(
-    "name", ["default", "leading", "interactive", "live", "paper", "default-copy"]
+    "name",
+    [
+        "default",
+        "leading",
+        "interactive",
+        "live",
+        "paper",
+        "default-copy",
+        "default-fec",
+        "interactive-fec",
+        "live-fec",
+    ],
 )
 def test_a_take_plays_to_its_sender_s_last_frame_and_no_further(name: str) -> None:
     cfg = (
@@ -182,3 +195,59 @@ def test_a_clean_end_counts_no_frames_skipped() -> None:
     finally:
         StreamReceiver.pop_ended = real  # type: ignore[method-assign]
     assert seen[-1] is not None and seen[-1].frames_skipped == 0, seen[-1].frames_skipped
+
+
+def test_a_fec_stream_s_last_block_says_how_many_of_its_frames_were_captured() -> None:
+    """Only the last block's parity carries a count (its frames: the stream's end), and a
+    count over the block's frames is refused as malformed."""
+    from codec.stream.fec import FecReceiver
+
+    cfg = preset("interactive-fec", WALK.skeleton)
+    w = cfg.schedule.window
+    cut = builtin_motion("walk", 30.0, 9.9)
+    assert cut.n_frames % w  # (the last block is cut short)
+    fec = [Packet.parse(p) for tick in _ticks(cfg, cut) for p in tick]
+    fec = [p for p in fec if p.kind == PacketType.FEC]
+    counted = {p.header.count for p in fec if p.header.count}
+    assert counted == {cut.n_frames % w}
+    rx = FecReceiver(cfg)
+    last = next(p for p in fec if p.header.count)
+    assert rx.check_parity(last).block_time == cut.n_frames - cut.n_frames % w
+    assert _play(cfg, _ticks(cfg, cut)) == list(range(cut.n_frames))
+    h = last.header
+    forged = Packet(PacketHeader(h.kind, h.session, h.seq, h.generation, w + 1, 0), last.payload)
+    with pytest.raises(FragmentError, match="over its"):
+        rx.check_parity(Packet.parse(forged.pack()))
+
+
+def test_a_spoofed_fec_end_does_not_cut_the_stream_short() -> None:
+    """A forged count on a parity share of the block in flight (block 135, sent at tick
+    150, when frames up to 146 had keys): its claim, the end after frame 146, is taken, and
+    the keys of frame 147 a few ticks later prove it wrong before it plays; one claiming
+    an end before frames whose keys came is not taken at all. Every frame plays."""
+    from codec.stream.fec import FecReceiver
+
+    cfg = preset("interactive-fec", WALK.skeleton)
+    ticks = _ticks(cfg)
+    fec = [Packet.parse(p) for p in ticks[150] if Packet.parse(p).kind == PacketType.FEC]
+    share = FecReceiver(cfg).check_parity(fec[0])
+    assert share.block_time == 135 and FecReceiver(cfg).send_tick(135, share) == 150
+    h = fec[0].header
+
+    def forged(count: int) -> bytes:
+        head = PacketHeader(h.kind, h.session, 60000 + count, h.generation, count, 0)
+        return Packet(head, fec[0].payload).pack()
+
+    rx = StreamReceiver(margin_s=0.1, session_timeout_s=5.0)
+    out, claimed = [], {}
+    for t in range(len(ticks) + 12 * round(cfg.fps)):
+        now = t / cfg.fps
+        extra = [forged(1), forged(12)] if t == 150 else []
+        for p in (ticks[t] if t < len(ticks) else []) + extra:
+            rx.handle(p, now)
+        if rx.decoders:
+            claimed[t] = rx.decoders[0].stream_end
+        out += [f.index for f in rx.poll(now)]
+    assert claimed[150] == 147  # (the count of 1, an end at 136, was not taken)
+    assert claimed[160] is None
+    assert out == list(range(WALK.n_frames))
