@@ -172,15 +172,23 @@ class GilbertElliott(LossModel):
 MAX_BURST_MS = 60_000.0
 
 
+#: ge-ms: the longest stretch from time 0 to a first packet over which the path is drawn
+PATH_FROM_ZERO_S = 3600.0
+
+
 class GilbertElliottTime(LossModel):
     """Gilbert-Elliott in continuous time: the channel is Bad (every packet lost) or Good
     (none lost); Bad lasts ``burst_ms`` on average and holds ``loss`` of the time.
 
-    Between two packets ``dt`` apart the two-state chain moves by its exact transition
-    probabilities (rates ``a`` Good -> Bad, ``b = 1 / burst`` Bad -> Good, ``pi = loss``):
-    ``P(Bad | Bad) = pi + (1 - pi) e^{-(a+b) dt}``, ``P(Bad | Good) = pi (1 - e^{-(a+b) dt})``,
-    so packets sent at the same instant share a state and a burst costs a stream the same
-    time whatever its packet rate.
+    The seed draws one path of the two-state chain in time (exponential sojourns: Bad for
+    ``burst_ms`` on average, Good for ``burst_ms (1 - loss) / loss``, the first state from
+    the stationary distribution), and a packet is lost when its send time falls in a Bad
+    period. So packets sent at the same instant share a state, a burst costs a stream the
+    same time whatever its packet rate, and streams that send different numbers of packets
+    meet the same channel on the same seed (paired). Until the fifteenth session each packet
+    drew its own transition, so two presets with different packet counts met different
+    paths on one seed (the review's `live` at offsets 1, 3 came out 0.67x its baseline on
+    07_05 with 40 seeds, by luck).
     """
 
     def __init__(self, loss: float, burst_ms: float, seed: int = 0) -> None:
@@ -191,11 +199,18 @@ class GilbertElliottTime(LossModel):
                 f"mean burst must be in (0, {MAX_BURST_MS:g}] ms, got {burst_ms:g}"
             )
         self.loss, self.burst_ms = loss, burst_ms
-        b = 1000.0 / burst_ms
-        self._rate = b / (1.0 - loss)  # a + b, with a = b loss / (1 - loss)
         self._rng = random.Random(seed)
         self._bad = self._rng.random() < loss  # the stationary distribution
-        self._t: float | None = None
+        self._until: float | None = None  # the end of the current period (s)
+
+    def _sojourn(self) -> float:
+        """A period of the current state, in seconds (Good: none when nothing is lost)."""
+        mean_s = self.burst_ms / 1000.0
+        if not self._bad:
+            if self.loss == 0.0:
+                return math.inf
+            mean_s *= (1.0 - self.loss) / self.loss
+        return self._rng.expovariate(1.0 / mean_s)
 
     def lost(self) -> bool:
         raise ChannelSpecError(
@@ -204,12 +219,15 @@ class GilbertElliottTime(LossModel):
         )
 
     def lost_at(self, t: float) -> bool:
-        if self._t is not None:
-            # a packet earlier than the last (reordered on its way in) shares its state
-            stay = math.exp(-self._rate * max(0.0, t - self._t))
-            p_bad = self.loss + (1 - self.loss) * stay if self._bad else self.loss * (1 - stay)
-            self._bad = self._rng.random() < p_bad
-        self._t = t if self._t is None else max(self._t, t)
+        if self._until is None:
+            # the path starts at time 0, so streams whose first packets leave at different
+            # ticks meet the same channel (the simulator's times); a clock far from 0 (a
+            # link's monotonic time) starts it at its first packet instead (memoryless)
+            self._until = (0.0 if 0.0 <= t <= PATH_FROM_ZERO_S else t) + self._sojourn()
+        # a packet earlier than the last (reordered on its way in) shares its state
+        while t >= self._until:
+            self._bad = not self._bad
+            self._until += self._sojourn()
         return self._bad
 
     @property

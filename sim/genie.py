@@ -196,6 +196,16 @@ def genie_mpjpe(
     per = g.keys_per_packet
     out = []
     due: dict[int, list[bytes]] = {}  # tick -> the bare packets that come then
+    # the run's decoder plays nothing before its first DATA packet came, then the frames
+    # overdue by then at once, knowing what came so far; the genie's starts there too (it
+    # had played those frames on time, and the run beat it: 07_05 at 10 %/100 ms, seed 9,
+    # `live` 3.95 mm against a genie of 5.43, the fifteenth session's review)
+    kinds = [Packet.parse(p).kind for tick in ticks for p in tick]
+    start = next(
+        (i for i, k, lost in zip(_check_count(ticks, decisions), kinds, decisions)
+         if k == PacketType.DATA and not lost),
+        len(ticks),
+    )  # fmt: skip
     for i, tick in enumerate(ticks):
         now = i / g.fps
         for p in tick:
@@ -215,7 +225,8 @@ def genie_mpjpe(
                 )
         for p in due.pop(i, []):
             rx.handle(p, now)
-        out += rx.poll(now)
+        if i >= start:
+            out += rx.poll(now)
     out += rx.finish(motion.n_frames)
     idx = np.array([o.index for o in out], dtype=np.int64)
     pos = np.array([o.positions for o in out]).reshape(len(out), -1, 3)

@@ -219,3 +219,19 @@ def test_link_model_loses_by_send_time() -> None:
     fates = [[bool(link.apply(b"x", t / 30)) for _ in range(4)] for t in range(900)]
     assert all(len(set(f)) == 1 for f in fates)
     assert 0.35 < link.dropped / (link.dropped + link.passed) < 0.65
+
+
+def test_ge_ms_streams_of_any_packet_count_meet_the_same_channel() -> None:
+    """One seed, one path in time: a stream of one packet a tick, one of five, and one that
+    starts three ticks later and skips ticks lose the same ticks (the fifteenth session's
+    review: each packet drew its own transition, so presets of different packet counts were
+    not paired)."""
+    ticks = np.arange(3000) / 30
+    one = parse_loss("ge-ms:0.3,100", seed=8).pattern_at(ticks)
+    five = parse_loss("ge-ms:0.3,100", seed=8).pattern_at(np.repeat(ticks, 5)).reshape(-1, 5)
+    assert (five == one[:, None]).all() and 0.2 < one.mean() < 0.4
+    late = parse_loss("ge-ms:0.3,100", seed=8).pattern_at(ticks[3::2])
+    assert np.array_equal(late, one[3::2])
+    # a clock far from 0 (a link's) starts the path at its first packet
+    far = parse_loss("ge-ms:0.3,100", seed=8).pattern_at(1e6 + ticks)
+    assert far.dtype == bool and len(far) == len(ticks)

@@ -242,3 +242,32 @@ def test_a_trailing_copy_is_its_own_genie(name: str, spec: str) -> None:
     assert genie_mpjpe(FLIP, cfg, rec, run) == pytest.approx(real, rel=1e-9)
     if name == "live-copy":  # (the longer delays' look-ahead hides the difference)
         assert genie_mpjpe(FLIP, cfg, rec, run, causal=False) < 0.9 * real
+
+
+def test_interactive_copy_is_its_own_genie_at_heavy_loss() -> None:
+    """At 74 %/35 the old genie (its keys at their data's send tick) missed
+    `interactive-copy` by 17 mm on FLIP (seed 1: 385.0 against 367.7); the causal one is
+    exact."""
+    cfg = preset("interactive-copy", FLIP.skeleton)
+    rec = Recorder(parse_loss("ge:0.74,35", seed=1))
+    run = simulate_stream(FLIP, cfg, rec)
+    real = evaluate(run, FLIP).mpjpe_mm
+    assert genie_mpjpe(FLIP, cfg, rec, run) == pytest.approx(real, rel=1e-9)
+    assert abs(genie_mpjpe(FLIP, cfg, rec, run, causal=False) - real) > 5.0
+
+
+def test_the_genie_starts_playing_when_the_run_s_first_data_came() -> None:
+    """Every packet of frames 0-11 lost (the lead-in's came: frames 0-2 are recoverable):
+    the run's decoder plays nothing before its first DATA packet, then the overdue frames at
+    once. The genie's starts at the same tick, and restores what the run recovered, so the
+    two are equal; it had played them on time (0.72 mm against the run's 0.97 here, and on
+    other patterns worse than the run: the fifteenth session's review)."""
+    cfg = preset("live", FLIP.skeleton)
+    sent = _carried(cfg)
+    lost = [0 <= got[0][0] < 12 for got in sent]
+    rec = Recorder(TraceReplay(np.array(lost)))
+    run = simulate_stream(FLIP, cfg, rec)
+    real = evaluate(run, FLIP).mpjpe_mm
+    assert (run.key_status[:3] == JointStatus.RECOVERED).all()  # (the lead-in's frames)
+    assert genie_mpjpe(FLIP, cfg, rec, run) == pytest.approx(real, rel=1e-9)
+    assert genie_mpjpe(FLIP, cfg, rec, run, span=True) == pytest.approx(real, rel=1e-9)
