@@ -74,9 +74,11 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="also compute the bound of each preset's delay (span_mpjpe_mm_mean: a whole "
         "frame restored whenever any packet sent between its capture and its playout "
-        "came; for a preset that sends its data at capture, as the trailing "
-        "ones do, what no scheme with that delay, those packets and the nodes' "
-        "interpolation beats), a third stream per run",
+        "came; for a preset that sends a frame's data at its capture, as live-copy "
+        "does, what no scheme with that delay, those packets and the nodes' "
+        "interpolation beats; a frame is known no earlier than its data's send tick, so "
+        "for leading or interleaved presets it is a little pessimistic), a third stream "
+        "per run",
     )
     p.add_argument("--seeds", type=int, default=10, help="seeds per setting (default 10)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate clips are resampled to")

@@ -133,7 +133,8 @@ def main() -> int:
         action="store_true",
         help="also print the bound of each candidate's delay (sim.genie span: a whole frame "
         "restored whenever any packet came between its capture and its playout; a bound on "
-        "every scheme of that delay for a candidate that sends its data at capture)",
+        "every scheme of that delay for a candidate that sends a frame's data at its capture; a "
+        "little pessimistic for leading or interleaved ones)",
     )
     ap.add_argument("--clips", default=",".join(TUNING_CLIPS))
     ap.add_argument("--workers", type=int, default=2)

@@ -156,8 +156,10 @@ def genie_mpjpe(
 
     ``span``: the bound of the preset's delay instead of its schedule: a whole frame is
     restored whenever any packet came in the ticks between its capture and its playout
-    (``_restored_in_span``). With a trailing schedule (the data sent at capture) it is
-    what any scheme with this delay, these packets and this loss could give. NaN for the
+    (``_restored_in_span``). For a schedule that sends a frame's data at its capture
+    (``live-copy``) it is what any scheme with this delay, these packets and this loss
+    could give; a frame is known no earlier than its data packet's send tick, so for a
+    leading or interleaved schedule it is a little pessimistic. NaN for the
     strategies without redundancy (``fec`` among them), whose packets carry no copy
     stream to play it.
 
