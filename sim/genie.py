@@ -122,7 +122,8 @@ def _restored_in_span(
 ) -> dict[tuple[int, int], int]:
     """Every key group of frame ``t`` whenever any packet at all was sent and arrived in
     ticks ``t .. t + L - 1`` (L = ``g.latency_frames``: a packet sent before frame ``t``
-    was captured cannot carry it, and one sent later arrives after its playout), whatever
+    was captured cannot carry it, and the delay model gives the last packet of a frame one
+    period to arrive, so no config sends its data or redundancy after that), whatever
     it carried, with the first such tick: the bound of every scheme with that delay and
     these packets' loss."""
     came = np.zeros(len(packets) + g.latency_frames, dtype=bool)
