@@ -11,6 +11,7 @@ import pytest
 from codec.errors import ConfigError, FragmentError
 from codec.stream import JointStatus, StreamConfig, StreamDecoder, StreamEncoder, preset
 from codec.stream.config import FIXED16
+from codec.stream.decoder import OutputFrame
 from codec.stream.fec import MAX_SHARES, FecLayout
 from codec.wire import FEC_HEAD, FecShare, Packet, PacketHeader, PacketType
 from node.sources import load_motion
@@ -104,6 +105,21 @@ def test_no_loss_is_exact_and_sends_the_parity() -> None:
     assert np.all(run.key_status == JointStatus.RECEIVED)
 
 
+def _decode_without(
+    cfg: StreamConfig, pk: list[bytes], times: list[float], gone: set[int], margin_s: float = 0.0
+) -> tuple[StreamDecoder, list[OutputFrame]]:
+    """FLIP's packets but those ``gone`` through one decoder at their send times: it and
+    every frame it played."""
+    dec = StreamDecoder(cfg, session_id=7, margin_s=margin_s, start_frame=0)
+    out = []
+    for i, (p, at) in enumerate(zip(pk, times)):
+        if i not in gone:
+            dec.push(p, at)
+        out += dec.pop(at)
+    out += dec.flush(FLIP.n_frames)
+    return dec, out
+
+
 def _lose(pk: list[bytes], which: object) -> TraceReplay:
     lost = np.array([bool(which(i, Packet.parse(p))) for i, p in enumerate(pk)])  # type: ignore[operator]
     return TraceReplay(lost)
@@ -148,13 +164,7 @@ def test_blocks_rebuilt_from_waiting_parity_are_recovered_keys() -> None:
     pk, times = _stream(cfg)
     data = [i for i, p in enumerate(pk) if Packet.parse(p).kind == PacketType.DATA]
     early = {i for i in data if int.from_bytes(Packet.parse(pk[i]).payload[1:3], "little") < 30}
-    rx = StreamDecoder(cfg, session_id=7, margin_s=0.0, start_frame=0)
-    out = []
-    for i, (p, at) in enumerate(zip(pk, times)):
-        if i not in early:
-            rx.push(p, at)
-        out += rx.pop(at)
-    out += rx.flush(FLIP.n_frames)
+    rx, out = _decode_without(cfg, pk, times, early)
     status = np.array([o.key_status for o in out])
     assert np.all(status[:30] == JointStatus.RECOVERED)
     assert rx.stats.keys_lost == rx.stats.keys_recovered == 30 * cfg.n_keys
@@ -328,14 +338,8 @@ def test_short_blocks_rebuild_behind_a_playout_margin(margin_s: float) -> None:
     pk, times = _stream(cfg)
     data = [i for i, p in enumerate(pk) if Packet.parse(p).kind == PacketType.DATA]
     gone = set(data[1::2])
-    dec = StreamDecoder(cfg, session_id=7, margin_s=margin_s, start_frame=0)
-    out = []
-    for i, (p, t) in enumerate(zip(pk, times)):
-        if i not in gone:
-            dec.push(p, t)
-        out += dec.pop(t)
-    out += dec.flush(FLIP.n_frames)
-    assert not dec.stats.rejected, dict(dec.stats.rejected)
+    dec, out = _decode_without(cfg, pk, times, gone, margin_s)
     status = np.array([o.key_status for o in out])
-    assert len(out) == FLIP.n_frames and (status == JointStatus.RECOVERED).any()
+    assert not dec.stats.rejected, dict(dec.stats.rejected)
+    assert len(status) == FLIP.n_frames and (status == JointStatus.RECOVERED).any()
     assert not (status >= JointStatus.INTERPOLATED).any()
