@@ -57,10 +57,10 @@ its data) no frame before the stream is needed, but the last frames' redundancy 
 frames after its end: the same payload then stands for frame t >= the stream's length (bytes
 0-1: its key time, as a DATA packet's) and carries the redundancy of frames t + D_L (a lead-out).
 
-FEC payload (:class:`FecShare`, the ``fec`` strategy; header mask 0, count 0 but in the
-stream's last block, where it is the number of its frames the sender captured, 1..D_I: the
-stream ends after them): one parity share of an interleaving block's data packets (zfec,
-:mod:`codec.stream.fec`)::
+FEC payload (:class:`FecShare`, the ``fec`` strategy; the header's count and mask bytes
+hold a 16-bit number, :func:`fec_last_frames`: 0, but in the stream's last block the number
+of its frames the sender captured, 1..D_I, after which the stream ends): one parity share
+of an interleaving block's data packets (zfec, :mod:`codec.stream.fec`)::
 
     0  2  key time of the block's first frame (a multiple of D_I)
     2  2  parity index within the block
@@ -159,8 +159,6 @@ class PacketHeader:
             raise FragmentError(f"unknown packet type {vt & 0x0F}") from err
         if kind == PacketType.CONFIG and absent:
             raise FragmentError("config packet with redundancy flags")
-        if kind == PacketType.FEC and absent:  # (its count: codec.stream.fec, the stream's end)
-            raise FragmentError("fec packet with redundancy flags")
         return cls(kind, session, seq, gen, count, absent)
 
     def pack(self) -> bytes:
@@ -390,6 +388,19 @@ class LeadIn:
 
 
 # -- parity shares (the fec strategy) ---------------------------------------------------
+def fec_last_frames(header: PacketHeader) -> int:
+    """A FEC packet's mark of the stream's last block: its frames, or 0 (count, then the
+    mask byte as the high byte: a block of a 300-frame window can end a stream)."""
+    return header.count | header.absent << 8
+
+
+def fec_mark(frames: int) -> tuple[int, int]:
+    """(count, mask) of a FEC packet's header that mark the last block of ``frames``."""
+    if not 0 <= frames <= 0xFFFF:
+        raise FragmentError(f"a fec block of {frames} frames cannot be marked")
+    return frames & MAX_COUNT, frames >> 8
+
+
 FEC_HEAD = struct.Struct("<HH")  # block key time, parity index
 
 

@@ -45,6 +45,21 @@ def positive(kind: type = float) -> Callable[[str], float]:
     return check
 
 
+def between(lo: float, hi: float) -> Callable[[str], float]:
+    """A finite number in ``[lo, hi]``."""
+
+    def check(v: str) -> float:
+        try:
+            x = float(v)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from err
+        if not lo <= x <= hi:
+            raise argparse.ArgumentTypeError(f"must be in [{lo:g}, {hi:g}], got {v}")
+        return x
+
+    return check
+
+
 def probability(v: str) -> float:
     try:
         x = float(v)

@@ -12,11 +12,19 @@ from pathlib import Path
 
 from codec.auth import Verifier, load_key
 from codec.stream import ReceiverStats, StreamReceiver
+from codec.stream.decoder import MAX_MARGIN_S
 from sim.synth import builtin_skeleton
 from transports import Transport, open_transport
 from transports.errors import TransportError
 
-from .common import StatusLine, StopSignals, add_ready_file_arg, positive, write_ready_file
+from .common import (
+    StatusLine,
+    StopSignals,
+    add_ready_file_arg,
+    between,
+    positive,
+    write_ready_file,
+)
 from .sinks import FileRecorder, check_writable
 from .view import open_view
 from .vmc_sink import add_vmc_args, open_vmc_sink
@@ -63,9 +71,9 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--margin-ms",
-        type=float,
+        type=between(0.0, MAX_MARGIN_S * 1000.0),
         default=100.0,
-        help="playout margin for network jitter (default 100)",
+        help="playout margin for network jitter, 0-%g ms (default 100)" % (MAX_MARGIN_S * 1000),
     )
     p.add_argument(
         "--key",

@@ -173,7 +173,13 @@ MAX_BURST_MS = 60_000.0
 
 
 #: ge-ms: the longest stretch from time 0 to a first packet over which the path is drawn
-PATH_FROM_ZERO_S = 3600.0
+#: (the simulator's first packets leave within a window of 0; a link's clock is far from it)
+PATH_FROM_ZERO_S = 60.0
+#: ge-ms: a gap between packets of more mean cycles than this forgets the state (the chain
+#: is mixed to e^-50), instead of drawing every period in it
+GAP_CYCLES = 50.0
+#: ge-ms: the shortest mean burst (below it a second of stream draws a thousand periods)
+MIN_BURST_MS = 1.0
 
 
 class GilbertElliottTime(LossModel):
@@ -194,9 +200,9 @@ class GilbertElliottTime(LossModel):
     def __init__(self, loss: float, burst_ms: float, seed: int = 0) -> None:
         if not 0.0 <= loss < 1.0:
             raise ChannelSpecError(f"loss must be in [0, 1), got {loss:g}")
-        if not 0.0 < burst_ms <= MAX_BURST_MS:
+        if not MIN_BURST_MS <= burst_ms <= MAX_BURST_MS:
             raise ChannelSpecError(
-                f"mean burst must be in (0, {MAX_BURST_MS:g}] ms, got {burst_ms:g}"
+                f"mean burst must be in [{MIN_BURST_MS:g}, {MAX_BURST_MS:g}] ms, got {burst_ms:g}"
             )
         self.loss, self.burst_ms = loss, burst_ms
         self._rng = random.Random(seed)
@@ -219,12 +225,18 @@ class GilbertElliottTime(LossModel):
         )
 
     def lost_at(self, t: float) -> bool:
+        if not math.isfinite(t):
+            raise ChannelSpecError(f"a packet's send time must be finite, got {t}")
         if self._until is None:
             # the path starts at time 0, so streams whose first packets leave at different
             # ticks meet the same channel (the simulator's times); a clock far from 0 (a
             # link's monotonic time) starts it at its first packet instead (memoryless)
             self._until = (0.0 if 0.0 <= t <= PATH_FROM_ZERO_S else t) + self._sojourn()
         # a packet earlier than the last (reordered on its way in) shares its state
+        cycle_s = self.burst_ms / 1000.0 / self.loss if self.loss else math.inf
+        if t - self._until > GAP_CYCLES * cycle_s:  # (a long silence: the state forgotten)
+            self._bad = self._rng.random() < self.loss
+            self._until = t + self._sojourn()
         while t >= self._until:
             self._bad = not self._bad
             self._until += self._sojourn()

@@ -31,8 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..curves import REFERENCE_FPS, RingCurves
-from ..errors import FragmentError
-from ..wire import Fragments, LeadIn, Packet, PacketType, extend_frame
+from ..errors import ConfigError, FragmentError
+from ..wire import Fragments, LeadIn, Packet, PacketType, extend_frame, fec_last_frames
 from . import syndromes
 from ._frame_kernels import _finish_frame, _write_keys, _write_redundancy
 from .config import StreamConfig
@@ -49,6 +49,10 @@ FloatArray = NDArray[np.float64]
 # 120 fps 96 frames let `default` decode 64 % of a fully lost frame in time, 3.2 s 79 %.
 WINDOW_BACK = 96
 RING_MOST = 2048
+# The longest playout margin a decoder takes (s): its ring holds the frames that arrive that
+# far ahead of the one playing (a 1-s margin left `live-copy`'s frames 28-30, 58-59, ...
+# "too far" and unplayed: the ring had been sized for the latency alone)
+MAX_MARGIN_S = 5.0
 # Mother codes decode lost keys early, once their last packet was due (StreamDecoder.
 # _decode_early); a switch for measuring it.
 EARLY_ML = True
@@ -237,15 +241,19 @@ class StreamDecoder:
         self.config = config
         self.session_id = session_id
         self.generation = generation
+        if not 0.0 <= margin_s <= MAX_MARGIN_S:
+            raise ConfigError(f"playout margin must be in [0, {MAX_MARGIN_S:g}] s, got {margin_s}")
         self.margin_s = margin_s
         self.stats = DecoderStats()
         c = config
         self.k = c.n_keys
         look_ahead = c.latency_frames + 2
+        # (packets come up to the latency and the margin ahead of the frame playing)
+        arriving = look_ahead + math.ceil(margin_s * c.fps)
         in_time = round(WINDOW_BACK * c.fps / REFERENCE_FPS)
-        self.back = max(WINDOW_BACK, min(in_time, RING_MOST - look_ahead - 8))
+        self.back = max(WINDOW_BACK, min(in_time, RING_MOST - arriving - 8))
         self.ahead = min(look_ahead, 4 * self.back)
-        self.ring = 1 << int(np.ceil(np.log2(self.back + look_ahead + 8)))
+        self.ring = 1 << int(np.ceil(np.log2(self.back + arriving + 8)))
         r, k = self.ring, self.k
         n_off = len(c.offsets)
         self._frame_of = np.full(r, -(1 << 62), dtype=np.int64)
@@ -561,11 +569,13 @@ class StreamDecoder:
         except FragmentError as e:
             self.stats.rejected[_reason(e)] += 1
             return False
-        if pkt.header.count and self.infer_end:
-            # the stream's last block: its first `count` frames are the stream's last
+        last = fec_last_frames(pkt.header)
+        if last and self.infer_end:
+            # the stream's last block: its first `last` frames are the stream's last (a
+            # mark comes with the block's last packets or after them: checked as those)
             share = self._fec.check_parity(pkt)
             b0 = extend_frame(self._ref_frame, share.block_time, self.config.key_time_modulus)
-            self._end_at(b0 + pkt.header.count, self._fec.send_tick(b0, share))
+            self._end_at(b0 + last, self._fec.last_tick(b0))
         self._push_rebuilt(rebuilt)
         return True
 

@@ -10,7 +10,16 @@ from numpy.typing import NDArray
 
 from .._quantize_kernels import _pack_values, _unpack_values
 from ..errors import ConfigError
-from ..wire import ConfigSegment, FecShare, Fragments, LeadIn, Packet, PacketHeader, PacketType
+from ..wire import (
+    ConfigSegment,
+    FecShare,
+    Fragments,
+    LeadIn,
+    Packet,
+    PacketHeader,
+    PacketType,
+    fec_mark,
+)
 from .config import StreamConfig
 from .fec import FecLayout
 
@@ -87,6 +96,9 @@ class StreamEncoder:
         self.seq = 0
         self.n_pushed = 0
         self._ended = False  # flush_ticks was called: no frame comes after n_pushed
+        # fec: the parity indices of the newest block sent before the stream was known to
+        # have ended (its first send tick can come with the last frame), sent again marked
+        self._unmarked: tuple[int, list[int]] = (-1, [])
         # frames with a position outside the fixed-point quantiser's range: sent clipped to
         # its edge, so their bones look broken to the receiver (a walk leaves the default
         # +-16.384 m after 12 s at 1.3 m/s); the send node warns
@@ -134,6 +146,8 @@ class StreamEncoder:
             raise ConfigError(f"a frame has {c.n_keys} keys of 3 values, got shape {keys.shape}")
         if not np.all(np.isfinite(keys)):
             raise ConfigError(f"frame {self.n_pushed} holds NaN or infinite values")
+        if self._ended:
+            raise ConfigError("the stream was flushed: it takes no more frames")
         t = self.n_pushed
         if self._range is not None:
             pos = keys[self._translation]
@@ -173,6 +187,7 @@ class StreamEncoder:
         out: list[list[bytes]] = []
         c = self.config
         self._ended = True  # (fec: the last block's parity says where the stream ends)
+        again = self._marked_again() if self._fec is not None and self.n_pushed else []
         tail = np.arange(max(0, self.n_pushed - 2 * c.window - c.lead), self.n_pushed)
         end = int(c.schedule.send_tick(tail).max()) if len(tail) else self._tick
         if c.trail and self.n_pushed:
@@ -187,6 +202,8 @@ class StreamEncoder:
         while self._tick <= end:
             out.append(self._packets_for_tick(self._tick))
             self._tick += 1
+        if again:  # (with the first tick after the last frame)
+            out[:1] = [again + (out[0] if out else [])]
         return out
 
     def _packets_for_tick(self, tick: int) -> list[bytes]:
@@ -277,14 +294,31 @@ class StreamEncoder:
                     data.append(lay.pad(pl[part][1] if pl else b""))
             self._parity = (start, lay.parity(data))
         pos = int(c.schedule.inv[f % w])
-        bt = start % c.key_time_modulus
         # the stream's last block, once it has ended: its frames, whose end the receiver
         # then knows (no other packet of a fec stream could say it: it has no offsets)
         last = self.n_pushed - start if self._ended and self.n_pushed <= start + w else 0
-        return [
-            self._packet(PacketType.FEC, last, FecShare(bt, q, self._parity[1][q]).pack())
-            for q in lay.parity_at(pos)
-        ]
+        if not self._ended:
+            if self._unmarked[0] != start:
+                self._unmarked = (start, [])
+            self._unmarked[1].extend(lay.parity_at(pos))
+        return [self._parity_packet(start, q, last) for q in lay.parity_at(pos)]
+
+    def _parity_packet(self, start: int, q: int, last: int) -> bytes:
+        assert self._parity is not None and self._parity[0] == start
+        count, mask = fec_mark(last)
+        share = FecShare(start % self.config.key_time_modulus, q, self._parity[1][q])
+        return self._packet(PacketType.FEC, count, share.pack(), mask)
+
+    def _marked_again(self) -> list[bytes]:
+        """fec, once the stream has ended: the last block's parity that went out before
+        (unmarked: its first send tick came with the last frame; with one frame a block,
+        all of it), again with the block's frame count. A receiver files a share once."""
+        w = self.config.schedule.window
+        start = (self.n_pushed - 1) // w * w
+        block, sent = self._unmarked
+        if block != start or self._parity is None or self._parity[0] != start:
+            return []
+        return [self._parity_packet(start, q, self.n_pushed - start) for q in sent]
 
     def _packet(self, kind: PacketType, count: int, payload: bytes, absent: int = 0) -> bytes:
         head = PacketHeader(kind, self.session_id, self._next_seq(), self.generation, count, absent)

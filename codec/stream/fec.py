@@ -33,6 +33,7 @@ from ..wire import (
     PacketHeader,
     PacketType,
     extend_frame,
+    fec_last_frames,
 )
 
 if TYPE_CHECKING:
@@ -44,9 +45,13 @@ MAX_SHARES = 256  # zfec's m: shares of one group
 MAX_BLOCK_SHARES = 2048
 MAX_PARITY_PERCENT = 400
 #: blocks whose shares the receiver keeps at once: the one playing, the one arriving, and
-#: one each side for stragglers (more where the playout margin holds more blocks in flight:
-#: FecReceiver); a spoofed block time evicts only the oldest
+#: one each side for stragglers, at least; more where the latency and the playout margin
+#: hold more blocks in flight, as KEPT_BYTES allows (FecReceiver); a spoofed block time
+#: evicts only the oldest
 MAX_BLOCKS_KEPT = 4
+#: what the kept blocks may hold at most, when more than MAX_BLOCKS_KEPT are in flight
+#: (four of the largest blocks a config can have, 2,048 shares of 3,840 bytes, hold 31 MB)
+KEPT_BYTES = 32 << 20
 
 
 @dataclass(frozen=True)
@@ -275,12 +280,18 @@ class FecReceiver:
         self.config = config
         self.layout = FecLayout.of(config)
         # blocks in flight: from the one playing to those whose frames play within the
-        # latency and the receiver's playout margin (its own setting, not the link's)
-        self.ahead = config.latency_frames + max(0, margin_frames)
-        w = self.layout.window
-        # (at most twice MAX_BLOCKS_KEPT: a block holds up to MAX_BLOCK_SHARES shares)
-        keep = min(max(MAX_BLOCKS_KEPT, -(-self.ahead // w) + 3), 2 * MAX_BLOCKS_KEPT)
-        self.blocks = FecBlocks(self.layout, keep)
+        # latency and the receiver's playout margin (its own setting, not the link's); as
+        # many kept as KEPT_BYTES holds, and no share taken further ahead than they cover,
+        # so that none evicts a block still to play (the review's `live-fec` at a 0.5-s
+        # margin rebuilt 8 of 150 frames when only the block count was capped)
+        lay = self.layout
+        w = lay.window
+        want = config.latency_frames + max(0, margin_frames)
+        block_bytes = (lay.n_data + lay.n_parity) * lay.share_size
+        keep = min(-(-want // w) + 2, KEPT_BYTES // max(block_bytes, 1))
+        keep = max(keep, MAX_BLOCKS_KEPT)
+        self.ahead = min(want, (keep - 2) * w)
+        self.blocks = FecBlocks(lay, keep)
         self.rejected = 0  # rebuilt packets that did not fit their place (a forged share)
 
     def check_parity(self, pkt: Packet) -> FecShare:
@@ -290,16 +301,16 @@ class FecReceiver:
         share = FecShare.parse(pkt.payload, lay.share_size, lay.n_parity)
         if share.block_time >= c.key_time_modulus or share.block_time % lay.window:
             raise FragmentError("fec block time is not the start of a block")
-        if pkt.header.count > lay.window:  # (the stream's last block: its frames, codec.wire)
-            raise FragmentError(
-                f"fec last block of {pkt.header.count} frames, over its {lay.window}"
-            )
+        last = fec_last_frames(pkt.header)  # (the stream's last block: its frames)
+        if last > lay.window:
+            raise FragmentError(f"fec last block of {last} frames, over its {lay.window}")
         return share
 
-    def send_tick(self, b0: int, share: FecShare) -> int:
-        """The tick the sender's schedule sent parity share ``share`` of block ``b0``."""
-        pos = int(self.layout.positions[self.layout.n_data + share.index])
-        return self.config.schedule.tick_of(b0 + int(self.config.schedule.perm[pos]))
+    def last_tick(self, b0: int) -> int:
+        """The tick the sender's schedule sends block ``b0``'s last packets at (the end of
+        the stream is marked there or after: codec.stream.encoder)."""
+        w = self.layout.window
+        return self.config.schedule.tick_of(b0 + int(self.config.schedule.perm[w - 1]))
 
     def parity(
         self, pkt: Packet, ref_frame: int | None, next_out: int | None

@@ -9,11 +9,26 @@ import numpy as np
 import pytest
 
 from codec.errors import ConfigError, FragmentError
-from codec.stream import JointStatus, StreamConfig, StreamDecoder, StreamEncoder, preset
+from codec.stream import (
+    JointStatus,
+    StreamConfig,
+    StreamDecoder,
+    StreamEncoder,
+    StreamReceiver,
+    preset,
+)
 from codec.stream.config import FIXED16
 from codec.stream.decoder import OutputFrame
 from codec.stream.fec import MAX_SHARES, FecLayout
-from codec.wire import FEC_HEAD, FecShare, Packet, PacketHeader, PacketType
+from codec.wire import (
+    FEC_HEAD,
+    FecShare,
+    Packet,
+    PacketHeader,
+    PacketType,
+    fec_last_frames,
+    fec_mark,
+)
 from node.sources import load_motion
 from sim.channel import TraceReplay, parse_loss
 from sim.experiment import evaluate, simulate_stream
@@ -99,7 +114,10 @@ def test_no_loss_is_exact_and_sends_the_parity() -> None:
     pk, _ = _stream(cfg)
     kinds = [Packet.parse(p).kind for p in pk]
     n_blocks = -(-FLIP.n_frames // 15)
-    assert kinds.count(PacketType.FEC) == n_blocks * cfg.fec_layout.n_parity
+    # (the stream ends with a block: its first parity left with the last frame, unmarked,
+    # and goes again marked after it: codec.stream.encoder)
+    again = len(cfg.fec_layout.parity_at(0)) if FLIP.n_frames % 15 == 0 else 0
+    assert kinds.count(PacketType.FEC) == n_blocks * cfg.fec_layout.n_parity + again
     assert max(map(len, pk)) <= cfg.max_packet_size
     run = simulate_stream(FLIP, cfg, parse_loss("none"))
     assert np.all(run.key_status == JointStatus.RECEIVED)
@@ -237,11 +255,14 @@ def test_share_parse_every_length_and_field() -> None:
         FecShare.parse(raw, 20, 4)
     head = PacketHeader(PacketType.FEC, 1, 2, 0, 0).pack()
     assert PacketHeader.parse(head).kind == PacketType.FEC
-    # a count says the stream's last block has that many frames (checked against the
-    # config's window by the decoder: test_stream_end); redundancy flags it cannot have
-    assert PacketHeader.parse(PacketHeader(PacketType.FEC, 1, 2, 0, 3).pack()).count == 3
-    with pytest.raises(FragmentError, match="fec packet with redundancy flags"):
-        PacketHeader.parse(PacketHeader(PacketType.FEC, 1, 2, 0, 0, 1).pack())
+    # count and mask say the stream's last block has that many frames (the mask the high
+    # byte; checked against the config's window by the decoder: test_stream_end)
+    got = PacketHeader.parse(PacketHeader(PacketType.FEC, 1, 2, 0, 3).pack())
+    assert fec_last_frames(got) == 3
+    got = PacketHeader.parse(PacketHeader(PacketType.FEC, 1, 2, 0, 44, 1).pack())
+    assert fec_last_frames(got) == 300 and fec_mark(300) == (44, 1)
+    with pytest.raises(FragmentError, match="cannot be marked"):
+        fec_mark(1 << 16)
 
 
 def test_hostile_fec_packets_never_crash_or_corrupt() -> None:
@@ -343,3 +364,43 @@ def test_short_blocks_rebuild_behind_a_playout_margin(margin_s: float) -> None:
     assert not dec.stats.rejected, dict(dec.stats.rejected)
     assert len(status) == FLIP.n_frames and (status == JointStatus.RECOVERED).any()
     assert not (status >= JointStatus.INTERPOLATED).any()
+
+
+@pytest.mark.parametrize("margin_s", [0.1, 0.5, 1.0, 5.0])
+def test_blocks_rebuilt_at_their_deadline_behind_a_long_margin(margin_s: float) -> None:
+    """Every packet at a block's last send position lost, so a frame comes back only when
+    its block is due (FecBlocks.due): with a long playout margin more blocks are in flight
+    than the receiver kept, and the block about to play was evicted first (the review's
+    `live-fec` at 0.5 s rebuilt 8 of 150 such frames). Every frame comes back exact."""
+    cfg = preset("live-fec", FLIP.skeleton)
+    pk, times = _stream(cfg)
+    w = cfg.schedule.window
+    last = {int(cfg.schedule.perm[w - 1])}
+    gone = {
+        i
+        for i, p in enumerate(pk)
+        if (q := Packet.parse(p)).kind == PacketType.DATA
+        and int.from_bytes(q.payload[1:3], "little") % w in last
+    }
+    assert len(gone) >= FLIP.n_frames // w
+    _, out = _decode_without(cfg, pk, times, gone, margin_s)
+    status = np.array([o.key_status for o in out])
+    assert len(out) == FLIP.n_frames and not (status >= JointStatus.INTERPOLATED).any()
+
+
+@pytest.mark.parametrize("name", ["live-copy", "live", "live-fec"])
+def test_a_long_margin_plays_every_frame(name: str) -> None:
+    """The decoder's ring holds what arrives the latency and the margin ahead: sized for the
+    latency alone, a 1-s margin left `live-copy`'s frames 28-30, 58-59, ... too far ahead,
+    and they never played. A margin outside [0, 5] s is refused."""
+    cfg = preset(name, FLIP.skeleton)
+    pk, times = _stream(cfg)
+    for margin_s in (1.0, 5.0):
+        dec, out = _decode_without(cfg, pk, times, set(), margin_s)
+        assert [o.index for o in out] == list(range(FLIP.n_frames))
+        assert dec.stats.too_far == 0
+    for bad in (-0.1, 5.1, float("nan")):
+        with pytest.raises(ConfigError, match="playout margin"):
+            StreamDecoder(cfg, margin_s=bad)
+        with pytest.raises(ConfigError, match="playout margin"):
+            StreamReceiver(margin_s=bad)

@@ -221,8 +221,8 @@ def test_a_fec_stream_s_last_block_says_how_many_of_its_frames_were_captured() -
 
 
 def test_a_spoofed_fec_end_does_not_cut_the_stream_short() -> None:
-    """A forged count on a parity share of the block in flight (block 135, sent at tick
-    150, when frames up to 146 had keys): its claim, the end after frame 146, is taken, and
+    """A forged count on a parity share of the block in flight (block 135, at tick 150,
+    when frames up to 146 had keys): its claim, the end after frame 146, is taken, and
     the keys of frame 147 a few ticks later prove it wrong before it plays; one claiming
     an end before frames whose keys came is not taken at all. Every frame plays."""
     from codec.stream.fec import FecReceiver
@@ -231,7 +231,8 @@ def test_a_spoofed_fec_end_does_not_cut_the_stream_short() -> None:
     ticks = _ticks(cfg)
     fec = [Packet.parse(p) for p in ticks[150] if Packet.parse(p).kind == PacketType.FEC]
     share = FecReceiver(cfg).check_parity(fec[0])
-    assert share.block_time == 135 and FecReceiver(cfg).send_tick(135, share) == 150
+    # (a mark is checked as sent with its block's last packets: tick 163, not yet due)
+    assert share.block_time == 135 and FecReceiver(cfg).last_tick(135) == 163
     h = fec[0].header
 
     def forged(count: int) -> bytes:
@@ -251,3 +252,25 @@ def test_a_spoofed_fec_end_does_not_cut_the_stream_short() -> None:
     assert claimed[150] == 147  # (the count of 1, an end at 136, was not taken)
     assert claimed[160] is None
     assert out == list(range(WALK.n_frames))
+
+
+@pytest.mark.parametrize(
+    ("name", "fps", "seconds", "over"),
+    [
+        ("live-fec", 30.0, 10.0, {"fec_parity": 50}),  # one share a block, at its first tick
+        ("live-fec", 30.0, 10.0, {"window": 1}),  # every block's parity with its one frame
+        ("live-fec", 30.0, 9.9, {"window": 1}),
+        ("default-fec", 60.0, 10.0, {}),  # a 300-frame last block: the mark's high byte
+        ("default-fec", 60.0, 9.9, {}),  # 294 frames of it
+    ],
+)
+def test_every_fec_stream_marks_its_end(
+    name: str, fps: float, seconds: float, over: dict[str, object]
+) -> None:
+    """The review's misses: a stream that ends with a block had sent that block's first
+    parity with its last frame, before it knew it was the last, and with one frame a block
+    (or one share a block) no marked share went out at all; a count over 255 wrapped in
+    the header's count byte. Each such take played 145-146 frames on."""
+    walk = builtin_motion("walk", fps, seconds)
+    cfg = preset(name, walk.skeleton, fps=fps, **over)
+    assert _play(cfg, _ticks(cfg, walk)) == list(range(walk.n_frames))

@@ -201,7 +201,8 @@ def test_ge_ms_is_seeded_and_needs_times() -> None:
     [
         ("ge-ms:1.0,10", r"loss must be in \[0, 1\)"),
         ("ge-ms:nan,10", r"loss must be in \[0, 1\)"),
-        ("ge-ms:0.3,0", r"mean burst must be in \(0, 60000\] ms"),
+        ("ge-ms:0.3,0", r"mean burst must be in \[1, 60000\] ms"),
+        ("ge-ms:0.3,0.5", r"mean burst must be in \[1, 60000\] ms"),
         ("ge-ms:0.3,1e9", r"mean burst must be in"),
         ("ge-ms:0.3,inf", r"mean burst must be in"),
         ("ge-ms:0.3", r"expected none, bernoulli:P, .* ge-ms:LOSS,BURST_MS"),
@@ -235,3 +236,25 @@ def test_ge_ms_streams_of_any_packet_count_meet_the_same_channel() -> None:
     # a clock far from 0 (a link's) starts the path at its first packet
     far = parse_loss("ge-ms:0.3,100", seed=8).pattern_at(1e6 + ticks)
     assert far.dtype == bool and len(far) == len(ticks)
+
+
+def test_ge_ms_costs_little_whatever_the_clock() -> None:
+    """A first packet an hour from 0 (a relay on a machine up that long), a silence of ten
+    minutes at the shortest burst, and a non-finite time: bounded work, or refused (the
+    review drew every period: 10 s for a first packet at 3,000 s in 0.1-ms bursts)."""
+    ge = parse_loss("ge-ms:0.5,1", seed=9)
+    assert isinstance(ge, GilbertElliottTime)
+    periods: list[float] = []
+    draw = ge._sojourn
+
+    def counted() -> float:
+        periods.append(draw())
+        return periods[-1]
+
+    ge._sojourn = counted  # type: ignore[method-assign]
+    ge.lost_at(3000.0)
+    ge.lost_at(3600.0)  # ten minutes on: 300,000 periods of 2 ms, none of them drawn
+    assert len(periods) < 10
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(ChannelSpecError, match="must be finite"):
+            ge.lost_at(bad)
