@@ -53,10 +53,7 @@ def main(paths: list[str]) -> int:
         names = tuple(n for n in names if any(k[2] == n for k in by))
         if not names:
             continue
-        spans = [
-            float(r.get("span_mpjpe_mm_mean", math.nan)) for k, r in by.items() if k[2] in names
-        ]
-        with_span = any(math.isfinite(v) for v in spans)
+        with_span = any(math.isfinite(_span(r)) for k, r in by.items() if k[2] in names)
         print(f"\n**{cls}** (MPJPE mm, mean ± std over seeds; genie bound; wrong share)\n")
         head = "| clip | loss/burst | " + " | ".join(names) + " | genie | ratio |"
         head += " delay bound | its ratio |" if with_span else ""
@@ -85,9 +82,7 @@ def main(paths: list[str]) -> int:
                 ratios[point].append(ratio)
                 line = f"| {clip} | {point} | " + " | ".join(cells) + f" | {g:.1f} | {ratio:.2f} |"
                 if with_span:
-                    sp = [
-                        float(r.get("span_mpjpe_mm_mean", math.nan)) for r in got if r is not None
-                    ]
+                    sp = [_span(r) for r in got if r is not None]
                     b = min((v for v in sp if math.isfinite(v)), default=math.nan)
                     bounds[point].append(b / min(base) if base else math.nan)
                     line += f" {b:.1f} | {bounds[point][-1]:.2f} |"

@@ -12,10 +12,10 @@
   Until the fifteenth session it came at its data packet's send tick, which for trailing
   redundancy knew a frame up to |D_L| ticks before any packet carrying it was in (the
   `live-copy` stream decoded to 2.46 mm on 07_05 at 30 %/5, seed 1, its genie then 1.65).
-* The bound of a preset's delay (``span``): a whole frame is restored whenever any packet
-  came between its capture and its playout, whatever the schedule put in it.
   For ``fec`` (an MDS erasure code: a group is rebuilt exactly when enough of it arrives)
   and the strategies without redundancy, the run is its own genie.
+* The bound of a preset's delay (``span``): a whole frame is restored whenever any packet
+  came between its capture and its playout, whatever the schedule put in it.
 * ``wrong_share``: keys the decoder accepted as recovered that are not the truth the
   encoder sent (after quantisation), over all recovered keys.
 """

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from ..curves import REFERENCE_FPS, RingCurves
 from ..errors import ConfigError, FragmentError
-from ..wire import Fragments, LeadIn, Packet, PacketType, extend_frame, fec_last_frames
+from ..wire import Fragments, LeadIn, Packet, PacketType, extend_frame
 from . import syndromes
 from ._frame_kernels import _finish_frame, _write_keys, _write_redundancy
 from .config import StreamConfig
@@ -53,6 +53,15 @@ RING_MOST = 2048
 # far ahead of the one playing (a 1-s margin left `live-copy`'s frames 28-30, 58-59, ...
 # "too far" and unplayed: the ring had been sized for the latency alone)
 MAX_MARGIN_S = 5.0
+
+
+def check_margin(margin_s: float) -> float:
+    """A playout margin (s) a decoder takes, or ConfigError."""
+    if not 0.0 <= margin_s <= MAX_MARGIN_S:
+        raise ConfigError(f"playout margin must be in [0, {MAX_MARGIN_S:g}] s, got {margin_s}")
+    return margin_s
+
+
 # Mother codes decode lost keys early, once their last packet was due (StreamDecoder.
 # _decode_early); a switch for measuring it.
 EARLY_ML = True
@@ -241,15 +250,14 @@ class StreamDecoder:
         self.config = config
         self.session_id = session_id
         self.generation = generation
-        if not 0.0 <= margin_s <= MAX_MARGIN_S:
-            raise ConfigError(f"playout margin must be in [0, {MAX_MARGIN_S:g}] s, got {margin_s}")
-        self.margin_s = margin_s
+        self.margin_s = check_margin(margin_s)
         self.stats = DecoderStats()
         c = config
         self.k = c.n_keys
         look_ahead = c.latency_frames + 2
         # (packets come up to the latency and the margin ahead of the frame playing)
-        arriving = look_ahead + math.ceil(margin_s * c.fps)
+        margin_frames = math.ceil(margin_s * c.fps)
+        arriving = look_ahead + margin_frames
         in_time = round(WINDOW_BACK * c.fps / REFERENCE_FPS)
         self.back = max(WINDOW_BACK, min(in_time, RING_MOST - arriving - 8))
         self.ahead = min(look_ahead, 4 * self.back)
@@ -303,7 +311,7 @@ class StreamDecoder:
         self._key_us = _key_us(c)
         self._cheapest_search = (_llr_us(c) + KEY_US_BASE + US_PER_CANDIDATE) / self._key_us
         self.max_early_s = min(MAX_EARLY_S, max(MIN_EARLY_S, EARLY_SHARE_OF_MARGIN * margin_s))
-        self._fec = FecReceiver(c, math.ceil(margin_s * c.fps)) if c.strategy == "fec" else None
+        self._fec = FecReceiver(c, margin_frames) if c.strategy == "fec" else None
         most = 2 * self._fec.layout.n_parity if self._fec is not None else 0
         self._parity_waiting: deque[Packet] = deque(maxlen=most)
         self._copies = c.strategy == "duplicate"
@@ -569,13 +577,9 @@ class StreamDecoder:
         except FragmentError as e:
             self.stats.rejected[_reason(e)] += 1
             return False
-        last = fec_last_frames(pkt.header)
-        if last and self.infer_end:
-            # the stream's last block: its first `last` frames are the stream's last (a
-            # mark comes with the block's last packets or after them: checked as those)
-            share = self._fec.check_parity(pkt)
-            b0 = extend_frame(self._ref_frame, share.block_time, self.config.key_time_modulus)
-            self._end_at(b0 + last, self._fec.last_tick(b0))
+        mark = self._fec.end_mark(pkt, self._ref_frame) if self.infer_end else None
+        if mark is not None:  # (the stream's last block)
+            self._end_at(*mark)
         self._push_rebuilt(rebuilt)
         return True
 

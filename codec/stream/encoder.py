@@ -96,9 +96,6 @@ class StreamEncoder:
         self.seq = 0
         self.n_pushed = 0
         self._ended = False  # flush_ticks was called: no frame comes after n_pushed
-        # fec: the parity indices of the newest block sent before the stream was known to
-        # have ended (its first send tick can come with the last frame), sent again marked
-        self._unmarked: tuple[int, list[int]] = (-1, [])
         # frames with a position outside the fixed-point quantiser's range: sent clipped to
         # its edge, so their bones look broken to the receiver (a walk leaves the default
         # +-16.384 m after 12 s at 1.3 m/s); the send node warns
@@ -297,10 +294,6 @@ class StreamEncoder:
         # the stream's last block, once it has ended: its frames, whose end the receiver
         # then knows (no other packet of a fec stream could say it: it has no offsets)
         last = self.n_pushed - start if self._ended and self.n_pushed <= start + w else 0
-        if not self._ended:
-            if self._unmarked[0] != start:
-                self._unmarked = (start, [])
-            self._unmarked[1].extend(lay.parity_at(pos))
         return [self._parity_packet(start, q, last) for q in lay.parity_at(pos)]
 
     def _parity_packet(self, start: int, q: int, last: int) -> bytes:
@@ -313,12 +306,17 @@ class StreamEncoder:
         """fec, once the stream has ended: the last block's parity that went out before
         (unmarked: its first send tick came with the last frame; with one frame a block,
         all of it), again with the block's frame count. A receiver files a share once."""
-        w = self.config.schedule.window
+        sched = self.config.schedule
+        w = sched.window
         start = (self.n_pushed - 1) // w * w
-        block, sent = self._unmarked
-        if block != start or self._parity is None or self._parity[0] != start:
-            return []
-        return [self._parity_packet(start, q, self.n_pushed - start) for q in sent]
+        if self._parity is None or self._parity[0] != start:
+            return []  # (none of its parity went out yet)
+        # the block's positions sent so far: those whose tick came before this one
+        sent = min(max(self._tick - sched.tick_of(start + int(sched.perm[0])), 0), w)
+        lay = self._fec
+        assert lay is not None
+        last = self.n_pushed - start
+        return [self._parity_packet(start, q, last) for p in range(sent) for q in lay.parity_at(p)]
 
     def _packet(self, kind: PacketType, count: int, payload: bytes, absent: int = 0) -> bytes:
         head = PacketHeader(kind, self.session_id, self._next_seq(), self.generation, count, absent)

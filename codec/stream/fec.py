@@ -306,11 +306,21 @@ class FecReceiver:
             raise FragmentError(f"fec last block of {last} frames, over its {lay.window}")
         return share
 
+    def end_mark(self, pkt: Packet, ref_frame: int) -> tuple[int, int] | None:
+        """A checked FEC packet's mark of the stream's end (codec.wire): the first frame
+        after the stream and the tick the sender's schedule sends its block's last packets
+        at (a mark comes there or after: codec.stream.encoder), or ``None``."""
+        last = fec_last_frames(pkt.header)
+        if not last:
+            return None
+        share = self.check_parity(pkt)
+        b0 = extend_frame(ref_frame, share.block_time, self.config.key_time_modulus)
+        return b0 + last, self.last_tick(b0)
+
     def last_tick(self, b0: int) -> int:
-        """The tick the sender's schedule sends block ``b0``'s last packets at (the end of
-        the stream is marked there or after: codec.stream.encoder)."""
-        w = self.layout.window
-        return self.config.schedule.tick_of(b0 + int(self.config.schedule.perm[w - 1]))
+        """The tick the sender's schedule sends block ``b0``'s last packets at."""
+        sched = self.config.schedule
+        return sched.tick_of(b0 + int(sched.perm[self.layout.window - 1]))
 
     def parity(
         self, pkt: Packet, ref_frame: int | None, next_out: int | None

@@ -30,11 +30,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..errors import AuthError, ConfigError, FragmentError
+from ..errors import AuthError, FragmentError
 from ..skeleton import Skeleton
 from ..wire import ConfigSegment, Packet, PacketType, extend_seq
 from .config import StreamConfig, preset
-from .decoder import MAX_MARGIN_S, DecoderStats, OutputFrame, StreamDecoder
+from .decoder import DecoderStats, OutputFrame, StreamDecoder, check_margin
 from .keys import JointStatus
 
 # -- limits (each bounds memory or work that a peer on the link controls) ---------------------
@@ -286,9 +286,7 @@ class StreamReceiver:
         session_timeout_s: float | None = None,
         builder: Executor | None = None,
     ) -> None:
-        if not 0.0 <= margin_s <= MAX_MARGIN_S:
-            raise ConfigError(f"playout margin must be in [0, {MAX_MARGIN_S:g}] s, got {margin_s}")
-        self.margin_s = margin_s
+        self.margin_s = check_margin(margin_s)
         self.deadline_ms = deadline_ms
         self.start_frame = start_frame
         self.session_timeout_s = session_timeout_s
